@@ -1,20 +1,34 @@
 # Two entry points, both self-contained on a fresh machine with Python 3.11+:
-#   make sweep   set up .venv, then run the default beta sweep
-#   make test    set up .venv, then run the whole test suite
+#   make sweep   set up .venv from uv.lock, then run the default beta sweep
+#   make test    set up .venv from uv.lock, then run the whole test suite
+# and the lock's own maintenance:
+#   make lock    re-resolve uv.lock on purpose (newest versions pyproject.toml allows)
+#   make gpu-wheels  download the locked Python 3.12 x86-64 wheels into .whl/ for an offline GPU machine
 PYTHON ?= python3
+# uv itself is pinned, in a venv of its own, so that the tool reading the lock
+# is as fixed as the lock.
+UV_VERSION := 0.13.15
+TOOLS := .tools
+UV := $(TOOLS)/bin/uv
 VENV := .venv
 STAMP := $(VENV)/.installed
+# Never fetch a Python build: use the interpreter this machine has.
+export UV_PYTHON_DOWNLOADS := never
+export UV_PROJECT_ENVIRONMENT := $(VENV)
 
-.PHONY: sweep test venv clean
+.PHONY: sweep test venv lock gpu-wheels clean
 
 venv: $(STAMP)
 
-# The stamp is rebuilt only when pyproject.toml changes, so a second `make`
-# costs nothing.
-$(STAMP): pyproject.toml
-	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install --quiet --upgrade pip
-	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
+$(UV):
+	$(PYTHON) -m venv $(TOOLS)
+	$(TOOLS)/bin/python -m pip install --quiet uv==$(UV_VERSION)
+
+# --locked installs exactly uv.lock and fails if uv.lock no longer matches
+# pyproject.toml (run `make lock`); a new upstream release changes nothing.
+# The stamp is rebuilt only when pyproject.toml or uv.lock change.
+$(STAMP): pyproject.toml uv.lock | $(UV)
+	$(UV) sync --locked --extra test --python $(PYTHON)
 	touch $(STAMP)
 
 sweep: $(STAMP)
@@ -23,5 +37,11 @@ sweep: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile tests
 
+lock: | $(UV)
+	$(UV) lock --upgrade
+
+gpu-wheels: $(STAMP)
+	$(VENV)/bin/python benchmarks/gpu_wheels.py
+
 clean:
-	rm -rf $(VENV) *.egg-info
+	rm -rf $(VENV) $(TOOLS) *.egg-info
