@@ -13,6 +13,8 @@ second call of the compiled program, ``block_until_ready``).
 Parts:
   cpu   CartPole-v1: limit vs PAC vs PNAC at B = 1024 (64 runs x 16 envs), and
         scaling over runs in one program (1, 8, 64, 512 runs x 16 envs).
+  gpu-cartpole  CartPole-v1 on one GPU: limit vs the learners at 16 x 64, 64 x 256
+        and 256 x 256 (65,536) envs in one program.
   gpu   Humanoid (MJX): env-only vs RIS-off-PAC for a sweep (4 betas x 4 seeds
         x 256 envs), scaling over runs (1, 4, 16, 64 x 256 envs), and brax's own
         PPO trainer on the same humanoid with its standard settings.
@@ -235,6 +237,25 @@ def gpu_part(args: argparse.Namespace) -> list[dict[str, Any]]:
     return rows
 
 
+def gpu_cartpole_part(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """CartPole-v1 sweeps on one GPU: limit vs the RIS learners, from 1k up to 64k envs in one program."""
+    rows = []
+    algos = args.algos or ["ris-off-pac", "ris-off-pnac"]
+    for runs, num_envs in ((16, 64), (64, 256), (256, 256)):
+        config = TrainConfig(env="CartPole-v1", num_envs=num_envs, num_logs=2, eval_episodes=1,
+                             total_steps=args.gpu_cartpole_updates * num_envs)
+        batch = runs * num_envs
+        limit = env_limit("CartPole-v1", batch, config.num_updates)
+        rows.append({"part": "gpu", "program": "env limit", "env": "CartPole-v1", "runs": runs, "batch": batch, **limit})
+        print(_fmt(rows[-1]), flush=True)
+        for algo in algos:
+            result = training(dataclasses.replace(config, algo=algo), runs)
+            rows.append({"part": "gpu", "program": algo, "env": "CartPole-v1", "runs": runs, "batch": batch,
+                         **result, "fraction_of_limit": result["steps_per_s"] / limit["steps_per_s"]})
+            print(_fmt(rows[-1]), flush=True)
+    return rows
+
+
 def _fmt(row: dict[str, Any]) -> str:
     frac = f"  {100 * row['fraction_of_limit']:5.1f}% of limit" if "fraction_of_limit" in row else ""
     return (
@@ -274,19 +295,22 @@ def machine() -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--part", choices=("cpu", "gpu"), required=True)
+    p.add_argument("--part", choices=("cpu", "gpu", "gpu-cartpole"), required=True)
     p.add_argument("--cpu-steps-per-run", type=int, default=32_768, help="env steps per training run (cpu part)")
     p.add_argument("--gpu-updates", type=int, default=400, help="updates per training run (gpu part, 256 envs each)")
     p.add_argument(
         "--brax-ppo-steps", type=int, default=10_000_000, help="env steps of the brax PPO reference (0 skips it)"
     )
     p.add_argument("--time-budget", type=float, default=420.0, help="seconds after which no new gpu measurement starts")
+    p.add_argument("--gpu-cartpole-updates", type=int, default=2000, help="updates per run (gpu-cartpole part)")
+    p.add_argument("--algos", nargs="+", default=None, help="learners to time in the gpu-cartpole part (default both)")
     p.add_argument("--all", action="store_true", help="also time PNAC at the largest batch (slow on CPU)")
     p.add_argument("--out", type=Path, default=None, help="JSON output path")
     args = p.parse_args(argv)
     info = machine()
     print(json.dumps(info), flush=True)
-    rows = cpu_part(args) if args.part == "cpu" else gpu_part(args)
+    parts = {"cpu": cpu_part, "gpu": gpu_part, "gpu-cartpole": gpu_cartpole_part}
+    rows = parts[args.part](args)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"machine": info, "argv": sys.argv, "rows": rows}, indent=2))
