@@ -11,8 +11,9 @@ second call of the compiled program, ``block_until_ready``).
     python benchmarks/throughput.py --part gpu --out results/throughput_gpu.json   # MJX Humanoid + brax PPO
 
 Parts:
-  cpu   CartPole-v1: limit vs PAC vs PNAC at B = 1024 (64 runs x 16 envs), and
-        scaling over runs in one program (1, 8, 64, 512 runs x 16 envs).
+  cpu   CartPole-v1: limit vs PAC vs PNAC at B = 1024 as 16 runs (betas) x 64
+        envs and as 64 runs x 16 envs, and scaling over runs in one program (1,
+        8, 512 runs x 16 envs); --layouts picks other RUNSxENVS layouts.
   gpu   Humanoid (MJX): env-only vs RIS-off-PAC for a sweep (4 betas x 4 seeds
         x 256 envs), scaling over runs (1, 4, 16, 64 x 256 envs), and brax's own
         PPO trainer on the same humanoid with its standard settings.
@@ -89,19 +90,30 @@ def training(config: TrainConfig, runs: int) -> dict[str, float]:
 
 def cpu_part(args: argparse.Namespace) -> list[dict[str, Any]]:
     rows = []
-    base = TrainConfig(env="CartPole-v1", num_envs=16, num_logs=2, eval_episodes=1, total_steps=args.cpu_steps_per_run)
-    # The headline comparison at B = 1024, then the scaling over runs.
-    for runs in (64, 1, 8, 512):
+    # The headline comparisons at B = 1024 first, then the scaling over runs.
+    for layout in args.layouts:
+        runs, num_envs = (int(part) for part in layout.split("x"))
+        base = TrainConfig(
+            env="CartPole-v1", num_envs=num_envs, num_logs=2, eval_episodes=1, total_steps=args.cpu_steps_per_run
+        )
         batch = runs * base.num_envs
         updates = base.num_updates
         limit = env_limit("CartPole-v1", batch, updates)
         rows.append(
-            {"part": "cpu", "program": "env limit", "env": "CartPole-v1", "runs": runs, "batch": batch, **limit}
+            {
+                "part": "cpu",
+                "program": "env limit",
+                "env": "CartPole-v1",
+                "runs": runs,
+                "num_envs": num_envs,
+                "batch": batch,
+                **limit,
+            }
         )
         print(_fmt(rows[-1]), flush=True)
         for algo in ("ris-off-pac", "ris-off-pnac"):
-            if algo == "ris-off-pnac" and runs > 64 and not args.all:
-                continue  # PNAC's sequential Fisher updates at 8192 envs take minutes on 2 cores
+            if algo == "ris-off-pnac" and batch > 1024 and not args.all:
+                continue  # PNAC at 8192 envs takes minutes on 2 cores
             result = training(dataclasses.replace(base, algo=algo), runs)
             rows.append(
                 {
@@ -109,6 +121,7 @@ def cpu_part(args: argparse.Namespace) -> list[dict[str, Any]]:
                     "program": algo,
                     "env": "CartPole-v1",
                     "runs": runs,
+                    "num_envs": num_envs,
                     "batch": batch,
                     **result,
                     "fraction_of_limit": result["steps_per_s"] / limit["steps_per_s"],
@@ -238,7 +251,8 @@ def gpu_part(args: argparse.Namespace) -> list[dict[str, Any]]:
 def _fmt(row: dict[str, Any]) -> str:
     frac = f"  {100 * row['fraction_of_limit']:5.1f}% of limit" if "fraction_of_limit" in row else ""
     return (
-        f"{row['part']:>3} {row['program']:>13} {row['env']:>12} runs={row['runs']:>4} batch={row['batch']:>6} "
+        f"{row['part']:>3} {row['program']:>13} {row['env']:>12} runs={row['runs']:>4} envs={row.get('num_envs', '?'):>4} "
+        f"batch={row['batch']:>6} "
         f"compile {row.get('compile_s', float('nan')):6.1f}s  {row['steps_per_s'] / 1e6:8.3f} M steps/s{frac}"
     )
 
@@ -281,7 +295,13 @@ def main(argv: list[str] | None = None) -> int:
         "--brax-ppo-steps", type=int, default=10_000_000, help="env steps of the brax PPO reference (0 skips it)"
     )
     p.add_argument("--time-budget", type=float, default=420.0, help="seconds after which no new gpu measurement starts")
-    p.add_argument("--all", action="store_true", help="also time PNAC at the largest batch (slow on CPU)")
+    p.add_argument(
+        "--layouts",
+        nargs="+",
+        default=["16x64", "64x16", "1x16", "8x16", "512x16"],
+        help="cpu part: RUNSxENVS layouts to time, in order (runs = betas of one vmapped program)",
+    )
+    p.add_argument("--all", action="store_true", help="also time PNAC at batches above 1024 (slow on CPU)")
     p.add_argument("--out", type=Path, default=None, help="JSON output path")
     args = p.parse_args(argv)
     info = machine()

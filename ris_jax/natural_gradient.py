@@ -10,44 +10,70 @@ and keeps only G_t^{-1}, updated in O(P^2) by Sherman-Morrison. The actor
 direction is G_t^{-1} (mu delta psi): the paper updates G first, then applies
 the NEW inverse. It is recursive least squares with exponential forgetting.
 
+One update of the learner brings N scores psi_0..psi_{N-1} (one per parallel
+environment). N steps of the recursion in that order give exactly
+
+    G' = (1 - A) G + sum_i w_i psi_i psi_i^T,   A = 1 - (1 - alpha)^N,
+                                                 w_i = alpha (1 - alpha)^(N-1-i)
+
+(the weights sum to A), so `batched_sherman_morrison` folds all N in at once
+by one weighted Woodbury update (`weighted_woodbury_update`): an N x N
+capacitance solve, or a P x P solve when N >= P. It reads G^-1 once per
+update, where the N rank-one steps (`sequential_sherman_morrison`, kept as the
+reference) pass over it 2N times; the two agree to rounding when damping = 0.
+
 Forgetting shrinks the whole of G, including the directions no score ever
 excites. Those exist in every softmax policy (adding a constant to all
 logits changes nothing, so the scores of the last layer sum to zero over
 actions) and for every dead ReLU unit. Along them G_t^{-1} grows like
-(1 - alpha)^-t ~ e^(alpha t): in float32 its rounding noise swamps the other
-directions once that factor nears 1 / epsilon (about 16 / alpha updates) and
-the matrix overflows to inf, then NaN, after about 88 / alpha updates.
-`damping` (below) is the cure offered here; a small alpha with a short run
-is the other.
+(1 - alpha)^-t ~ e^(alpha t) per score: in float32 its rounding noise swamps
+the other directions once that factor nears 1 / epsilon (about 16 / alpha
+scores) and the matrix overflows to inf, then NaN, after about 88 / alpha
+scores. `damping` (below) is the cure offered here; a small alpha with a
+short run is the other.
 
-Damping, one definition used throughout this module: after each recursion
-step the inverse is pulled towards the identity,
+Damping pulls the inverse towards the identity ONCE PER UPDATE, after the
+batch of N scores is folded in:
 
-    G_inv_t = (1 - damping) * G_inv_t' + damping * I,
+    G_inv_t = (1 - D) * G_inv_t' + D * I,        D = 1 - (1 - damping)^N,
 
-where G_inv_t' is the exact inverse of (1 - alpha) G_{t-1} + alpha psi psi^T.
-So the matrix kept is still an exact inverse (of a harmonic mixture of the
-Fisher recursion with the identity), it costs O(P), and with
-alpha < damping < 1 it is bounded for all t:
+where G_inv_t' is the exact inverse of G' above. `damping` is thus a rate
+per score like alpha, compounded over the N scores of an update as alpha is
+(N = 1 is one Sherman-Morrison step followed by a pull of `damping`, as in
+the paper-sized online case). Before the batched update the pull came after
+every score; the two agree for N = 1 only (`sequential_sherman_morrison`
+still computes the per-score form, as a reference). The matrix kept is still
+an exact inverse (of a harmonic mixture of the Fisher recursion with the
+identity), the pull costs O(P), and with alpha < damping < 1 it is bounded
+for all t:
 
-    damping * I  <=  G_inv_t  <=  damping (1 - alpha) / (damping - alpha) * I.
+    D * I  <=  G_inv_t  <=  D (1 - A) / (D - A) * I.
 
-(Proof: the recursion step satisfies G_inv_t' <= G_inv_{t-1} / (1 - alpha),
-so the largest eigenvalue obeys s_t <= (1 - damping) / (1 - alpha) s_{t-1}
-+ damping, a contraction when damping > alpha.) The direction d = G_inv g
-then leans towards the plain gradient: g . d >= damping |g|^2 and
-|d| <= damping (1 - alpha) / (damping - alpha) |g|. With 0 < damping <=
-alpha only the lower bound holds. damping = 0 (the default) is the paper's
-recursion exactly. This is NOT Tikhonov damping inv(G + lambda I): that is
-not a low-rank change of G_inv, so it would cost O(P^3) per step.
+(Proof: M = sum_i w_i psi_i psi_i^T >= 0, so G_inv_t' = inv((1 - A) G + M)
+<= G_inv_{t-1} / (1 - A), and the largest eigenvalue obeys s_t <= (1 - D) /
+(1 - A) s_{t-1} + D, a contraction when 1 - D < 1 - A, i.e. (1 - damping)^N <
+(1 - alpha)^N, i.e. damping > alpha, whatever N; its fixed point is the
+upper bound. G_inv_t' >= 0 gives the lower one.) The direction d = G_inv g
+then leans towards the plain gradient: g . d >= D |g|^2 and |d| <= D (1 - A)
+/ (D - A) |g|. With 0 < damping <= alpha only the lower bound holds.
+damping = 0 (the default) is the paper's recursion exactly. Compounding is
+what keeps "damping > alpha bounds it" true at every N: the same `damping`
+applied unchanged once per update would need damping > A, and at the
+defaults (alpha = 0.01, damping = 0.02, N = 16: A = 0.149) G_inv would grow
+by (1 - 0.02) / (1 - 0.149) = 1.15 per update along an unexcited direction.
+The price: the floor D rises with N (0.28 at N = 16, 0.73 at N = 64), so with
+many parallel environments per update a damped direction is closer to the
+plain gradient than the per-score pull made it. This is NOT Tikhonov damping
+inv(G + lambda I): that is not a low-rank change of G_inv, so it would cost
+O(P^3) per update.
 
-Structures for large actors (P parameters, N scores per step):
+Structures for large actors (P parameters, N scores per update):
 
-* "full": one P x P matrix, per-sample Sherman-Morrison, the paper exactly.
-* "woodbury": one P x P matrix, the N scores folded in at once by their
-  mean outer product (`batch_fisher_update`).
+* "full": one P x P matrix, `batched_sherman_morrison`: the paper's
+  per-score recursion, folded in once per update.
 * "block": one matrix per parameter leaf (per layer's kernel and bias):
-  block-diagonal Fisher, sum of n_i^2 memory, per-sample Sherman-Morrison.
+  block-diagonal Fisher, sum of n_i^2 memory, `batched_sherman_morrison` per
+  block.
 * "unit": one block per output unit of every Dense layer, the unitwise
   Fisher metric of Ollivier (2015, "Riemannian metrics for neural networks
   I: feedforward networks", Information and Inference 4(2), arXiv:1303.0818).
@@ -55,10 +81,22 @@ Structures for large actors (P parameters, N scores per step):
   covers kernel[:, j] AND, when the same dict holds a 'bias' of shape [out],
   bias[j] (block size in + 1; Ollivier likewise treats the bias as the
   weight from an always-active input). Every other leaf (log_std, a lone
-  bias, a kernel of other rank) is one block of its own. The N scores are
-  folded in by one `batch_fisher_update` per block (exact either way: an
-  N x N solve when N < block size, else a block-size solve), vmapped over a
-  layer's units: the semantics of "woodbury", with damping per block.
+  bias, a kernel of other rank) is one block of its own.
+  `batched_sherman_morrison` per block, vmapped over a layer's units. (Until
+  the batched update, "unit" folded a batch in by its mean outer product
+  with rate alpha per update, the semantics of "woodbury"; it now follows
+  the per-score recursion like "full" and "block", which forgets by
+  1 - (1 - alpha)^N per update instead of alpha.)
+* "woodbury": one P x P matrix, the N scores folded in by their MEAN outer
+  product, one recursion step per update whatever N (`batch_fisher_update`):
+
+      G' = (1 - alpha) G + alpha (1/N) sum_i psi_i psi_i^T,
+
+  with `damping` applied unchanged once per update (bounded for damping >
+  alpha). Not redundant with "full": it forgets by alpha per update, not
+  by 1 - (1 - alpha)^N, and weights the N scores equally.
+
+All of them go through the one exact core `weighted_woodbury_update`.
 
 Bytes of the state per run (`fisher_memory_bytes`, float32), for the
 networks.py actors with one hidden layer of 24 units:
@@ -130,33 +168,196 @@ def sherman_morrison_update(
 
         G_inv <- 1/(1-a) [G_inv - a (G_inv psi)(G_inv psi)^T / (1 - a + a psi^T G_inv psi)]
 
-    which is exactly inv((1 - a) G + a psi psi^T), followed by the damping
-    of the module docstring (none when `damping` = 0). In exact arithmetic the
-    denominator is >= 1 - a > 0 for positive-definite G_inv; against rounding,
-    psi^T G_inv psi is floored at 0 and the denominator at `eps`. The result is
-    symmetrised. alpha = 0 returns `g_inv` unchanged.
+    which is exactly inv((1 - a) G + a psi psi^T), followed by the pull
+    G_inv <- (1 - damping) G_inv + damping I (none when `damping` = 0). In
+    exact arithmetic the denominator is >= 1 - a > 0 for positive-definite
+    G_inv; against rounding, psi^T G_inv psi is floored at 0 and the
+    denominator at `eps`. The result is symmetrised. alpha = 0 returns
+    `g_inv` unchanged. The building block of the reference
+    `sequential_sherman_morrison`; the learner uses `batched_sherman_morrison`.
 
     Args:
       g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
       psi: [P] score vector grad log pi(a|s), flattened.
       alpha: rate a in [0, 1); may be traced.
-      damping: in [0, 1); may be traced; see the module docstring.
+      damping: in [0, 1); may be traced.
       eps: floor of the denominator, > 0.
 
     Returns:
       [P, P] updated inverse.
     """
+    chex.assert_rank([g_inv, psi], [2, 1])
+    chex.assert_shape(g_inv, (psi.shape[0], psi.shape[0]))
     _check_unit_interval("alpha", alpha)
     _check_unit_interval("damping", damping)
     _check_eps(eps)
-    chex.assert_rank([g_inv, psi], [2, 1])
-    chex.assert_shape(g_inv, (psi.shape[0], psi.shape[0]))
     g_inv_psi = jnp.matmul(g_inv, psi, precision=_HIGHEST)
     quadratic = jnp.maximum(jnp.dot(psi, g_inv_psi, precision=_HIGHEST), 0.0)
     denominator = jnp.maximum(1.0 - alpha + alpha * quadratic, eps)
     downdate = (alpha / denominator) * jnp.outer(g_inv_psi, g_inv_psi)
     updated = _symmetrise((g_inv - downdate) / (1.0 - alpha))
     return _damp(updated, damping)
+
+
+def sequential_sherman_morrison(
+    g_inv: chex.Array,
+    psis: chex.Array,
+    alpha: chex.Numeric,
+    *,
+    damping: chex.Numeric = 0.0,
+    eps: float = 1e-8,
+) -> chex.Array:
+    """Reference: N `sherman_morrison_update` steps in order, each followed by its pull.
+
+    The per-score form of the recursion, the paper's algorithm read
+    literally: psi_0 first, psi_{N-1} last, `damping` applied after EVERY
+    score. `batched_sherman_morrison` gives the same matrix to rounding when
+    damping = 0 (and for N = 1 with any damping) in one pass over G_inv
+    instead of 2N; with damping > 0 and N > 1 the two differ by where the
+    pull is applied (module docstring). Not used by the learner: it is the
+    reference the tests hold the batched update to.
+
+    Args:
+      g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
+      psis: [N, P] score vectors in the order they are folded in.
+      alpha: rate a in [0, 1); may be traced.
+      damping: pull towards I after each score, in [0, 1); may be traced.
+      eps: floor of the Sherman-Morrison denominator, > 0.
+
+    Returns:
+      [P, P] updated inverse.
+    """
+    chex.assert_rank([g_inv, psis], [2, 2])
+    chex.assert_shape(g_inv, (psis.shape[1], psis.shape[1]))
+
+    def step(matrix, psi):
+        return sherman_morrison_update(matrix, psi, alpha, damping=damping, eps=eps), None
+
+    return jax.lax.scan(step, g_inv, psis)[0]
+
+
+_FORMS = ("auto", "capacitance", "direct")
+
+
+def weighted_woodbury_update(
+    g_inv: chex.Array,
+    psis: chex.Array,
+    keep: chex.Numeric,
+    sample_weights: chex.Array,
+    *,
+    damping: chex.Numeric = 0.0,
+    form: str = "auto",
+) -> chex.Array:
+    """Exact inverse of keep * G + sum_i w_i psi_i psi_i^T, then a pull towards I.
+
+    The one core of every structure. With S = G_inv / keep and U the scores
+    scaled by sqrt(w_i) (so that the update is U^T U and no 1 / w_i appears:
+    a weight may underflow to 0 harmlessly), two exact forms:
+
+    * "capacitance" (Woodbury): S - V C^-1 V^T with V = S U^T and the N x N
+      capacitance C = I + U V >= I; about 2 P^2 N + 2 N^2 P + N^3 / 3
+      multiply-adds.
+    * "direct": (I + S U^T U)^-1 S, since keep G + U^T U = keep G (I + S U^T
+      U); I + S U^T U is similar to I + S^1/2 U^T U S^1/2 >= I, so the P x P
+      solve needs no guard and G_inv is never inverted; about N P^2 + 7 P^3
+      / 3 multiply-adds.
+
+    "auto" picks, from the static shapes, "capacitance" when N < P, else
+    "direct" (the counts cross near N = 0.85 P). Both read G_inv once. The
+    result is symmetrised, then G_inv <- (1 - damping) G_inv + damping I.
+    keep = 1 with all weights 0 returns `g_inv` unchanged (bit for bit when
+    damping = 0).
+
+    keep must not underflow: the inverse's unexcited directions scale by
+    1 / keep, and below float32's smallest normal (keep = (1 - a)^N with N
+    (-ln(1 - a)) > 87, e.g. a = 0.1 and N > 830) the result is not finite.
+
+    Args:
+      g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
+      psis: [N, P] score vectors, one per row.
+      keep: factor in (0, 1] of the old Fisher G; may be traced.
+      sample_weights: [N] weights w_i >= 0 of the scores' outer products.
+      damping: pull towards I in [0, 1), applied once; may be traced.
+      form: "auto", "capacitance" or "direct" (static).
+
+    Returns:
+      [P, P] updated inverse, in g_inv's dtype.
+    """
+    chex.assert_rank([g_inv, psis, sample_weights], [2, 2, 1])
+    num_samples, num_params = psis.shape
+    chex.assert_shape(g_inv, (num_params, num_params))
+    chex.assert_shape(sample_weights, (num_samples,))
+    _check_unit_interval("damping", damping)
+    if form not in _FORMS:
+        raise ValueError(f"form must be one of {_FORMS}; got form={form!r}")
+    if form == "auto":
+        form = "capacitance" if num_samples < num_params else "direct"
+    dtype = g_inv.dtype
+    scaled = g_inv / jnp.asarray(keep, dtype)
+    roots = jnp.sqrt(sample_weights.astype(dtype))[:, None] * psis.astype(dtype)
+    if form == "capacitance":
+        v = jnp.matmul(scaled, roots.T, precision=_HIGHEST)
+        capacitance = jnp.eye(num_samples, dtype=dtype) + jnp.matmul(roots, v, precision=_HIGHEST)
+        solved = jnp.linalg.solve(_symmetrise(capacitance), v.T)
+        updated = scaled - jnp.matmul(v, solved, precision=_HIGHEST)
+    else:
+        outer = jnp.matmul(roots.T, roots, precision=_HIGHEST)
+        system = jnp.eye(num_params, dtype=dtype) + jnp.matmul(scaled, outer, precision=_HIGHEST)
+        updated = jnp.linalg.solve(system, scaled)
+    return _damp(_symmetrise(updated), damping)
+
+
+def batched_sherman_morrison(
+    g_inv: chex.Array,
+    psis: chex.Array,
+    alpha: chex.Numeric,
+    *,
+    damping: chex.Numeric = 0.0,
+) -> chex.Array:
+    """N steps of the recursion at once: the inverse-Fisher update of "full", "block", "unit".
+
+    N sequential `sherman_morrison_update` steps with rate a, psi_0 first,
+    give exactly the inverse of
+
+        (1 - a)^N G + sum_i a (1 - a)^(N-1-i) psi_i psi_i^T,
+
+    which `weighted_woodbury_update` computes in one pass over G_inv (an N x
+    N solve when N < P, else a P x P one). Then ONE pull towards I with the
+    compounded rate D = 1 - (1 - damping)^N (module docstring). With damping
+    = 0 this equals `sequential_sherman_morrison` to rounding; a = 0 leaves
+    G as it is and only the pull D applies (so I stays exactly I).
+
+    Args:
+      g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
+      psis: [N, P] score vectors in the order of the recursion.
+      alpha: rate a in [0, 1) per score; may be traced.
+      damping: rate in [0, 1) per score, applied once compounded; may be traced.
+
+    Returns:
+      [P, P] updated inverse.
+    """
+    chex.assert_rank([g_inv, psis], [2, 2])
+    num_samples, num_params = psis.shape
+    chex.assert_shape(g_inv, (num_params, num_params))
+    _check_unit_interval("alpha", alpha)
+    _check_unit_interval("damping", damping)
+    dtype = g_inv.dtype
+    # log1p and expm1 keep (1 - a)^k and 1 - (1 - d)^N accurate for small rates.
+    log_keep = jnp.log1p(-jnp.asarray(alpha, dtype))
+    ages = jnp.arange(num_samples - 1, -1, -1, dtype=dtype)  # score i is forgotten N-1-i times
+    sample_weights = alpha * jnp.exp(ages * log_keep)
+    keep = jnp.exp(num_samples * log_keep)
+    update_damping = -jnp.expm1(num_samples * jnp.log1p(-jnp.asarray(damping, dtype)))
+    return weighted_woodbury_update(g_inv, psis, keep, sample_weights, damping=update_damping)
+
+
+def _mean_update(g_inv, psis, alpha, damping, form):
+    """inv((1 - a) G + a mean_i psi_i psi_i^T), then `damping` unchanged."""
+    chex.assert_rank(psis, 2)
+    _check_unit_interval("alpha", alpha)
+    num_samples = psis.shape[0]
+    sample_weights = jnp.full((num_samples,), alpha / num_samples, g_inv.dtype)
+    return weighted_woodbury_update(g_inv, psis, 1.0 - alpha, sample_weights, damping=damping, form=form)
 
 
 def woodbury_update(
@@ -166,43 +367,30 @@ def woodbury_update(
     *,
     damping: chex.Numeric = 0.0,
 ) -> chex.Array:
-    """Fold N score vectors into the inverse Fisher at once (Woodbury identity).
+    """Fold N score vectors in by their mean outer product (Woodbury identity, N x N solve).
 
     Returns the exact inverse of
 
         (1 - a) G + a (1/N) sum_i psi_i psi_i^T,
 
     i.e. one recursion step whose rank-one term is replaced by the batch mean
-    (N = 1 is `sherman_morrison_update`), then the damping of the module
-    docstring. With S = G_inv / (1 - a) and V = S Psi^T:
-
-        inv(...) = S - a V (N I + a Psi V)^-1 V^T,
-
-    an N x N solve; the N x N matrix is >= N I, so no guard is needed and a
-    = 0 returns `g_inv` unchanged. This is NOT the same as N sequential
-    Sherman-Morrison steps, which forget by (1 - a)^N and weight recent
-    scores more.
+    (N = 1 is `sherman_morrison_update`), then the pull G_inv <- (1 -
+    damping) G_inv + damping I, once. `weighted_woodbury_update`'s
+    "capacitance" form with keep = 1 - a and w_i = a / N: with S = G_inv / (1
+    - a) and V = S Psi^T it is S - a V (N I + a Psi V)^-1 V^T. This is NOT
+    `batched_sherman_morrison` (N sequential steps), which forgets by (1 -
+    a)^N and weights recent scores more.
 
     Args:
       g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
       psis: [N, P] score vectors, one per row.
       alpha: rate a in [0, 1); may be traced.
-      damping: in [0, 1); may be traced; see the module docstring.
+      damping: in [0, 1); may be traced.
 
     Returns:
       [P, P] updated inverse.
     """
-    _check_unit_interval("alpha", alpha)
-    _check_unit_interval("damping", damping)
-    chex.assert_rank([g_inv, psis], [2, 2])
-    num_samples, num_params = psis.shape
-    chex.assert_shape(g_inv, (num_params, num_params))
-    scaled = g_inv / (1.0 - alpha)
-    v = jnp.matmul(scaled, psis.T, precision=_HIGHEST)
-    inner = num_samples * jnp.eye(num_samples, dtype=v.dtype) + alpha * jnp.matmul(psis, v, precision=_HIGHEST)
-    solved = jnp.linalg.solve(_symmetrise(inner), v.T)
-    updated = _symmetrise(scaled - alpha * jnp.matmul(v, solved, precision=_HIGHEST))
-    return _damp(updated, damping)
+    return _mean_update(g_inv, psis, alpha, damping, "capacitance")
 
 
 def direct_batch_update(
@@ -214,34 +402,21 @@ def direct_batch_update(
 ) -> chex.Array:
     """`woodbury_update`'s result through a P x P solve instead of an N x N one.
 
-    With S = G_inv / (1 - a) and M = (1/N) Psi^T Psi,
-
-        inv((1 - a) G + a M) = (I + a S M)^-1 S,
-
-    since (1 - a) G + a M = (1 - a) G (I + a S M). I + a S M is similar to
-    I + a S^1/2 M S^1/2 >= I, so the solve needs no guard, G_inv is never
-    inverted, and a = 0 returns `g_inv` unchanged. Then the damping of the
-    module docstring. Cheaper than the N x N form once N >= P.
+    `weighted_woodbury_update`'s "direct" form with keep = 1 - a and w_i = a
+    / N: with S = G_inv / (1 - a) and M = (1/N) Psi^T Psi,
+    inv((1 - a) G + a M) = (I + a S M)^-1 S. Cheaper than the N x N form once
+    N >= P.
 
     Args:
       g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
       psis: [N, P] score vectors, one per row.
       alpha: rate a in [0, 1); may be traced.
-      damping: in [0, 1); may be traced; see the module docstring.
+      damping: in [0, 1); may be traced.
 
     Returns:
       [P, P] updated inverse.
     """
-    _check_unit_interval("alpha", alpha)
-    _check_unit_interval("damping", damping)
-    chex.assert_rank([g_inv, psis], [2, 2])
-    num_samples, num_params = psis.shape
-    chex.assert_shape(g_inv, (num_params, num_params))
-    scaled = g_inv / (1.0 - alpha)
-    mean_outer = jnp.matmul(psis.T, psis, precision=_HIGHEST) / num_samples
-    system = jnp.eye(num_params, dtype=scaled.dtype) + alpha * jnp.matmul(scaled, mean_outer, precision=_HIGHEST)
-    updated = _symmetrise(jnp.linalg.solve(system, scaled))
-    return _damp(updated, damping)
+    return _mean_update(g_inv, psis, alpha, damping, "direct")
 
 
 def batch_fisher_update(
@@ -251,28 +426,21 @@ def batch_fisher_update(
     *,
     damping: chex.Numeric = 0.0,
 ) -> chex.Array:
-    """Exact inverse of (1 - a) G + a (1/N) sum_i psi_i psi_i^T, then damping.
+    """Exact inverse of (1 - a) G + a (1/N) sum_i psi_i psi_i^T, then damping (structure "woodbury").
 
-    Picks, from the static shapes, the cheaper of two exact forms:
-    `woodbury_update` (an N x N solve, about 2 P^2 N + 2 N^2 P + N^3 / 3
-    multiply-adds) when N < P, else `direct_batch_update` (a P x P solve,
-    about N P^2 + 7 P^3 / 3); the counts cross near N = 0.85 P. N = 1 with
-    P > 1 is one Sherman-Morrison step.
+    `woodbury_update` when N < P, else `direct_batch_update`: the cheaper
+    form from the static shapes (`weighted_woodbury_update`, form "auto").
 
     Args:
       g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
       psis: [N, P] score vectors, one per row.
       alpha: rate a in [0, 1); may be traced.
-      damping: in [0, 1); may be traced; see the module docstring.
+      damping: in [0, 1), applied once; may be traced.
 
     Returns:
       [P, P] updated inverse.
     """
-    chex.assert_rank(psis, 2)
-    num_samples, num_params = psis.shape
-    if num_samples < num_params:
-        return woodbury_update(g_inv, psis, alpha, damping=damping)
-    return direct_batch_update(g_inv, psis, alpha, damping=damping)
+    return _mean_update(g_inv, psis, alpha, damping, "auto")
 
 
 def natural_direction(g_inv: chex.Array, grad: chex.Array) -> chex.Array:
@@ -305,31 +473,33 @@ def init_block_diagonal(params: chex.ArrayTree) -> chex.ArrayTree:
 
 def block_diagonal_update(
     g_inv_blocks: chex.ArrayTree,
-    psi_tree: chex.ArrayTree,
+    psi_batch: chex.ArrayTree,
     alpha: chex.Numeric,
     *,
     damping: chex.Numeric = 0.0,
-    eps: float = 1e-8,
 ) -> chex.ArrayTree:
-    """`sherman_morrison_update` applied per block (block-diagonal Fisher).
+    """`batched_sherman_morrison` applied per block (block-diagonal Fisher).
 
-    Each leaf's block sees only that leaf's slice of the score: the Fisher's
-    cross-leaf terms are dropped.
+    Each leaf's block sees only that leaf's slice of the N scores: the
+    Fisher's cross-leaf terms are dropped.
 
     Args:
       g_inv_blocks: pytree of [n_i, n_i] blocks (`init_block_diagonal`).
-      psi_tree: one score vector grad log pi(a|s), a pytree like the params.
-      alpha: rate in [0, 1); may be traced.
-      damping: in [0, 1), applied per block; may be traced.
-      eps: denominator floor, > 0.
+      psi_batch: N score vectors grad log pi(a_i|s_i) as a params-shaped
+        pytree whose leaves have a leading axis N, in recursion order.
+      alpha: rate in [0, 1) per score; may be traced.
+      damping: in [0, 1) per score, applied once per call per block; may be
+        traced.
 
     Returns:
       Updated blocks, same structure.
     """
     return jax.tree.map(
-        lambda block, psi: sherman_morrison_update(block, psi.ravel(), alpha, damping=damping, eps=eps),
+        lambda block, psis: batched_sherman_morrison(
+            block, psis.reshape(psis.shape[0], -1).astype(block.dtype), alpha, damping=damping
+        ),
         g_inv_blocks,
-        psi_tree,
+        psi_batch,
     )
 
 
@@ -480,17 +650,18 @@ def unit_block_update(
 ) -> tuple[chex.Array, ...]:
     """Fold N scores into every unit block at once (unitwise Fisher; Ollivier 2015).
 
-    Each block b gets `batch_fisher_update` with its slice of the N scores:
-    the exact inverse of (1 - a) G_b + a (1/N) sum_i psi_ib psi_ib^T, then the
-    damping of the module docstring, vmapped over the units of a layer. The
+    Each block b gets `batched_sherman_morrison` with its slice of the N
+    scores: the N steps of the recursion on G_b, then one compounded pull
+    towards I (module docstring), vmapped over the units of a layer. The
     Fisher's terms between units (and between layers) are dropped.
 
     Args:
       blocks: from `init_unit_blocks(params)`.
       psi_batch: N score vectors grad log pi(a_i|s_i) as a params-shaped
-        pytree whose leaves have a leading axis N.
-      alpha: rate in [0, 1); may be traced.
-      damping: in [0, 1), applied per block; may be traced.
+        pytree whose leaves have a leading axis N, in recursion order.
+      alpha: rate in [0, 1) per score; may be traced.
+      damping: in [0, 1) per score, applied once per call per block; may be
+        traced.
 
     Returns:
       Updated blocks, same shapes.
@@ -498,7 +669,7 @@ def unit_block_update(
     one_example = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), psi_batch)
     groups = _checked_unit_groups(blocks, one_example)
     leaves = jax.tree.leaves(psi_batch)
-    update = functools.partial(batch_fisher_update, alpha=alpha, damping=damping)
+    update = functools.partial(batched_sherman_morrison, alpha=alpha, damping=damping)
     updated = []
     for group, block in zip(groups, blocks):
         group_leaves = tuple(leaves[i] for i in group.leaves)
@@ -563,21 +734,21 @@ def scale_by_natural_gradient(
     *,
     structure: str = "full",
     damping: chex.Numeric = 0.0,
-    eps: float = 1e-8,
 ) -> optax.GradientTransformationExtraArgs:
     """Precondition gradients by the recursive inverse Fisher of Algorithm 2.
 
-    Each `update(grads, state, params=None, *, scores)` first folds the
-    scores psi_i = grad log pi(a_i|s_i) into G_inv, then returns
-    G_inv_t @ grads (the paper updates G first and uses the new inverse):
+    Each `update(grads, state, params=None, *, scores)` first folds the N
+    scores psi_i = grad log pi(a_i|s_i) into G_inv, in the order of their
+    leading axis, then returns G_inv_t @ grads (the paper updates G first and
+    uses the new inverse):
 
-    * "full": `sherman_morrison_update` for i = 1..N in order (`lax.scan`);
-      N = 1 per environment step is the paper exactly.
+    * "full": one `batched_sherman_morrison` (the N steps of the per-score
+      recursion at once); N = 1 per environment step is the paper exactly.
     * "block": the same per parameter leaf (`block_diagonal_update`).
-    * "woodbury": one `batch_fisher_update` with the N scores' mean outer
-      product.
     * "unit": the same per output unit of each Dense layer
       (`unit_block_update`).
+    * "woodbury": one `batch_fisher_update` with the N scores' mean outer
+      product.
 
     Compose with a step rule, e.g.
     ``optax.chain(scale_by_natural_gradient(a), optax.adam(lr))``; `chain`
@@ -594,11 +765,11 @@ def scale_by_natural_gradient(
         value (e.g. under `optax.inject_hyperparams` or inside a vmapped
         sweep), so it is never branched on.
       structure: one of `STRUCTURES`.
-      damping: in [0, 1), see the module docstring; applied after every
-        recursion step (per score for "full" and "block", per batch for
-        "woodbury" and "unit"); may be traced.
-      eps: Sherman-Morrison denominator floor, > 0 ("full" and "block"; the
-        batched forms need none).
+      damping: in [0, 1), see the module docstring; the pull towards I comes
+        once per update, after the N scores, as 1 - (1 - damping)^N for
+        "full", "block" and "unit" (damping per score, like fisher_lr) and
+        as `damping` itself for "woodbury" (one recursion step per update);
+        may be traced.
 
     Returns:
       An `optax.GradientTransformationExtraArgs` with state
@@ -608,7 +779,6 @@ def scale_by_natural_gradient(
     _check_structure(structure)
     _check_unit_interval("fisher_lr", fisher_lr)
     _check_unit_interval("damping", damping)
-    _check_eps(eps)
 
     def init_fn(params):
         if structure == "block":
@@ -622,12 +792,7 @@ def scale_by_natural_gradient(
         del params, extra_args
         _check_scores(scores, updates)
         if structure == "block":
-
-            def step(blocks, psi_tree):
-                blocks = block_diagonal_update(blocks, psi_tree, fisher_lr, damping=damping, eps=eps)
-                return blocks, None
-
-            g_inv, _ = jax.lax.scan(step, state.g_inv, scores)
+            g_inv = block_diagonal_update(state.g_inv, scores, fisher_lr, damping=damping)
             return block_diagonal_direction(g_inv, updates), NaturalGradientState(g_inv)
         if structure == "unit":
             g_inv = unit_block_update(state.g_inv, scores, fisher_lr, damping=damping)
@@ -636,15 +801,8 @@ def scale_by_natural_gradient(
         flat_grad, unravel = ravel_pytree(updates)
         psis = jax.vmap(lambda tree: ravel_pytree(tree)[0])(scores)
         psis = psis.astype(state.g_inv.dtype)
-        if structure == "woodbury":
-            g_inv = batch_fisher_update(state.g_inv, psis, fisher_lr, damping=damping)
-        else:
-
-            def step(matrix, psi):
-                matrix = sherman_morrison_update(matrix, psi, fisher_lr, damping=damping, eps=eps)
-                return matrix, None
-
-            g_inv, _ = jax.lax.scan(step, state.g_inv, psis)
+        fold = batch_fisher_update if structure == "woodbury" else batched_sherman_morrison
+        g_inv = fold(state.g_inv, psis, fisher_lr, damping=damping)
         direction = natural_direction(g_inv, flat_grad.astype(g_inv.dtype))
         return unravel(direction.astype(flat_grad.dtype)), NaturalGradientState(g_inv)
 

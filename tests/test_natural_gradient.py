@@ -1,4 +1,5 @@
-"""Inverse-Fisher updates against NumPy inverses of the recursively built Fisher."""
+"""Inverse-Fisher updates against NumPy inverses of the recursively built Fisher,
+and the batched update against the per-score reference recursion."""
 
 import functools
 
@@ -13,6 +14,7 @@ import pytest
 from ris_jax.natural_gradient import (
     STRUCTURES,
     NaturalGradientState,
+    batched_sherman_morrison,
     block_diagonal_direction,
     block_diagonal_update,
     direct_batch_update,
@@ -21,8 +23,11 @@ from ris_jax.natural_gradient import (
     init_unit_blocks,
     natural_direction,
     scale_by_natural_gradient,
+    sequential_sherman_morrison,
     sherman_morrison_update,
     unit_block_direction,
+    unit_block_update,
+    weighted_woodbury_update,
     woodbury_update,
 )
 from ris_jax.networks import GaussianPolicy
@@ -30,15 +35,9 @@ from ris_jax.networks import GaussianPolicy
 ALPHA = 0.05
 
 
-def _scan_sherman_morrison(g_inv, psis, alpha, damping):
-    def step(matrix, psi):
-        return sherman_morrison_update(matrix, psi, alpha, damping=damping), None
-
-    return jax.lax.scan(step, g_inv, psis)[0]
-
-
 # alpha and damping are traced arguments: one compilation per shape and dtype.
-scan_sherman_morrison = jax.jit(_scan_sherman_morrison)
+scan_sherman_morrison = jax.jit(lambda g_inv, psis, a, d: sequential_sherman_morrison(g_inv, psis, a, damping=d))
+jit_batched = jax.jit(lambda g_inv, psis, a, d: batched_sherman_morrison(g_inv, psis, a, damping=d))
 jit_sherman_morrison = jax.jit(sherman_morrison_update)
 jit_woodbury = jax.jit(woodbury_update)
 
@@ -103,7 +102,7 @@ def test_unexcited_directions_grow_like_inverse_forgetting():
     np.testing.assert_allclose(np.asarray(got) @ direction, (1.0 - ALPHA) ** -steps * direction, rtol=1e-3, atol=1e-2)
 
 
-def test_damping_matches_its_definition_and_bounds_the_inverse():
+def test_per_score_damping_of_the_reference_matches_its_definition_and_bounds_the_inverse():
     damping = 0.1
     psis = _scores(4, 60, 8)
     with jax.enable_x64(True):
@@ -150,6 +149,101 @@ def test_woodbury_is_the_exact_inverse_of_the_batched_recursion():
     assert relative_error(got32, want32) < 1e-5
 
 
+def _spd_inverse(seed, num_params):
+    """A well-conditioned Fisher G (an earlier recursion from I) and its symmetrised inverse."""
+    fisher = fisher_recursion(_scores(seed, 40, num_params), ALPHA)
+    g_inv = np.linalg.inv(fisher)
+    return fisher, 0.5 * (g_inv + g_inv.T)
+
+
+def batched_fisher(fisher, psis, alpha):
+    """(1 - a)^N G + sum_i a (1 - a)^(N-1-i) psi_i psi_i^T, formed explicitly."""
+    num = len(psis)
+    weights = alpha * (1.0 - alpha) ** np.arange(num - 1, -1, -1)
+    return (1.0 - alpha) ** num * fisher + (psis.T * weights) @ psis
+
+
+@pytest.mark.parametrize("num_samples", [1, 16, 256])
+def test_batched_update_equals_the_sequential_recursion_and_inverts_the_formed_fisher(num_samples):
+    # P = 24: N = 1 and 16 take the N x N capacitance form, N = 256 the P x P one.
+    num_params = 24
+    fisher, g_inv = _spd_inverse(30, num_params)
+    psis = _scores(31, num_samples, num_params)
+    with jax.enable_x64(True):
+        args = (jnp.asarray(g_inv), jnp.asarray(psis), ALPHA, 0.0)
+        batched = np.asarray(jit_batched(*args))
+        sequential = np.asarray(scan_sherman_morrison(*args))
+    assert relative_error(batched, sequential) < 1e-10
+    np.testing.assert_array_equal(batched, batched.T)
+    np.testing.assert_allclose(batched @ batched_fisher(fisher, psis, ALPHA), np.eye(num_params), atol=1e-10)
+
+
+def test_batched_damping_is_one_compounded_pull_and_per_score_for_one_score():
+    fisher, g_inv = _spd_inverse(32, 10)
+    psis = _scores(33, 16, 10)
+    damping = 0.05
+    with jax.enable_x64(True):
+        got = np.asarray(jit_batched(jnp.asarray(g_inv), jnp.asarray(psis), ALPHA, damping))
+        one = np.asarray(jit_batched(jnp.asarray(g_inv), jnp.asarray(psis[:1]), ALPHA, damping))
+        one_sequential = np.asarray(scan_sherman_morrison(jnp.asarray(g_inv), jnp.asarray(psis[:1]), ALPHA, damping))
+    pull = 1.0 - (1.0 - damping) ** 16
+    want = (1.0 - pull) * np.linalg.inv(batched_fisher(fisher, psis, ALPHA)) + pull * np.eye(10)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(one, one_sequential, rtol=1e-10, atol=1e-12)
+
+
+def test_per_update_damping_bounds_the_inverse_where_the_undamped_one_overflows():
+    # A null direction, 150 updates of 16 scores at a = 0.05: the undamped
+    # inverse grows like 0.95^-2400; the damped one stays in [D, D (1 - A) / (D - A)].
+    num_params, num_samples, damping = 8, 16, 0.1
+    direction = np.ones(num_params) / np.sqrt(num_params)
+    psis = _scores(34, 150 * num_samples, num_params)
+    psis = jnp.asarray(psis - np.outer(psis @ direction, direction), jnp.float32)
+    psis = psis.reshape(150, num_samples, num_params)
+
+    def run(alpha, damp):
+        def step(g_inv, batch):
+            return batched_sherman_morrison(g_inv, batch, alpha, damping=damp), None
+
+        return jax.lax.scan(step, jnp.eye(num_params), psis)[0]
+
+    run = jax.jit(run)
+    assert not np.isfinite(np.asarray(run(ALPHA, 0.0))).all()
+    eigenvalues = np.linalg.eigvalsh(np.asarray(run(ALPHA, damping), np.float64))
+    pull, rate = 1.0 - (1.0 - damping) ** num_samples, 1.0 - (1.0 - ALPHA) ** num_samples
+    assert eigenvalues[0] >= pull * (1 - 1e-5)
+    assert eigenvalues[-1] <= pull * (1.0 - rate) / (pull - rate) * (1 + 1e-5)
+    # With a = 0 the damped inverse stays exactly I.
+    np.testing.assert_array_equal(np.asarray(run(0.0, damping)), np.eye(num_params))
+
+
+# Few shapes, so few compilations: N < P, N = P, N > P and P = 1.
+@hypothesis.settings(max_examples=16, deadline=None)
+@hypothesis.given(
+    shape=st.sampled_from([(1, 6), (4, 6), (6, 6), (20, 6), (3, 1)]),
+    alpha=st.floats(0.0, 0.5),
+    damping=st.sampled_from([0.0, 0.01, 0.3]),
+    seed=st.integers(0, 2**16),
+)
+def test_batched_update_stays_symmetric_positive_definite(shape, alpha, damping, seed):
+    num_samples, num_params = shape
+    rng = np.random.default_rng(seed)
+    root = rng.normal(size=(num_params, num_params))
+    fisher = root @ root.T + 0.1 * np.eye(num_params)
+    g_inv = np.linalg.inv(fisher)
+    g_inv = 0.5 * (g_inv + g_inv.T)
+    psis = rng.normal(size=(num_samples, num_params)) * rng.uniform(0.1, 10.0)
+    with jax.enable_x64(True):
+        got = np.asarray(jit_batched(jnp.asarray(g_inv), jnp.asarray(psis), alpha, damping))
+    np.testing.assert_array_equal(got, got.T)
+    pull = 1.0 - (1.0 - damping) ** num_samples
+    eigenvalues = np.linalg.eigvalsh(got)
+    assert eigenvalues[0] > 0.0
+    assert eigenvalues[0] >= pull * (1 - 1e-9)
+    want = (1.0 - pull) * np.linalg.inv(batched_fisher(fisher, psis, alpha)) + pull * np.eye(num_params)
+    np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-10)
+
+
 PARAMS = {"w": jnp.zeros((3, 4)), "b": jnp.zeros(4)}
 NUM_PARAMS = 16
 
@@ -180,8 +274,8 @@ def test_block_diagonal_matches_per_block_inverses():
     blocks = init_block_diagonal(PARAMS)
     assert blocks["w"].shape == (12, 12) and blocks["b"].shape == (4, 4)
     update = jax.jit(lambda b, s: block_diagonal_update(b, s, ALPHA))
-    for i in range(40):
-        blocks = update(blocks, jax.tree.map(lambda x: x[i], scores))
+    for i in range(0, 40, 8):
+        blocks = update(blocks, {name: x[i : i + 8] for name, x in scores.items()})
     grad = jax.tree.map(lambda x: x[0] * 0.5, _score_tree(9, 1))
     direction = jax.jit(block_diagonal_direction)(blocks, grad)
     for name in ("w", "b"):
@@ -192,11 +286,28 @@ def test_block_diagonal_matches_per_block_inverses():
         np.testing.assert_allclose(np.asarray(direction[name]), want, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("num_samples", [1, 16, 256])
+def test_block_update_equals_the_sequential_recursion_per_block(num_samples):
+    rng = np.random.default_rng(35)
+    with jax.enable_x64(True):
+        params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), PARAMS)
+        blocks = init_block_diagonal(params)
+        # Start from blocks that are not I: one earlier batch of 8.
+        warm = {name: jnp.asarray(rng.normal(size=(8, *x.shape))) for name, x in params.items()}
+        blocks = block_diagonal_update(blocks, warm, ALPHA)
+        scores = {name: jnp.asarray(rng.normal(size=(num_samples, *x.shape))) for name, x in params.items()}
+        got = jax.jit(lambda b, s: block_diagonal_update(b, s, ALPHA))(blocks, scores)
+        for name in ("w", "b"):
+            want = scan_sherman_morrison(blocks[name], scores[name].reshape(num_samples, -1), ALPHA, 0.0)
+            assert relative_error(got[name], np.asarray(want)) < 1e-10
+
+
 def _transform_reference(structure, batches, grad_flat, alpha):
     """The direction after folding the score batches in, built in NumPy.
 
     PARAMS names its leaves "w" and "b", not "kernel" and "bias", so "unit"
-    keeps one block per leaf, like "block", but folds batches in by their mean.
+    keeps one block per leaf, like "block": both run the per-score recursion
+    per leaf. "woodbury" folds each batch in by its mean.
     """
     if structure in ("block", "unit"):
         sizes = {"b": slice(0, 4), "w": slice(4, 16)}
@@ -204,11 +315,7 @@ def _transform_reference(structure, batches, grad_flat, alpha):
         for part in sizes.values():
             fisher = np.eye(part.stop - part.start)
             for psis in batches:
-                if structure == "block":
-                    fisher = fisher_recursion(psis[:, part], alpha, fisher)
-                else:
-                    sliced = psis[:, part]
-                    fisher = (1.0 - alpha) * fisher + alpha * sliced.T @ sliced / len(psis)
+                fisher = fisher_recursion(psis[:, part], alpha, fisher)
             direction[part] = np.linalg.solve(fisher, grad_flat[part])
         return direction
     fisher = np.eye(NUM_PARAMS)
@@ -303,6 +410,10 @@ def test_bad_arguments_raise_value_errors_naming_them():
         sherman_morrison_update(jnp.eye(2), jnp.ones(2), -0.1)
     with pytest.raises(ValueError, match="alpha=1.5"):
         woodbury_update(jnp.eye(2), jnp.ones((1, 2)), 1.5)
+    with pytest.raises(ValueError, match="alpha=1.0"):
+        batched_sherman_morrison(jnp.eye(2), jnp.ones((1, 2)), 1.0)
+    with pytest.raises(ValueError, match="form='lu'"):
+        weighted_woodbury_update(jnp.eye(2), jnp.ones((1, 2)), 0.5, jnp.ones(1), form="lu")
     transform = scale_by_natural_gradient(0.1)
     state = transform.init(PARAMS)
     with pytest.raises(TypeError, match="scores"):
@@ -384,16 +495,20 @@ def flat_tree(tree, batched):
 
 
 def unit_reference(batches, grad, alpha, damping):
-    """Block-diagonal inverse per POLICY_BLOCK_IDS, recursed in float64, times grad."""
+    """Block-diagonal inverse per POLICY_BLOCK_IDS, recursed in float64, times grad.
+
+    Per block and batch of N: the N steps of the per-score recursion, then
+    one pull towards I of 1 - (1 - damping)^N.
+    """
     block_ids = flat_tree(POLICY_BLOCK_IDS, batched=False)
     direction = np.zeros_like(grad)
     for block in np.unique(block_ids):
         part = block_ids == block
         g_inv = np.eye(part.sum())
         for psis in batches:
-            sliced = psis[:, part]
-            fisher = (1.0 - alpha) * np.linalg.inv(g_inv) + alpha * sliced.T @ sliced / len(psis)
-            g_inv = (1.0 - damping) * np.linalg.inv(fisher) + damping * np.eye(part.sum())
+            fisher = fisher_recursion(psis[:, part], alpha, np.linalg.inv(g_inv))
+            pull = 1.0 - (1.0 - damping) ** len(psis)
+            g_inv = (1.0 - pull) * np.linalg.inv(fisher) + pull * np.eye(part.sum())
         direction[part] = g_inv @ grad[part]
     return direction
 
@@ -408,7 +523,7 @@ def _unit_two_steps(scores_1, scores_2, grad, fisher_lr, damping):
 
 @pytest.mark.parametrize("damping", [0.0, 0.1])
 def test_unit_direction_is_the_block_diagonal_inverse_times_the_gradient(damping):
-    # N = 3 is below the Dense blocks' sizes (5, 4): Woodbury form (log_std's
+    # N = 3 is below the Dense blocks' sizes (5, 4): capacitance form (log_std's
     # block of 2: direct form); N = 6 is above every block size: direct form.
     scores_1, scores_2 = policy_scores(slice(0, 3)), policy_scores(slice(3, 9))
     grad = jax.tree.map(lambda x: 0.3 * x[0], policy_scores(slice(9, 10)))
@@ -416,7 +531,11 @@ def test_unit_direction_is_the_block_diagonal_inverse_times_the_gradient(damping
     assert [block.shape for block in state.g_inv] == [(2, 4, 4), (3, 5, 5), (1, 2, 2)]
     assert jax.tree.map(jnp.shape, direction) == jax.tree.map(jnp.shape, grad)
     want = unit_reference([flat_tree(scores_1, True), flat_tree(scores_2, True)], flat_tree(grad, False), 0.2, damping)
-    np.testing.assert_allclose(flat_tree(direction, False), want, rtol=1e-4, atol=1e-6)
+    # float32: the second update moves each G_b by 1 - 0.8^6 = 74% at once and
+    # leaves blocks of condition ~1e4; one solve then keeps about eps * cond
+    # (measured: 7e-4 relative in one entry; the per-score steps of
+    # sequential_sherman_morrison, each a small change, about 1e-5).
+    np.testing.assert_allclose(flat_tree(direction, False), want, rtol=2e-3, atol=1e-6)
 
 
 def numpy_sherman_morrison(g_inv, psi, alpha, damping):
@@ -427,6 +546,40 @@ def numpy_sherman_morrison(g_inv, psi, alpha, damping):
     return (1.0 - damping) * updated + damping * np.eye(len(psi))
 
 
+def unit_score_slices(scores):
+    """POLICY-shaped scores [N, ...] -> per block group [N, units, block size], in init_unit_blocks order.
+
+    Unit j of a Dense layer: [kernel[:, j], bias[j]], in that order; log_std is one block.
+    """
+    layers = (scores["params"]["Dense_0"], scores["params"]["MLP_0"]["Dense_0"])
+    unit_scores = [
+        np.concatenate([np.swapaxes(layer["kernel"], 1, 2), np.asarray(layer["bias"])[..., None]], axis=2)
+        for layer in layers
+    ]
+    unit_scores.append(np.asarray(scores["params"]["log_std"])[:, None, :])
+    return unit_scores
+
+
+@pytest.mark.parametrize("num_samples", [1, 16, 256])
+def test_unit_update_equals_the_sequential_recursion_per_unit(num_samples):
+    rng = np.random.default_rng(36)
+    with jax.enable_x64(True):
+        params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), POLICY_PARAMS)
+
+        def random_scores(num):
+            return jax.tree.map(lambda x: jnp.asarray(rng.normal(size=(num, *x.shape))), params)
+
+        # Start from blocks that are not I: one earlier batch of 8.
+        blocks = unit_block_update(init_unit_blocks(params), random_scores(8), ALPHA)
+        scores = random_scores(num_samples)
+        got = jax.jit(lambda b, s: unit_block_update(b, s, ALPHA))(blocks, scores)
+        for got_stack, start, psis in zip(got, blocks, unit_score_slices(scores)):
+            assert got_stack.dtype == jnp.float64
+            for unit in range(psis.shape[1]):
+                want = scan_sherman_morrison(start[unit], jnp.asarray(psis[:, unit]), ALPHA, 0.0)
+                assert relative_error(got_stack[unit], np.asarray(want)) < 1e-10
+
+
 def test_unit_with_one_score_per_step_is_sherman_morrison_per_block():
     scores = policy_scores(slice(10, 14))
     transform = scale_by_natural_gradient(0.2, structure="unit", damping=0.1)
@@ -435,15 +588,8 @@ def test_unit_with_one_score_per_step_is_sherman_morrison_per_block():
     for i in range(4):
         one = jax.tree.map(lambda x: x[i : i + 1], scores)
         _, state = step(POLICY_PARAMS, state, POLICY_PARAMS, scores=one)
-    # Unit j of a Dense layer: [kernel[:, j], bias[j]], in that order.
-    layers = (scores["params"]["Dense_0"], scores["params"]["MLP_0"]["Dense_0"])
-    unit_scores = [
-        np.concatenate([np.swapaxes(layer["kernel"], 1, 2), np.asarray(layer["bias"])[..., None]], axis=2)
-        for layer in layers
-    ]
-    unit_scores.append(np.asarray(scores["params"]["log_std"])[:, None, :])
     assert len(state.g_inv) == 3
-    for got, psis in zip(state.g_inv, unit_scores):
+    for got, psis in zip(state.g_inv, unit_score_slices(scores)):
         psis = psis.astype(np.float64)
         for unit in range(psis.shape[1]):
             want = np.eye(psis.shape[2])
