@@ -147,6 +147,11 @@ def _check_structure(structure: Any) -> None:
 
 
 def _symmetrise(matrix: chex.Array) -> chex.Array:
+    # The barrier stops XLA from fusing the computation of `matrix` into this
+    # sum: recomputed for the transposed read, an entry can round differently
+    # (e.g. one evaluation contracted to an FMA), and the result would not be
+    # exactly symmetric.
+    matrix = jax.lax.optimization_barrier(matrix)
     return 0.5 * (matrix + matrix.T)
 
 
@@ -239,6 +244,56 @@ def sequential_sherman_morrison(
 _FORMS = ("auto", "capacitance", "direct")
 
 
+_BASE_BLOCK = 8
+
+
+def _inverse_of_spd_above_identity(matrix: chex.Array) -> chex.Array:
+    """Inverse of a symmetric matrix >= I by recursive 2 x 2 block elimination.
+
+    With M = [[A, B], [B^T, D]] and the Schur complement Z = D - B^T A^-1 B,
+
+        M^-1 = [[A^-1 + X Z^-1 X^T, -X Z^-1], [-Z^-1 X^T, Z^-1]],  X = A^-1 B,
+
+    recursing on A and Z down to blocks of at most 8, which Gauss-Jordan
+    elimination inverts. A principal block and a Schur complement of a
+    matrix >= I are again >= I, so every pivot is >= 1: no pivoting and no
+    guard. All of it is XLA matrix products and small elementwise steps
+    rather than `jnp.linalg.solve`, because on CPU that calls LAPACK's
+    triangular solve, whose OpenBLAS threads oversubscribe the cores XLA
+    already uses: measured on the project's 2-core machine under load, a
+    vmapped 16 x [16, 16] solve with 170 right-hand sides took 300-430 ms
+    instead of about 3 ms with OPENBLAS_NUM_THREADS=1.
+
+    Args:
+      matrix: [n, n] symmetric, >= I.
+
+    Returns:
+      [n, n] its inverse.
+    """
+    chex.assert_rank(matrix, 2)
+    size = matrix.shape[0]
+    chex.assert_shape(matrix, (size, size))
+    if size <= _BASE_BLOCK:
+        index = jnp.arange(size)
+        inverse = matrix
+        for k in range(size):
+            # In place: row k becomes row k / pivot (1 / pivot on the diagonal),
+            # every other row i loses a_ik times it (column k: -a_ik / pivot).
+            pivot_row = jnp.where(index == k, 1.0, inverse[k]) / inverse[k, k]
+            factors = jnp.where(index == k, 0.0, inverse[:, k])
+            cleared = jnp.where(index[None, :] == k, 0.0, inverse).at[k].set(pivot_row)
+            inverse = cleared - jnp.outer(factors, pivot_row)
+        return inverse
+    half = size // 2
+    top, corner, bottom = matrix[:half, :half], matrix[:half, half:], matrix[half:, half:]
+    top_inverse = _inverse_of_spd_above_identity(top)
+    solved = jnp.matmul(top_inverse, corner, precision=_HIGHEST)
+    schur_inverse = _inverse_of_spd_above_identity(bottom - jnp.matmul(corner.T, solved, precision=_HIGHEST))
+    off_diagonal = -jnp.matmul(solved, schur_inverse, precision=_HIGHEST)
+    top_left = top_inverse - jnp.matmul(off_diagonal, solved.T, precision=_HIGHEST)
+    return jnp.block([[top_left, off_diagonal], [off_diagonal.T, schur_inverse]])
+
+
 def weighted_woodbury_update(
     g_inv: chex.Array,
     psis: chex.Array,
@@ -255,7 +310,8 @@ def weighted_woodbury_update(
     a weight may underflow to 0 harmlessly), two exact forms:
 
     * "capacitance" (Woodbury): S - V C^-1 V^T with V = S U^T and the N x N
-      capacitance C = I + U V >= I; about 2 P^2 N + 2 N^2 P + N^3 / 3
+      capacitance C = I + U V >= I, inverted in XLA matrix products
+      (`_inverse_of_spd_above_identity`); about 2 P^2 N + 2 N^2 P + N^3
       multiply-adds.
     * "direct": (I + S U^T U)^-1 S, since keep G + U^T U = keep G (I + S U^T
       U); I + S U^T U is similar to I + S^1/2 U^T U S^1/2 >= I, so the P x P
@@ -293,14 +349,18 @@ def weighted_woodbury_update(
     if form == "auto":
         form = "capacitance" if num_samples < num_params else "direct"
     dtype = g_inv.dtype
-    scaled = g_inv / jnp.asarray(keep, dtype)
+    keep = jnp.asarray(keep, dtype)
     roots = jnp.sqrt(sample_weights.astype(dtype))[:, None] * psis.astype(dtype)
     if form == "capacitance":
-        v = jnp.matmul(scaled, roots.T, precision=_HIGHEST)
-        capacitance = jnp.eye(num_samples, dtype=dtype) + jnp.matmul(roots, v, precision=_HIGHEST)
-        solved = jnp.linalg.solve(_symmetrise(capacitance), v.T)
-        updated = scaled - jnp.matmul(v, solved, precision=_HIGHEST)
+        # S = G_inv / keep enters only through the small products, so G_inv is
+        # read by one product and one elementwise pass, never rescaled alone:
+        # S - V_S C^-1 V_S^T = (G_inv - V (C^-1 / keep) V^T) / keep, V = G_inv U^T.
+        v = jnp.matmul(g_inv, roots.T, precision=_HIGHEST)
+        capacitance = jnp.eye(num_samples, dtype=dtype) + jnp.matmul(roots, v, precision=_HIGHEST) / keep
+        weighted = jnp.matmul(v, _inverse_of_spd_above_identity(_symmetrise(capacitance)) / keep, precision=_HIGHEST)
+        updated = (g_inv - jnp.matmul(weighted, v.T, precision=_HIGHEST)) / keep
     else:
+        scaled = g_inv / keep
         outer = jnp.matmul(roots.T, roots, precision=_HIGHEST)
         system = jnp.eye(num_params, dtype=dtype) + jnp.matmul(scaled, outer, precision=_HIGHEST)
         updated = jnp.linalg.solve(system, scaled)

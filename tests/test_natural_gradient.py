@@ -533,9 +533,10 @@ def test_unit_direction_is_the_block_diagonal_inverse_times_the_gradient(damping
     want = unit_reference([flat_tree(scores_1, True), flat_tree(scores_2, True)], flat_tree(grad, False), 0.2, damping)
     # float32: the second update moves each G_b by 1 - 0.8^6 = 74% at once and
     # leaves blocks of condition ~1e4; one solve then keeps about eps * cond
-    # (measured: 7e-4 relative in one entry; the per-score steps of
-    # sequential_sherman_morrison, each a small change, about 1e-5).
-    np.testing.assert_allclose(flat_tree(direction, False), want, rtol=2e-3, atol=1e-6)
+    # (measured: 7e-4 relative in one entry, 1.6e-6 absolute in an entry of
+    # 4e-6 next to entries of 0.4; the per-score steps of
+    # sequential_sherman_morrison, each a small change, about 1e-5 relative).
+    np.testing.assert_allclose(flat_tree(direction, False), want, rtol=2e-3, atol=1e-5)
 
 
 def numpy_sherman_morrison(g_inv, psi, alpha, damping):
