@@ -41,15 +41,26 @@ from ris_jax.config import TrainConfig  # noqa: E402
 from ris_jax.train import make_train  # noqa: E402
 
 
+REPEATS = 1
+"""Steady-state calls timed per program (``--repeats``); the fastest counts."""
+
+
 def timed(fn: Callable, *args: Any) -> dict[str, float]:
-    """Compile ``fn`` for ``args``, then time one steady-state call (after a warm-up call)."""
+    """Compile ``fn`` for ``args``, then time REPEATS steady-state calls (after a warm-up call).
+
+    ``run_s`` is the fastest call: on a shared machine the others' load only
+    ever slows a call down, so the minimum is the least disturbed estimate.
+    """
     start = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - start
     jax.block_until_ready(compiled(*args))
-    start = time.perf_counter()
-    jax.block_until_ready(compiled(*args))
-    return {"compile_s": compile_s, "run_s": time.perf_counter() - start}
+    runs = []
+    for _ in range(REPEATS):
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - start)
+    return {"compile_s": compile_s, "run_s": min(runs), "run_s_all": runs}
 
 
 def env_limit(env_name: str, batch: int, steps: int) -> dict[str, float]:
@@ -302,8 +313,11 @@ def main(argv: list[str] | None = None) -> int:
         help="cpu part: RUNSxENVS layouts to time, in order (runs = betas of one vmapped program)",
     )
     p.add_argument("--all", action="store_true", help="also time PNAC at batches above 1024 (slow on CPU)")
+    p.add_argument("--repeats", type=int, default=1, help="steady-state calls timed per program; the fastest counts")
     p.add_argument("--out", type=Path, default=None, help="JSON output path")
     args = p.parse_args(argv)
+    global REPEATS
+    REPEATS = args.repeats
     info = machine()
     print(json.dumps(info), flush=True)
     rows = cpu_part(args) if args.part == "cpu" else gpu_part(args)

@@ -60,7 +60,9 @@ damping = 0 (the default) is the paper's recursion exactly. Compounding is
 what keeps "damping > alpha bounds it" true at every N: the same `damping`
 applied unchanged once per update would need damping > A, and at the
 defaults (alpha = 0.01, damping = 0.02, N = 16: A = 0.149) G_inv would grow
-by (1 - 0.02) / (1 - 0.149) = 1.15 per update along an unexcited direction.
+by (1 - 0.02) / (1 - 0.149) = 1.15 per update along an unexcited direction
+(measured: default CartPole-v1 runs went non-finite at updates 209-229 of
+3125).
 The price: the floor D rises with N (0.28 at N = 16, 0.73 at N = 64), so with
 many parallel environments per update a damped direction is closer to the
 plain gradient than the per-score pull made it. This is NOT Tikhonov damping
