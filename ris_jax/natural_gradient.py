@@ -39,8 +39,8 @@ batch of N scores is folded in:
 
 where G_inv_t' is the exact inverse of G' above. `damping` is thus a rate
 per score like alpha, compounded over the N scores of an update as alpha is
-(N = 1 is one Sherman-Morrison step followed by a pull of `damping`, as in
-the paper-sized online case). Before the batched update the pull came after
+(N = 1: one Sherman-Morrison step, then a pull of `damping`, exactly as
+before). Before the batched update the pull came after
 every score; the two agree for N = 1 only (`sequential_sherman_morrison`
 still computes the per-score form, as a reference). The matrix kept is still
 an exact inverse (of a harmonic mixture of the Fisher recursion with the
@@ -64,8 +64,9 @@ by (1 - 0.02) / (1 - 0.149) = 1.15 per update along an unexcited direction
 (measured: default CartPole-v1 runs went non-finite at updates 209-229 of
 3125).
 The price: the floor D rises with N (0.28 at N = 16, 0.73 at N = 64), so with
-many parallel environments per update a damped direction is closer to the
-plain gradient than the per-score pull made it. This is NOT Tikhonov damping
+many parallel environments per update a damped direction may be closer to
+the plain gradient than the per-score pull made it (on CartPole-v1 at N =
+16 the spectrum of G_inv barely moved: BENCHMARKS.md). This is NOT Tikhonov damping
 inv(G + lambda I): that is not a low-rank change of G_inv, so it would cost
 O(P^3) per update.
 
