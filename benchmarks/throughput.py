@@ -270,11 +270,11 @@ def gpu_cartpole_part(args: argparse.Namespace) -> list[dict[str, Any]]:
                              total_steps=args.gpu_cartpole_updates * num_envs)
         batch = runs * num_envs
         limit = env_limit("CartPole-v1", batch, config.num_updates)
-        rows.append({"part": "gpu", "program": "env limit", "env": "CartPole-v1", "runs": runs, "envs": num_envs, "batch": batch, **limit})
+        rows.append({"part": "gpu", "program": "env limit", "env": "CartPole-v1", "runs": runs, "num_envs": num_envs, "batch": batch, **limit})
         print(_fmt(rows[-1]), flush=True)
         for algo in algos:
             result = training(dataclasses.replace(config, algo=algo), runs)
-            rows.append({"part": "gpu", "program": algo, "env": "CartPole-v1", "runs": runs, "envs": num_envs, "batch": batch,
+            rows.append({"part": "gpu", "program": algo, "env": "CartPole-v1", "runs": runs, "num_envs": num_envs, "batch": batch,
                          **result, "fraction_of_limit": result["steps_per_s"] / limit["steps_per_s"]})
             print(_fmt(rows[-1]), flush=True)
     return rows
