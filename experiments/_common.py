@@ -10,18 +10,20 @@ Scripts run as ``python experiments/<name>.py``, so this module imports as
 - `write_csv`, `write_markdown`, `markdown_table`, `write_config`: results.
 - `pyplot`, `save_figure`: matplotlib with the non-interactive Agg backend.
 - `progress`: a flushed progress line on stderr.
+- `run_grids`: run `ris_jax.grid.Grid`s in an output folder, saved and resumable.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import datetime
 import json
 import math
 import platform
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -171,6 +173,64 @@ def progress(message: str, quiet: bool = False) -> None:
         print(message, file=sys.stderr, flush=True)
 
 
+def run_grids(grids: Mapping[str, Any], out: Path, quiet: bool = False) -> tuple[dict[str, Any], dict[str, float]]:
+    """Runs each `ris_jax.grid.Grid` of `{name: grid}` in `out` (locked, saved, resumable; `runs_<name>.npz`).
+
+    A killed run resumes from its last saved segment when the same command runs
+    again; a finished one is reused. Messages of the store (resumed, damaged file
+    recomputed) go to stderr. Returns `({name: metrics}, {name: wall seconds})`.
+    """
+    import time
+
+    from tqdm import tqdm
+
+    from ris_jax import grid as grid_lib
+
+    results, timings = {}, {}
+    with saving_in(out):
+        for name, grid in grids.items():
+            bar = tqdm(total=grid.segments, desc=name, unit="segment", disable=quiet, file=sys.stderr)
+
+            def on_segment(done: int, total: int, bar=bar) -> None:
+                bar.update(done - bar.n)
+
+            start = time.perf_counter()
+            results[name] = grid_lib.run_grid(grid, out, name, on_segment=on_segment)
+            timings[name] = round(time.perf_counter() - start, 2)
+            bar.close()
+    return results, timings
+
+
+@contextlib.contextmanager
+def saving_in(out: Path) -> Iterator[Path]:
+    """Holds `ris_jax.store.folder_lock(out)` and prints the library's messages (resumed, damaged file
+    recomputed) on stderr as `<script>: <message>`; a folder another run holds exits with status 2."""
+    import logging
+
+    from ris_jax import store
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"{Path(sys.argv[0]).name}: %(message)s"))
+    logger = logging.getLogger("ris_jax")
+    saved = logger.level, logger.propagate
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
+    try:
+        try:
+            lock = store.folder_lock(out)
+            lock.__enter__()
+        except ValueError as err:  # ConfigError: a folder another run holds
+            fail(str(err))
+        try:
+            yield out
+        finally:
+            lock.__exit__(None, None, None)
+    finally:
+        logger.removeHandler(handler)
+        logger.level, logger.propagate = saved
+
+
 __all__ = [
     "ArgumentParser",
     "check",
@@ -180,6 +240,8 @@ __all__ = [
     "positive_int",
     "prepare_out",
     "progress",
+    "run_grids",
+    "saving_in",
     "pyplot",
     "save_figure",
     "unit_interval",

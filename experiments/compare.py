@@ -193,21 +193,25 @@ def main(argv: list[str] | None = None) -> int:
         say(f"  skipped {algo} on {task}: {why}")
     results: dict[str, dict[str, compare.Result]] = {}
     reused = 0
-    for i, run in enumerate(runs, 1):
-        path = out / f"runs_{run.task}_{run.algo}.npz"
-        loaded = None if args.fresh or not path.exists() else compare.load_result(path, run, spec.seeds)
-        if loaded is None:
-            say(
-                f"[{i}/{len(runs)}] {run.task} {run.algo} on {run.env}: {run.planned_env_steps:,} steps x {len(spec.seeds)} seeds ..."
-            )
-            metrics, timing = compare.run_entry(run, spec.seeds)
-            compare.save_result(path, run, spec.seeds, metrics, timing)
-            say(f"        compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.1f} s")
-        else:
-            metrics, timing = loaded
-            reused += 1
-            say(f"[{i}/{len(runs)}] {run.task} {run.algo}: reusing {path.name}")
-        results.setdefault(run.task, {})[run.algo] = compare.Result(run, metrics, timing)
+    with _common.saving_in(out):
+        for i, run in enumerate(runs, 1):
+            path = out / f"runs_{run.task}_{run.algo}.npz"
+            if args.fresh:
+                path.unlink(missing_ok=True)
+            loaded = compare.load_result(path, run, spec.seeds)
+            if loaded is None:
+                say(
+                    f"[{i}/{len(runs)}] {run.task} {run.algo} on {run.env}: {run.planned_env_steps:,} steps x "
+                    f"{len(spec.seeds)} seeds ..."
+                )
+                metrics, timing = compare.run_entry(run, spec.seeds)
+                compare.save_result(path, run, spec.seeds, metrics, timing)
+                say(f"        compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.1f} s")
+            else:
+                metrics, timing = loaded
+                reused += 1
+                say(f"[{i}/{len(runs)}] {run.task} {run.algo}: reusing {path.name}")
+            results.setdefault(run.task, {})[run.algo] = compare.Result(run, metrics, timing)
 
     reps = args.bootstrap_reps
     table1 = compare.table1_rows(results)

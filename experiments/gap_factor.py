@@ -47,87 +47,26 @@ ALGOS = ("ris-off-pac", "ris-off-pnac")
 
 
 # ---------------------------------------------------------------------------
-# Running a grid of runs: one compiled program, called once per segment.
-# stable_learning.py imports these helpers and the statistics below.
+# Helpers stable_learning.py shares.
 
 
-def run_grid(
-    config, keys, hyper, segments: int, desc: str, quiet: bool = False
-) -> tuple[dict[str, Any], dict[str, float]]:
-    """Runs `R` independent runs of `config` as one compiled program.
-
-    Args:
-      config: `ris_jax.config.TrainConfig`; `num_logs` must be a multiple of `segments`.
-      keys: PRNG keys `[R, 2]`; run r starts from `keys[r]`.
-      hyper: `HyperParams` whose leaves all have shape `[R]` (traced: no recompilation per value).
-      segments: calls of the compiled program (the progress bar's steps).
-      desc: progress label.
-    Returns:
-      `(metrics, timings)`: NumPy arrays with a leading `[R]` axis (per-chunk
-      `[R, num_logs]` ones and the whole-run `recent_returns [R, 100]`,
-      `episodes_total`, `first_nonfinite`), and the wall seconds of
-      compilation and of running.
-    """
-    import jax
-    import numpy as np
-    from tqdm import tqdm
-
-    from ris_jax.train import make_learner
-
-    if config.num_logs % segments:
-        raise ValueError(f"segments={segments} must divide num_logs={config.num_logs}")
-    learner = make_learner(config)
-    chunks = config.num_logs // segments
-    init = jax.jit(jax.vmap(learner.init))
-    run_segment = jax.jit(jax.vmap(lambda state: learner.run(state, chunks)), donate_argnums=0)
-    summary = jax.jit(jax.vmap(learner.summary))
-
-    _common.progress(f"{desc}: compiling ({len(keys)} runs in one program)", quiet)
-    start = time.perf_counter()
-    state = init(keys, hyper)
-    compiled = run_segment.lower(state).compile()
-    compile_s = time.perf_counter() - start
-
-    _common.progress(f"{desc}: compiled in {compile_s:.1f} s; running", quiet)
-    start = time.perf_counter()
-    parts = []
-    for _ in tqdm(range(segments), desc=desc, unit="segment", disable=quiet, file=sys.stderr):
-        state, segment_metrics = compiled(state)
-        parts.append(jax.tree.map(np.asarray, segment_metrics))
-    metrics = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
-    metrics.update(jax.tree.map(np.asarray, summary(state)))
-    run_s = time.perf_counter() - start
-    _common.progress(f"{desc}: ran in {run_s:.1f} s", quiet)
-    return metrics, {"compile_s": round(compile_s, 2), "run_s": round(run_s, 2)}
+def timing_text(timings: dict[str, float]) -> str:
+    return ", ".join(f"{a}: {t:.0f} s" for a, t in timings.items())
 
 
-def grid_hyper(config, **per_run):
-    """`config.hyperparams()` with every leaf of shape `[R]`: the `per_run` ones
-    (e.g. `gap=[R]` values) as given, the others repeated."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
+def simulation_grids(configs, axis: str, values, args):
+    """One `Grid` per algorithm: `values` of `axis` x `args.sims` simulations, simulation i with key i of
+    `split(PRNGKey(args.seed), sims)` at every value."""
+    from ris_jax.config import ConfigError
+    from ris_jax.grid import Grid
 
-    num_runs = {len(np.asarray(v)) for v in per_run.values()}
-    if len(num_runs) != 1:
-        raise ValueError(f"per-run values must all have one length; got {sorted(num_runs)}")
-    (r,) = num_runs
-    hyper = config.hyperparams(**{k: 0.0 for k in per_run})
-    return jax.tree.map(lambda leaf: jnp.full((r,), leaf), hyper).replace(
-        **{k: jnp.asarray(v, jnp.float32) for k, v in per_run.items()}
-    )
-
-
-def timing_text(timings: dict[str, dict[str, float]]) -> str:
-    return ", ".join(f"{a}: compile {t['compile_s']:.0f} s, run {t['run_s']:.0f} s" for a, t in timings.items())
-
-
-def simulation_keys(seed: int, sims: int, groups: int):
-    """PRNG keys `[groups * sims, 2]`: run `g * sims + i` gets key i of `split(PRNGKey(seed), sims)`."""
-    import jax
-    import jax.numpy as jnp
-
-    return jnp.tile(jax.random.split(jax.random.PRNGKey(seed), sims), (groups, 1))
+    try:
+        return {
+            algo: Grid(config, {axis: values}, args.sims, key_seed=args.seed, segments=args.segments, seed_name="sim")
+            for algo, config in configs.items()
+        }
+    except ConfigError as err:
+        _common.fail(str(err))
 
 
 # ---------------------------------------------------------------------------
@@ -452,7 +391,7 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from ris_jax.sweep import config_to_dict, save_npz
+    from ris_jax.config import config_to_dict
 
     start = time.perf_counter()
     gaps = args.gaps
@@ -461,16 +400,9 @@ def main(argv=None) -> int:
         f"{configs[args.algos[0]].env_steps:,} env steps per run, seed {args.seed}",
         args.quiet,
     )
-    keys = simulation_keys(args.seed, args.sims, len(gaps))
-    run_gaps = np.repeat(np.asarray(gaps, np.float32), args.sims)
-    rows_by_algo, curves_by_algo, timings, verdicts, texts = {}, {}, {}, {}, []
-    for algo, config in configs.items():
-        hyper = grid_hyper(config, gap=run_gaps)
-        metrics, timings[algo] = run_grid(config, keys, hyper, args.segments, algo, args.quiet)
-        _common.progress(f"{algo}: writing", args.quiet)
-        metrics["gap"] = run_gaps
-        metrics["sim"] = np.tile(np.arange(args.sims, dtype=np.int32), len(gaps))
-        save_npz(out / f"runs_{algo}.npz", metrics)
+    results, timings = _common.run_grids(simulation_grids(configs, "gap", gaps, args), out, args.quiet)
+    rows_by_algo, curves_by_algo, verdicts, texts = {}, {}, {}, []
+    for algo, metrics in results.items():
         rows = summarise(algo, gaps, args.sims, metrics)
         rows_by_algo[algo] = rows
         scores = {k: v.reshape(len(gaps), args.sims) for k, v in per_run_scores(metrics).items()}

@@ -47,11 +47,9 @@ from gap_factor import (  # noqa: E402
     check_run_options,
     ALGOS,
     TREND_ALPHA,
-    grid_hyper,
     group_stats,
     per_run_scores,
-    run_grid,
-    simulation_keys,
+    simulation_grids,
     spread_test,
     timing_text,
     trend,
@@ -311,7 +309,7 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from ris_jax.sweep import config_to_dict, save_npz
+    from ris_jax.config import config_to_dict
 
     start = time.perf_counter()
     betas = args.betas
@@ -322,17 +320,9 @@ def main(argv=None) -> int:
         f"seed {args.seed}",
         args.quiet,
     )
-    keys = simulation_keys(args.seed, args.sims, len(betas))
-    run_betas = np.repeat(np.asarray(betas, np.float32), args.sims)
-    all_rows, timings, verdicts, texts = [], {}, {}, []
-    for algo, config in configs.items():
-        metrics, timings[algo] = run_grid(
-            config, keys, grid_hyper(config, beta=run_betas), args.segments, algo, args.quiet
-        )
-        _common.progress(f"{algo}: writing", args.quiet)
-        metrics["beta"] = run_betas
-        metrics["sim"] = np.tile(np.arange(args.sims, dtype=np.int32), len(betas))
-        save_npz(out / f"runs_{algo}.npz", metrics)
+    results, timings = _common.run_grids(simulation_grids(configs, "beta", betas, args), out, args.quiet)
+    all_rows, verdicts, texts = [], {}, []
+    for algo, metrics in results.items():
         g = grouped(metrics, len(betas), args.sims)
         rows = summarise(algo, betas, g)
         all_rows += rows

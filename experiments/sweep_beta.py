@@ -242,8 +242,8 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
     )
     try:
         results = run_sweep(spec, out, fresh=args.fresh, on_segment=on_segment)
-    except ConfigError as err:
-        return _error(str(err))
+    except ConfigError as err:  # the library names its argument fresh=True; here it is the flag
+        return _error(str(err).replace("(fresh=True)", "with --fresh"))
     finally:
         bar.close()
 

@@ -240,7 +240,7 @@ def _parse_value(text: str, default: Any, field: str) -> Any:
             return tuple(int(x) for x in text.split(",") if x)
         return text
     except ValueError:
-        raise ValueError(f"--set {field}={text!r}: cannot read {text!r} as {type(default).__name__}") from None
+        raise ValueError(f"override {field}={text!r}: cannot read {text!r} as {type(default).__name__}") from None
 
 
 def parse_override(text: str) -> Override:
@@ -249,18 +249,18 @@ def parse_override(text: str) -> Override:
     name, eq, value = spec.partition("=")
     target, dot, field = name.partition(".")
     if not (eq and dot and target and field):
-        raise ValueError(f"--set {text!r}: expected ALGO.FIELD=VALUE or ALGO.FIELD=VALUE@TASK")
+        raise ValueError(f"override {text!r}: expected ALGO.FIELD=VALUE or ALGO.FIELD=VALUE@TASK")
     if target != "ris":
-        _choice("--set algorithm", target, ["ris", *ALGORITHMS])
+        _choice("override algorithm", target, ["ris", *ALGORITHMS])
     if task:
-        _choice("--set task", task, list(TASKS))
+        _choice("override task", task, list(TASKS))
     cls = _config_class(RIS_ALGOS[0] if target == "ris" else target)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     if field not in fields:
-        raise ValueError(f"--set {text!r}: {cls.__name__} has no field {field!r}; fields: {sorted(fields)}")
+        raise ValueError(f"override {text!r}: {cls.__name__} has no field {field!r}; fields: {sorted(fields)}")
     if field in _RESERVED_FIELDS:
         raise ValueError(
-            f"--set {text!r}: {field} is set by the comparison (use --budget, --num-logs, --eval-episodes, --ris-beta)"
+            f"override {text!r}: {field} is set by the comparison (through the budget, num_logs, eval_episodes or betas)"
         )
     return Override(target, field, _parse_value(value, fields[field].default, text), task or None)
 
@@ -502,13 +502,13 @@ def betas_from_sweep(path: str | Path, algos: Sequence[str], env: str | None = N
 
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"--beta-from {str(path)!r} is not a file")
+        raise ValueError(f"sweep summary {str(path)!r} is not a file")
     with path.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
     needed = {"algo", "beta", "eval_return_mean", "env"}
     if not rows or not needed <= set(rows[0]):
         raise ValueError(
-            f"--beta-from {str(path)!r}: expected a sweep_beta.py summary.csv with columns {sorted(needed)}"
+            f"sweep summary {str(path)!r}: expected a sweep_beta.py summary.csv with columns {sorted(needed)}"
         )
     out = {}
     for algo in algos:
@@ -516,10 +516,10 @@ def betas_from_sweep(path: str | Path, algos: Sequence[str], env: str | None = N
         same_env = [r for r in candidates if r["env"] == env]
         candidates = same_env or candidates
         if not candidates:
-            raise ValueError(f"--beta-from {str(path)!r} has no finite eval_return_mean row for {algo}")
+            raise ValueError(f"sweep summary {str(path)!r} has no finite eval_return_mean row for {algo}")
         if len({r["env"] for r in candidates}) > 1:
             raise ValueError(
-                f"--beta-from {str(path)!r} holds sweeps of several environments for {algo}; give one environment's summary"
+                f"sweep summary {str(path)!r} holds sweeps of several environments for {algo}; give one environment's summary"
             )
         best = max(candidates, key=lambda r: float(r["eval_return_mean"]))
         source = (
@@ -565,23 +565,27 @@ def run_entry(run: Run, seeds: Sequence[int]) -> tuple[dict[str, np.ndarray], di
 def save_result(
     path: Path, run: Run, seeds: Sequence[int], metrics: Mapping[str, np.ndarray], timing: Mapping[str, float]
 ) -> None:
-    """Atomically writes a run's per-seed arrays, its seeds, fingerprint and timing to ``path`` (npz)."""
-    from ris_jax.sweep import save_npz
+    """Atomically writes a run's per-seed arrays, its seeds, fingerprint and timing to ``path`` (``ris_jax.store``)."""
+    from ris_jax import store
 
     arrays = {k: np.asarray(v) for k, v in metrics.items()}
     arrays["seed"] = np.asarray(seeds, np.int64)
-    arrays["fingerprint"] = np.asarray(json.dumps(run.fingerprint(seeds), sort_keys=True))
     for name, value in timing.items():
         arrays[f"timing_{name}"] = np.asarray(value, np.float64)
-    save_npz(path, arrays)
+    store.save_result(path, arrays, store.fingerprint_text(run.fingerprint(seeds)))
 
 
-def load_result(path: Path, run: Run | None = None, seeds: Sequence[int] | None = None):
-    """``(metrics, timing)`` saved by ``save_result``; None when ``run`` and ``seeds`` do not match what was saved."""
-    with np.load(path, allow_pickle=False) as data:
-        arrays = {k: data[k] for k in data.files}
-    saved = json.loads(str(arrays.pop("fingerprint")))
-    if run is not None and saved != json.loads(json.dumps(run.fingerprint(seeds), sort_keys=True)):
+def load_result(path: Path, run: Run, seeds: Sequence[int]):
+    """``(metrics, timing)`` saved by ``save_result`` for ``run`` and ``seeds``, or None.
+
+    None when nothing is saved, and (with the store's one-line message, file
+    removed) when the file is damaged or holds another run: the caller recomputes.
+    """
+    from ris_jax import store
+
+    fingerprint = store.fingerprint_text(json.loads(json.dumps(run.fingerprint(seeds))))
+    arrays = store.load_npz(path, fingerprint, f"{run.task} {run.algo}")
+    if arrays is None:
         return None
     timing = {k[len("timing_") :]: float(arrays.pop(k)) for k in list(arrays) if k.startswith("timing_")}
     arrays.pop("seed", None)

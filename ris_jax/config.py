@@ -12,6 +12,7 @@ bad value and what is allowed, before anything is compiled.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from typing import Any
 
@@ -19,16 +20,17 @@ import flax.struct
 import jax.numpy as jnp
 
 from ris_jax.behaviour import BEHAVIOUR_MODES
+from ris_jax.errors import ConfigError
 from ris_jax.natural_gradient import STRUCTURES as FISHER_STRUCTURES
 from ris_jax.networks import ACTIVATIONS
 from ris_jax.weights import WEIGHT_FORMS, WEIGHT_KINDS
+
+__all__ = ["ConfigError", "HyperParams", "TrainConfig", "check_traced", "config_to_dict", "validate_beta"]
 
 ALGORITHMS = ("ris-off-pac", "ris-off-pnac")
 ACTOR_OPTIMIZERS = ("adam", "sgd")
 
 
-class ConfigError(ValueError):
-    """A configuration value is out of its allowed range; the message says which and why."""
 
 
 def _choice(field: str, value: Any, allowed: tuple[str, ...]) -> None:
@@ -57,6 +59,28 @@ def validate_beta(beta: Any, field: str = "beta") -> float:
     """Check one beta value (a Python number in [0, 1], not NaN) and return it as float."""
     _in_unit_interval(field, beta)
     return float(beta)
+
+
+# The allowed range of every traced field of HyperParams: one place for TrainConfig and the grid's axes.
+_TRACED_CHECKS = {
+    "beta": _in_unit_interval,
+    "gap": _in_unit_interval,
+    "actor_lr": _positive,
+    "critic_lr": _positive,
+    "behaviour_lr": _positive,
+    "fisher_lr": lambda field, value: _in_unit_interval(field, value, open_right=True),
+    "fisher_damping": lambda field, value: _in_unit_interval(field, value, open_right=True),
+}
+
+
+def check_traced(name: str, value: Any, field: str | None = None) -> None:
+    """Raise ``ConfigError`` unless ``value`` is allowed for the traced field ``name`` (reported as ``field``)."""
+    _TRACED_CHECKS[name](field or name, value)
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A config dataclass as JSON-ready values (tuples as lists), for fingerprints and config.json."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
 @flax.struct.dataclass
@@ -156,10 +180,7 @@ class TrainConfig:
 
     def hyperparams(self, **overrides: Any) -> HyperParams:
         """The default traced knobs, with ``overrides`` (e.g. ``beta=0.3``)."""
-        values = {
-            f: getattr(self, f)
-            for f in ("beta", "gap", "actor_lr", "critic_lr", "behaviour_lr", "fisher_lr", "fisher_damping")
-        }
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(HyperParams)}
         values.update(overrides)
         return HyperParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 
@@ -172,13 +193,10 @@ class TrainConfig:
             raise ConfigError(f"env={self.env!r} is not known; choose one of {list(envs.registered())}")
         for field in ("total_steps", "num_envs", "num_logs", "eval_episodes", "recent_episodes"):
             _positive(field, getattr(self, field), integer=True)
-        for field in ("actor_lr", "critic_lr", "behaviour_lr", "max_weight"):
-            _positive(field, getattr(self, field))
+        for field in _TRACED_CHECKS:
+            check_traced(field, getattr(self, field))
+        _positive("max_weight", self.max_weight)
         _in_unit_interval("gamma", self.gamma)
-        _in_unit_interval("beta", self.beta)
-        _in_unit_interval("gap", self.gap)
-        _in_unit_interval("fisher_lr", self.fisher_lr, open_right=True)
-        _in_unit_interval("fisher_damping", self.fisher_damping, open_right=True)
         _choice("weight", self.weight, WEIGHT_KINDS)
         _choice("form", self.form, WEIGHT_FORMS)
         _choice("behaviour", self.behaviour, BEHAVIOUR_MODES)

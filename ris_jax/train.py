@@ -69,13 +69,40 @@ class RunState:
     hyper: HyperParams
 
 
+class Batch(NamedTuple):
+    """One transition per environment, as the learner's update sees it (observations normalised if enabled).
+
+    Attributes:
+      obs: ``[N, obs_dim]`` s.
+      actions: ``[N]`` (discrete) or ``[N, D]`` a ~ b(.|s).
+      log_b: ``[N]`` log b(a|s) of the behaviour policy that chose a.
+      reward: ``[N]`` r.
+      discount: ``[N]`` gamma, 0 on termination.
+      boot_obs: ``[N, obs_dim]`` s', the observation to bootstrap from (before any reset).
+    """
+
+    obs: jax.Array
+    actions: jax.Array
+    log_b: jax.Array
+    reward: jax.Array
+    discount: jax.Array
+    boot_obs: jax.Array
+
+
 class Learner(NamedTuple):
-    """The parts of a run: ``init(key, hyper) -> state``; ``run(state, chunks) -> (state, metrics)``."""
+    """The parts of a run.
+
+    ``init(key, hyper) -> state``; ``run(state, chunks) -> (state, metrics)``;
+    ``summary(state) -> metrics``; ``learn(state, batch) -> (state, info)`` is one
+    update of Algorithm 1 or 2 on a given ``Batch`` (no environment step), the
+    piece the transition tests check against a NumPy reference.
+    """
 
     config: TrainConfig
     init: Callable[[chex.PRNGKey, HyperParams], RunState]
     run: Callable[[RunState, int], tuple[RunState, Metrics]]
     summary: Callable[[RunState], Metrics]
+    learn: Callable[[RunState, Batch], tuple[RunState, Metrics]]
 
 
 @flax.struct.dataclass
@@ -180,41 +207,22 @@ def make_learner(config: TrainConfig) -> Learner:
     def log_pi_of(actor_params, obs, action):
         return dist.log_prob(actor.apply(actor_params, obs), action)
 
-    def update_step(carry: tuple[RunState, _ChunkSums], _) -> tuple[tuple[RunState, _ChunkSums], None]:
-        rs, sums = carry
-        hyper = rs.hyper
-        key, act_key, env_key = jax.random.split(rs.key, 3)
-        act_keys, env_keys = jax.random.split(act_key, n), jax.random.split(env_key, n)
-        normalize = (lambda o: rs.obs_stats.normalize(o)) if config.normalize_observations else (lambda o: o)
-        obs = normalize(rs.obs)
+    def learn(rs: RunState, batch: Batch) -> tuple[RunState, Metrics]:
+        """Steps 2-5 on one batch of transitions: critic, RIS weight, actor (natural for PNAC), behaviour.
 
-        # 1. Act with the behaviour policy and step the environments.
-        pi_out = actor.apply(rs.actor_params, obs)
-        if config.behaviour == "mixture":
-            actions = jax.vmap(behaviour_lib.mixture_sample, in_axes=(0, None, 0, None))(
-                act_keys, dist, pi_out, hyper.gap
-            )
-            log_b = jax.vmap(behaviour_lib.mixture_log_prob, in_axes=(None, 0, 0, None))(
-                dist, pi_out, actions, hyper.gap
-            )
-        else:
-            b_out = behaviour_net.apply(rs.behaviour_params, obs)
-            actions = jax.vmap(dist.sample)(act_keys, b_out)
-            log_b = jax.vmap(dist.log_prob)(b_out, actions)
-        log_b = jax.lax.stop_gradient(log_b)
-        next_obs, env_state, reward, terminated, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-            env_keys, rs.env_state, to_env_action(actions), env_params
-        )
-        # Bootstrap from the last observation of a finished episode, not the reset one.
-        boot_obs = normalize(jnp.where(info["episode_done"][:, None], info["final_observation"], next_obs))
-        discount = jax.vmap(losses.discount_from_flags, in_axes=(0, None))(terminated, config.gamma)
+        Returns the state with new parameters and optimizer states, and the
+        intermediate values ``delta``, ``mu``, ``critic_loss``, ``actor_loss``,
+        ``critic_grads``, ``actor_grads`` (for diagnostics and tests).
+        """
+        hyper = rs.hyper
+        obs, actions = batch.obs, batch.actions
 
         # 2.-3. TD error and critic step.
         def critic_objective(critic_params):
             v_tm1 = critic.apply(critic_params, obs)
-            v_t = critic.apply(critic_params, boot_obs)
-            per_env = jax.vmap(losses.critic_loss)(v_tm1, reward, discount, v_t)
-            return jnp.mean(per_env), jax.vmap(losses.td_error)(v_tm1, reward, discount, v_t)
+            v_t = critic.apply(critic_params, batch.boot_obs)
+            per_env = jax.vmap(losses.critic_loss)(v_tm1, batch.reward, batch.discount, v_t)
+            return jnp.mean(per_env), jax.vmap(losses.td_error)(v_tm1, batch.reward, batch.discount, v_t)
 
         (critic_loss, delta), critic_grads = jax.value_and_grad(critic_objective, has_aux=True)(rs.critic_params)
         critic_updates, critic_opt_state = _adam(config, hyper.critic_lr).update(
@@ -222,9 +230,9 @@ def make_learner(config: TrainConfig) -> Learner:
         )
         critic_params = optax.apply_updates(rs.critic_params, critic_updates)
 
-        # 4. Actor step with the RIS weight.
-        log_pi = jax.vmap(dist.log_prob)(pi_out, actions)
-        mu = jax.lax.stop_gradient(importance(log_pi, log_b, hyper.beta))
+        # 4. Actor step with the RIS weight mu(pi, b).
+        log_pi = jax.vmap(dist.log_prob)(actor.apply(rs.actor_params, obs), actions)
+        mu = jax.lax.stop_gradient(importance(log_pi, batch.log_b, hyper.beta))
 
         def actor_objective(actor_params):
             lp = jax.vmap(log_pi_of, in_axes=(None, 0, 0))(actor_params, obs, actions)
@@ -255,9 +263,6 @@ def make_learner(config: TrainConfig) -> Learner:
             )
             behaviour_params = optax.apply_updates(rs.behaviour_params, b_updates)
 
-        done = info["episode_done"]
-        nonfinite = _count_nonfinite(critic_loss, actor_loss, mu, delta)
-        update = rs.update + 1
         rs = rs.replace(
             actor_params=actor_params,
             critic_params=critic_params,
@@ -265,6 +270,47 @@ def make_learner(config: TrainConfig) -> Learner:
             actor_opt_state=actor_opt_state,
             critic_opt_state=critic_opt_state,
             behaviour_opt_state=behaviour_opt_state,
+        )
+        info = {"delta": delta, "mu": mu, "critic_loss": critic_loss, "actor_loss": actor_loss}
+        return rs, {**info, "critic_grads": critic_grads, "actor_grads": actor_grads}
+
+    def update_step(carry: tuple[RunState, _ChunkSums], _) -> tuple[tuple[RunState, _ChunkSums], None]:
+        rs, sums = carry
+        hyper = rs.hyper
+        key, act_key, env_key = jax.random.split(rs.key, 3)
+        act_keys, env_keys = jax.random.split(act_key, n), jax.random.split(env_key, n)
+        normalize = (lambda o: rs.obs_stats.normalize(o)) if config.normalize_observations else (lambda o: o)
+        obs = normalize(rs.obs)
+
+        # 1. Act with the behaviour policy and step the environments.
+        pi_out = actor.apply(rs.actor_params, obs)
+        if config.behaviour == "mixture":
+            actions = jax.vmap(behaviour_lib.mixture_sample, in_axes=(0, None, 0, None))(
+                act_keys, dist, pi_out, hyper.gap
+            )
+            log_b = jax.vmap(behaviour_lib.mixture_log_prob, in_axes=(None, 0, 0, None))(
+                dist, pi_out, actions, hyper.gap
+            )
+        else:
+            b_out = behaviour_net.apply(rs.behaviour_params, obs)
+            actions = jax.vmap(dist.sample)(act_keys, b_out)
+            log_b = jax.vmap(dist.log_prob)(b_out, actions)
+        log_b = jax.lax.stop_gradient(log_b)
+        next_obs, env_state, reward, terminated, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+            env_keys, rs.env_state, to_env_action(actions), env_params
+        )
+        # Bootstrap from the last observation of a finished episode, not the reset one.
+        boot_obs = normalize(jnp.where(info["episode_done"][:, None], info["final_observation"], next_obs))
+        discount = jax.vmap(losses.discount_from_flags, in_axes=(0, None))(terminated, config.gamma)
+
+        rs, learned = learn(rs, Batch(obs, actions, log_b, reward, discount, boot_obs))
+        delta, mu, actor_grads, critic_grads = (learned[k] for k in ("delta", "mu", "actor_grads", "critic_grads"))
+        critic_loss, actor_loss = learned["critic_loss"], learned["actor_loss"]
+
+        done = info["episode_done"]
+        nonfinite = _count_nonfinite(critic_loss, actor_loss, mu, delta)
+        update = rs.update + 1
+        rs = rs.replace(
             env_state=env_state,
             obs=next_obs,
             obs_stats=rs.obs_stats.update(next_obs) if config.normalize_observations else rs.obs_stats,
@@ -338,7 +384,7 @@ def make_learner(config: TrainConfig) -> Learner:
             "first_nonfinite": rs.first_nonfinite,
         }
 
-    return Learner(config=config, init=init, run=run, summary=summary)
+    return Learner(config=config, init=init, run=run, summary=summary, learn=learn)
 
 
 def make_train(config: TrainConfig) -> Callable[..., tuple[RunState, Metrics]]:

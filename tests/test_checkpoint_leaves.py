@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from ris_jax.sweep import _non_empty_leaves, _with_empty_leaves
+from ris_jax.store import non_empty_leaves, with_empty_leaves
 
 
 def test_state_with_zero_size_leaf_round_trips_through_orbax(tmp_path):
@@ -13,11 +13,11 @@ def test_state_with_zero_size_leaf_round_trips_through_orbax(tmp_path):
     state = {"qpos": jnp.arange(6.0).reshape(2, 3), "act": jnp.zeros((2, 0)), "time": jnp.asarray([3, 4], jnp.int32)}
     abstract = jax.eval_shape(lambda: state)
     with ocp.StandardCheckpointer() as checkpointer:
-        checkpointer.save((tmp_path / "ckpt").absolute(), _non_empty_leaves(state))
+        checkpointer.save((tmp_path / "ckpt").absolute(), non_empty_leaves(state))
         checkpointer.wait_until_finished()
     with ocp.StandardCheckpointer() as checkpointer:
-        saved = checkpointer.restore((tmp_path / "ckpt").absolute(), _non_empty_leaves(abstract))
-    restored = _with_empty_leaves(abstract, saved)
+        saved = checkpointer.restore((tmp_path / "ckpt").absolute(), non_empty_leaves(abstract))
+    restored = with_empty_leaves(abstract, saved)
     assert jax.tree.structure(restored) == jax.tree.structure(state)
     for got, want in zip(jax.tree.leaves(restored), jax.tree.leaves(state)):
         assert got.shape == want.shape and got.dtype == want.dtype

@@ -13,6 +13,7 @@ import dataclasses
 import importlib.util
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -198,13 +199,31 @@ def test_diverged_seed_is_left_out_and_listed(saved):
     np.testing.assert_allclose(row["last100_mean"], np.nanmean(recent[[0, 1, 2, 4]], axis=1).mean(), rtol=1e-12)
 
 
-def test_saved_result_is_not_reused_for_another_run(saved):
+def test_saved_result_is_not_reused_for_another_run(saved, tmp_path, caplog):
     run = saved["runs"][0]
-    path = saved["out"] / f"runs_{run.task}_{run.algo}.npz"
-    assert compare.load_result(path, run, SEEDS) is not None
-    assert compare.load_result(path, run, (0, 1, 2)) is None
+    good = saved["out"] / f"runs_{run.task}_{run.algo}.npz"
+    path = tmp_path / good.name
     other_beta = dataclasses.replace(run, beta=0.9, config=dataclasses.replace(run.config, beta=0.9))
-    assert compare.load_result(path, other_beta, SEEDS) is None
+    for other_run, seeds in ((run, (0, 1, 2)), (other_beta, SEEDS)):
+        shutil.copy(good, path)
+        assert compare.load_result(path, run, SEEDS) is not None
+        caplog.clear()
+        assert compare.load_result(path, other_run, seeds) is None
+        assert f"ignoring {path.name}: it belongs to another run; recomputing" in caplog.text
+        assert not path.exists()
+
+
+@pytest.mark.parametrize("damage", ["truncated", "empty"])
+def test_damaged_saved_result_gives_one_message_and_is_recomputed(saved, tmp_path, caplog, damage):
+    run = saved["runs"][0]
+    good = (saved["out"] / f"runs_{run.task}_{run.algo}.npz").read_bytes()
+    path = tmp_path / f"runs_{run.task}_{run.algo}.npz"
+    path.write_bytes(good[: len(good) // 2] if damage == "truncated" else b"")
+    assert compare.load_result(path, run, SEEDS) is None
+    (line,) = [r.getMessage() for r in caplog.records]
+    assert line.startswith(f"ignoring {path.name}: it is unreadable (") and line.endswith(
+        f"; recomputing {run.task} {run.algo}"
+    )
 
 
 def test_plan_budgets_envs_and_applicability():

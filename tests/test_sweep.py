@@ -2,7 +2,7 @@
 
 One tiny configuration (the ``REFERENCE`` command line: RIS-off-PNAC on
 CartPole-v1, 3 betas x 2 seeds, 8 segments) serves every test here, so the
-in-process tests share one compiled program (``ris_jax.sweep`` caches it).
+in-process tests share one compiled program (``ris_jax.grid`` caches it).
 The uninterrupted in-process run of the command is the reference that
 everything is compared against, bit for bit unless said otherwise: a second
 run of the same command, each run alone through ``make_train`` (float
@@ -135,7 +135,7 @@ def _stopped_after(out: Path, segments_done: int, spec: sweep.SweepSpec | None =
 
 def _resumed(out: Path, caplog) -> tuple[dict[str, np.ndarray], str]:
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="ris_jax.sweep"):
+    with caplog.at_level(logging.INFO, logger="ris_jax"):
         results = sweep.run_sweep(_spec(), out)[ALGO]
     return results, caplog.text
 
@@ -178,7 +178,7 @@ def test_runs_file_of_another_spec_is_not_taken(reference, tmp_path, caplog):
     foreign[sweep.FINGERPRINT_KEY] = np.asarray(json.dumps({"another": "sweep"}))
     sweep.save_npz(tmp_path / RUNS_FILE, foreign)
     results, log = _resumed(tmp_path, caplog)
-    assert "it belongs to another sweep spec" in log
+    assert f"ignoring {RUNS_FILE}: it belongs to another run; recomputing {ALGO}" in log
     _assert_same_arrays(results, _results_without_fingerprint(reference / RUNS_FILE))
 
 
@@ -196,7 +196,7 @@ def test_damaged_progress_or_checkpoint_starts_the_algorithm_over(reference, tmp
             if f.is_file() and f.stat().st_size > 0:
                 f.write_bytes(b"\0" * f.stat().st_size)
     results, log = _resumed(tmp_path, caplog)
-    assert f"ignoring {PROGRESS_FILE}" in log and f"starting {ALGO} over" in log
+    assert f"ignoring {PROGRESS_FILE}" in log and f"recomputing {ALGO} from the start" in log
     assert "resuming" not in log
     _assert_same_arrays(results, _results_without_fingerprint(reference / RUNS_FILE))
 
@@ -249,11 +249,11 @@ def test_fresh_on_the_command_line_starts_over(reference, tmp_path, capsys):
 
 def test_unreadable_spec_file_or_unexplained_files_are_refused(tmp_path):
     (tmp_path / "sweep_spec.json").write_text('{"format": 2, "conf')
-    with pytest.raises(ConfigError, match="sweep_spec.json is unreadable.*--fresh"):
+    with pytest.raises(ConfigError, match=r"sweep_spec.json is unreadable.*\(fresh=True\)"):
         sweep.run_sweep(_spec(), tmp_path)
     (tmp_path / "sweep_spec.json").unlink()
     (tmp_path / RUNS_FILE).write_bytes(b"whatever")
-    with pytest.raises(ConfigError, match=f"holds sweep files \\({RUNS_FILE}\\) but no sweep_spec.json"):
+    with pytest.raises(ConfigError, match=f"holds saved files \\({RUNS_FILE}\\) but no sweep_spec.json"):
         sweep.run_sweep(_spec(), tmp_path)
 
 
@@ -262,7 +262,7 @@ def test_a_second_sweep_in_a_busy_folder_is_refused(tmp_path):
         held.write("12345")
         held.flush()
         fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        with pytest.raises(ConfigError, match=r"another sweep \(pid 12345\) is running in"):
+        with pytest.raises(ConfigError, match=r"another run \(pid 12345\) is writing in"):
             sweep.run_sweep(_spec(), tmp_path)
     assert not (tmp_path / "sweep_spec.json").exists()
 
@@ -413,5 +413,5 @@ def test_sweep_sharded_over_four_devices_equals_one_device(reference, tmp_path, 
     for name, value in expected.items():
         np.testing.assert_allclose(sharded[name], value, rtol=1e-5, atol=1e-6, err_msg=name)
     resumed, log = _resumed(saved, caplog)
-    assert "it was saved for 8 padded runs, this device count needs 6" in log and f"starting {ALGO} over" in log
+    assert "it was saved for 8 padded runs, this device count needs 6" in log and f"recomputing {ALGO} from the start" in log
     _assert_same_arrays(resumed, expected)

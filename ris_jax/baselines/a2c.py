@@ -170,8 +170,10 @@ class A2CState:
     obs_stats: RunningMeanStd
 
 
-def make_train(config: A2CConfig):
-    """``train(key) -> (A2CState, metrics)``; see ``common.run_chunks`` for the metrics.
+def make_agent(config: A2CConfig) -> common.Agent:
+    """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
+
+    ``train(key) -> (A2CState, metrics)``; see ``common.run_chunks`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``grad_norm`` (+ ``_max``).
@@ -246,4 +248,9 @@ def make_train(config: A2CConfig):
             config.recent_episodes,
         )
 
-    return train
+    return common.Agent(train, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
+
+
+def make_train(config: A2CConfig):
+    """``train(key) -> (state, metrics)``: the whole run of ``config`` (``make_agent(config).train``)."""
+    return make_agent(config).train

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import chex
 import flax.linen as nn
@@ -24,6 +24,7 @@ import numpy as np
 import envs
 from ris_jax import networks, policies
 from ris_jax.episodes import EpisodeTally, RecentReturns
+from ris_jax.errors import ConfigError
 from ris_jax.evaluation import evaluate_policy
 from ris_jax.normalization import RunningMeanStd
 from ris_jax.networks import ACTIVATIONS
@@ -32,12 +33,10 @@ Metrics = dict[str, jax.Array]
 
 # --------------------------------------------------------------------------- config checks
 #
-# These mirror ``ris_jax.config``'s checks but do not import it: the baselines
-# must not depend on the RIS learner's configuration module.
+# The baselines do not depend on the RIS learner's configuration module; they share
+# its one error class, ``ris_jax.errors.ConfigError``.
 
 
-class ConfigError(ValueError):
-    """A baseline configuration value is out of range; the message names the field, the value and what is allowed."""
 
 
 def is_finite_number(value: Any) -> bool:
@@ -352,6 +351,32 @@ def count_nonfinite(*trees: Any) -> jax.Array:
     """Number of NaN/inf entries in all leaves of ``trees`` (int32 scalar)."""
     leaves = jax.tree.leaves(trees)
     return sum((jnp.sum(~jnp.isfinite(x), dtype=jnp.int32) for x in leaves), jnp.zeros((), jnp.int32))
+
+
+# --------------------------------------------------------------------------- a learner's pieces
+
+
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    """What a baseline's ``make_agent(config)`` returns: its run and the pieces of its update.
+
+    ``train(key) -> (state, metrics)`` is the whole run; ``update(state, key, index)``
+    and ``evaluate(state, key)`` are what ``run_chunks`` calls; ``pieces`` (also
+    readable as attributes, e.g. ``agent.loss_fn``) are the networks, optimizers,
+    losses and inner steps of the update, callable alone (the transition tests
+    check them against NumPy references).
+    """
+
+    train: Callable[..., Any]
+    update: Callable[..., Any]
+    evaluate: Callable[..., Any]
+    pieces: Mapping[str, Any]
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self.__dict__["pieces"][name]
+        except KeyError:
+            raise AttributeError(name) from None
 
 
 # --------------------------------------------------------------------------- the training loop

@@ -171,8 +171,10 @@ def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(mask, x, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
 
 
-def make_train(config: PGConfig):
-    """``train(key) -> (PGState, metrics)``; see ``common.run_chunks`` for the metrics.
+def make_agent(config: PGConfig) -> common.Agent:
+    """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
+
+    ``train(key) -> (PGState, metrics)``; see ``common.run_chunks`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``
     (0 without baseline), ``entropy``, ``used_step_fraction``, ``grad_norm`` (+ ``_max``).
@@ -248,4 +250,9 @@ def make_train(config: PGConfig):
             config.recent_episodes,
         )
 
-    return train
+    return common.Agent(train, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
+
+
+def make_train(config: PGConfig):
+    """``train(key) -> (state, metrics)``: the whole run of ``config`` (``make_agent(config).train``)."""
+    return make_agent(config).train

@@ -179,8 +179,10 @@ class PPOState:
     obs_stats: RunningMeanStd
 
 
-def make_train(config: PPOConfig):
-    """``train(key) -> (PPOState, metrics)``; see ``common.run_chunks`` for the metrics.
+def make_agent(config: PPOConfig) -> common.Agent:
+    """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
+
+    ``train(key) -> (PPOState, metrics)``; see ``common.run_chunks`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``approx_kl``, ``clip_fraction``, ``grad_norm`` (+ ``_max``).
@@ -312,4 +314,9 @@ def make_train(config: PPOConfig):
             config.recent_episodes,
         )
 
-    return train
+    return common.Agent(train, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn, "minibatch_step": minibatch_step, "epoch": epoch})
+
+
+def make_train(config: PPOConfig):
+    """``train(key) -> (state, metrics)``: the whole run of ``config`` (``make_agent(config).train``)."""
+    return make_agent(config).train

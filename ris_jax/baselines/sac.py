@@ -279,8 +279,10 @@ class SACState:
     obs: jax.Array
 
 
-def make_train(config: SACConfig):
-    """``train(key) -> (SACState, metrics)``; see ``common.run_chunks`` for the metrics.
+def make_agent(config: SACConfig) -> common.Agent:
+    """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
+
+    ``train(key) -> (SACState, metrics)``; see ``common.run_chunks`` for the metrics.
 
     Per-chunk statistics beyond the common ones (means over the gradient steps
     of the chunk; NaN in chunks before ``learning_starts``): ``critic_loss``,
@@ -432,16 +434,24 @@ def make_train(config: SACConfig):
 
         return common.evaluate_with(spec, act, config.eval_episodes, key)
 
-    def train(key: chex.PRNGKey):
-        actor_key, critic_key, env_key, loop_key = jax.random.split(key, 4)
+    def init_networks(actor_key: chex.PRNGKey, critic_key: chex.PRNGKey):
         dummy_obs = jnp.zeros((spec.obs_dim,), jnp.float32)
         critic_params = critic.init(critic_key, dummy_obs, jnp.zeros((action_dim,), jnp.float32))
-        params = {
+        return {
             "actor": actor.init(actor_key, dummy_obs),
             "critic": critic_params,
             "target_critic": critic_params,
             "log_alpha": jnp.asarray(math.log(config.initial_alpha), jnp.float32),
         }
+
+    def init_params(key: chex.PRNGKey):
+        """Fresh ``{"actor", "critic", "target_critic", "log_alpha"}`` from one key (as ``train`` makes them)."""
+        actor_key, critic_key, _, _ = jax.random.split(key, 4)
+        return init_networks(actor_key, critic_key)
+
+    def train(key: chex.PRNGKey):
+        actor_key, critic_key, env_key, loop_key = jax.random.split(key, 4)
+        params = init_networks(actor_key, critic_key)
         opt_states = {
             "actor": actor_tx.init(params["actor"]),
             "critic": critic_tx.init(params["critic"]),
@@ -459,4 +469,9 @@ def make_train(config: SACConfig):
             loop_key, state, update, evaluate, config.num_logs, config.updates_per_chunk, n, config.recent_episodes
         )
 
-    return train
+    return common.Agent(train, update, evaluate, {"actor": actor, "critic": critic, "critic_loss_fn": critic_loss_fn, "actor_loss_fn": actor_loss_fn, "alpha_loss_fn": alpha_loss_fn, "gradient_step": gradient_step, "init_params": init_params})
+
+
+def make_train(config: SACConfig):
+    """``train(key) -> (state, metrics)``: the whole run of ``config`` (``make_agent(config).train``)."""
+    return make_agent(config).train
