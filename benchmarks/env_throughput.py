@@ -128,7 +128,7 @@ def machine() -> dict:
         "jax": jax.__version__,
         "gymnasium": gym.__version__,
         "python": platform.python_version(),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     }
 
 

@@ -50,10 +50,26 @@ def main(argv: list[str] | None = None) -> int:
         for form in args.forms:
             out = args.out / f"{behaviour}_{form}"
             start = time.perf_counter()
-            code = sweep_beta.main([
-          "--env", args.env, "--behaviour", behaviour, "--form", form, "--betas", *args.betas,
-          "--seeds", str(args.seeds), "--total-steps", str(args.total_steps), "--out", str(out), "--no-progress", *extra,
-      ])  # fmt: skip
+            code = sweep_beta.main(
+                [
+                    "--env",
+                    args.env,
+                    "--behaviour",
+                    behaviour,
+                    "--form",
+                    form,
+                    "--betas",
+                    *args.betas,
+                    "--seeds",
+                    str(args.seeds),
+                    "--total-steps",
+                    str(args.total_steps),
+                    "--out",
+                    str(out),
+                    "--no-progress",
+                    *extra,
+                ]
+            )
             if code != 0:
                 return code
             print(f"{behaviour}/{form}: {time.perf_counter() - start:.1f}s", flush=True)
@@ -66,14 +82,20 @@ def main(argv: list[str] | None = None) -> int:
                 for beta in np.unique(metrics["beta"]):
                     runs = metrics["beta"] == beta
                     row = summary[(algo, round(float(beta), 6))]
-                    rows.append({
-              "algo": algo, "behaviour": behaviour, "form": form, "beta": float(beta),
-              "eval_return_mean": float(row["eval_return_mean"]), "eval_return_ci95": float(row["eval_return_ci95"]),
-              "return_last100_mean": float(row["return_last100_mean"]),
-              "return_last100_ci95": float(row["return_last100_ci95"]),
-              "seeds_solved": f"{int(np.sum(scores['eval_return'][runs] >= args.threshold))}/{int(runs.sum())}",
-              "wall_s": float(row["wall_s"]),
-          })  # fmt: skip
+                    rows.append(
+                        {
+                            "algo": algo,
+                            "behaviour": behaviour,
+                            "form": form,
+                            "beta": float(beta),
+                            "eval_return_mean": float(row["eval_return_mean"]),
+                            "eval_return_ci95": float(row["eval_return_ci95"]),
+                            "return_last100_mean": float(row["return_last100_mean"]),
+                            "return_last100_ci95": float(row["return_last100_ci95"]),
+                            "seeds_solved": f"{int(np.sum(scores['eval_return'][runs] >= args.threshold))}/{int(runs.sum())}",
+                            "wall_s": float(row["wall_s"]),
+                        }
+                    )
     columns = list(rows[0])
     report.write_csv(args.out / "learning_grid.csv", rows, columns)
     (args.out / "learning_grid.md").write_text(

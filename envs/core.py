@@ -82,7 +82,7 @@ class Environment(abc.ABC, Generic[EnvState, EnvParams]):
 
     def check_params(self, params: EnvParams) -> None:
         """Raises ValueError naming the field if `params` is invalid (concrete params only)."""
-        max_steps = getattr(params, "max_steps_in_episode")
+        max_steps = params.max_steps_in_episode
         if isinstance(max_steps, numbers.Real) and (max_steps < 1 or int(max_steps) != max_steps):
             raise ValueError(f"{self.name}: max_steps_in_episode must be a positive integer; got {max_steps!r}")
 

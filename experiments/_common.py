@@ -110,16 +110,10 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> Path:
 
 
 def markdown_table(headers: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
-    """A GitHub markdown table; floats printed with 4 significant digits."""
+    """A GitHub markdown table (`ris_jax.analysis.markdown_table`: floats with 4 significant digits)."""
+    from ris_jax.analysis import markdown_table as table
 
-    def cell(x: Any) -> str:
-        if isinstance(x, float):
-            return f"{x:.4g}"
-        return str(x)
-
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(cell(x) for x in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
+    return table(headers, rows)
 
 
 def write_markdown(path: str | Path, text: str) -> Path:
@@ -137,7 +131,7 @@ def write_config(path: str | Path, config: Mapping[str, Any]) -> Path:
     record = {
         **config,
         "argv": sys.argv,
-        "utc_time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "utc_time": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "python": platform.python_version(),
         "jax": jax.__version__,
         "numpy": np.__version__,
@@ -194,6 +188,7 @@ def run_grids(grids: Mapping[str, Any], out: Path, quiet: bool = False) -> tuple
             def on_segment(done: int, total: int, bar=bar) -> None:
                 bar.update(done - bar.n)
 
+            progress(f"{name}: compiling and running {grid.num_runs} runs as one program", quiet)
             start = time.perf_counter()
             results[name] = grid_lib.run_grid(grid, out, name, on_segment=on_segment)
             timings[name] = round(time.perf_counter() - start, 2)

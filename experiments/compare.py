@@ -96,7 +96,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--bootstrap-reps", type=_common.positive_int, default=2000, help="bootstrap replicates of the CIs")
     p.add_argument("--out", default="results/compare", help="output folder")
     p.add_argument("--fresh", action="store_true", help="recompute runs already saved in --out")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress lines")
     return p.parse_args(argv)
 
 
@@ -238,8 +238,11 @@ def main(argv: list[str] | None = None) -> int:
         compare.plot_learning_curves(out / f"curves_{task}.png", task, by_algo) for task, by_algo in results.items()
     ]
     betas = dict(spec.beta_sources)
-    beta_lines = "".join(f"- {compare.ALGORITHMS[a].label}: beta = {b:g} ({betas[a]})\n" for a, b in spec.betas
-                       if any(a in by for by in results.values()))  # fmt: skip
+    beta_lines = "".join(
+        f"- {compare.ALGORITHMS[a].label}: beta = {b:g} ({betas[a]})\n"
+        for a, b in spec.betas
+        if any(a in by for by in results.values())
+    )
     notes = (
         "".join(f"- {r.task} {compare.ALGORITHMS[r.algo].label}: {'; '.join(r.notes)}\n" for r in runs if r.notes)
         or "- nothing\n"
@@ -256,18 +259,38 @@ def main(argv: list[str] | None = None) -> int:
         f"Betas:\n{beta_lines}\nWhat the comparison changed in the algorithms' defaults:\n{notes}\n"
     )
     _common.write_markdown(out / "report.md", header + "\n".join(sections.values()))
-    _common.write_config(out / "config.json", {
-      "tasks": list(spec.tasks), "algos": None if spec.algos is None else list(spec.algos),
-      "episodes": dict(spec.episodes), "seeds": list(spec.seeds), "prng": "jax.random.PRNGKey(seed), the same for every algorithm",
-      "betas": dict(spec.betas), "beta_sources": betas, "num_logs": spec.num_logs, "eval_episodes": spec.eval_episodes,
-      "bootstrap_reps": reps, "overrides": [dataclasses.asdict(o) for o in spec.overrides],
-      "budget_rule": "step budget = episodes x time limit (an upper bound on the steps of that many episodes)",
-      "skipped": [list(s) for s in spec.skipped()],
-      "runs": [{**r.fingerprint(spec.seeds), "episodes": r.episodes, "time_limit": r.time_limit,
-                "step_budget": r.step_budget, "planned_env_steps": r.planned_env_steps, "notes": list(r.notes),
-                "timing": dict(results[r.task][r.algo].timing)} for r in runs],
-      "wall_s": round(wall, 1), "programs_reused": reused,
-  })  # fmt: skip
+    _common.write_config(
+        out / "config.json",
+        {
+            "tasks": list(spec.tasks),
+            "algos": None if spec.algos is None else list(spec.algos),
+            "episodes": dict(spec.episodes),
+            "seeds": list(spec.seeds),
+            "prng": "jax.random.PRNGKey(seed), the same for every algorithm",
+            "betas": dict(spec.betas),
+            "beta_sources": betas,
+            "num_logs": spec.num_logs,
+            "eval_episodes": spec.eval_episodes,
+            "bootstrap_reps": reps,
+            "overrides": [dataclasses.asdict(o) for o in spec.overrides],
+            "budget_rule": "step budget = episodes x time limit (an upper bound on the steps of that many episodes)",
+            "skipped": [list(s) for s in spec.skipped()],
+            "runs": [
+                {
+                    **r.fingerprint(spec.seeds),
+                    "episodes": r.episodes,
+                    "time_limit": r.time_limit,
+                    "step_budget": r.step_budget,
+                    "planned_env_steps": r.planned_env_steps,
+                    "notes": list(r.notes),
+                    "timing": dict(results[r.task][r.algo].timing),
+                }
+                for r in runs
+            ],
+            "wall_s": round(wall, 1),
+            "programs_reused": reused,
+        },
+    )
     if not args.quiet:
         print(sections["table1"] + "\n" + sections["table1b_eval"] + "\n" + sections["table2"])
     say(

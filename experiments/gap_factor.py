@@ -5,7 +5,7 @@ The paper runs RIS off-policy learning on CartPole-v1, 500 simulations per
 gap factor, and claims that "when the gap widens, variance escalates", in the
 total rewards across episodes and, as the cause, in the importance weights.
 It does not define the gap; here it is the gap g of the `mixture` behaviour
-policy b = (1 - g) pi + g uniform (DESIGN.md): g = 0 is on-policy, g = 1 a
+policy b = (1 - g) pi + g uniform (docs/DESIGN.md, "Behaviour modes"): g = 0 is on-policy, g = 1 a
 uniformly random behaviour. Per gap, over the simulations (seeds):
 
   rewards: pi's final evaluation return (mean of --eval-episodes episodes of
@@ -32,8 +32,9 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
 
@@ -97,16 +98,13 @@ def group_stats(values, name: str) -> dict[str, float]:
     """Mean, Student-t 95% half-width and sample variance (ddof = 1) of the finite `values`."""
     import numpy as np
 
-    from ris_jax.stats import mean_ci95
+    from ris_jax.analysis import mean_ci
 
     v = np.asarray(values, np.float64)
     v = v[np.isfinite(v)]
-    if v.size >= 2:
-        mean, half = mean_ci95(v)
-        var = float(np.var(v, ddof=1))
-    else:
-        mean, half, var = (float(v[0]) if v.size else float("nan")), float("nan"), float("nan")
-    return {f"{name}_mean": float(mean), f"{name}_ci95": float(half), f"{name}_var": var}
+    mean, half = mean_ci(v)
+    var = float(np.var(v, ddof=1)) if v.size >= 2 else float("nan")
+    return {f"{name}_mean": mean, f"{name}_ci95": half, f"{name}_var": var}
 
 
 def trend(x: Sequence[float], y: Sequence[float]) -> dict[str, Any]:
@@ -162,7 +160,7 @@ def add_run_options(p, *, fisher_default: str, fisher_help: str) -> None:
         help="calls of each compiled program (progress steps); must divide --num-logs",
     )
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the simulations")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress output")
 
 
 def check_run_options(args) -> None:
@@ -184,7 +182,14 @@ def parse_args(argv=None):
         default=list(DEFAULT_GAPS),
         help="gap factors g in [0, 1] of the behaviour b = (1-g) pi + g uniform",
     )
-    p.add_argument("--sims", type=_common.positive_int, default=DEFAULT_SIMS, help="simulations (seeds) per gap")
+    p.add_argument(
+        "--sims",
+        "--seeds",
+        dest="sims",
+        type=_common.positive_int,
+        default=DEFAULT_SIMS,
+        help="simulations (seeds) per gap",
+    )
     p.add_argument("--full", action="store_true", help=f"the paper's {PAPER_SIMS} simulations per gap")
     p.add_argument(
         "--total-steps",
@@ -313,30 +318,45 @@ def findings(algo: str, rows, scores_by_gap) -> tuple[str, str]:
         f"{rows[-1]['weight_var_mean']:.4g} at gap {gaps[-1]:g}; {tw['word']} with the gap "
         f"(Kendall tau {tw['tau']:.2f}, p {tw['p']:.2g}); largest single weight {max(r['weight_max'] for r in rows):.3g}."
     )
-    rising = sum(w == "increases" for w in words)
-    if rising == len(words) and tw["word"] == "increases":
-        verdict = "holds"
-    elif rising == 0:
-        verdict = "does not hold"
-    else:
-        verdict = "mixed"
-    falling = sum(w == "decreases" for w in words)
-    why = (
-        ""
-        if verdict != "does not hold"
-        else f": {falling} of them decrease significantly"
-        if falling
-        else f": no significant increase at {min(r['sims'] for r in rows)} simulations per gap"
-    )
+    verdict, rising, why = claim_verdict(words, "increase", tw["word"] == "increases", rows, "gap")
     lines.append(
         f'- **verdict: the claim "when the gap widens, variance escalates" {verdict.upper()}**: '
         f"{rising} of {len(words)} reward-variance measures increase significantly with the gap "
         f"({', '.join(words)}){why}; the weight variance {tw['word']}."
     )
+    return verdict, "\n".join(lines + nonfinite_lines(rows)) + "\n"
+
+
+def claim_verdict(words, expected: str, also: bool, rows, per: str) -> tuple[str, int, str]:
+    """`(verdict, moving, why)` of a claim that every measure `expected`s ("increase"/"decrease") significantly.
+
+    "holds" when all of `words` (trend words) go the expected way and `also`; "does
+    not hold" when none does; else "mixed". `why` explains a "does not hold".
+    """
+    opposite = "decrease" if expected == "increase" else "increase"
+    moving = sum(w == expected + "s" for w in words)
+    if moving == len(words) and also:
+        verdict = "holds"
+    elif moving == 0:
+        verdict = "does not hold"
+    else:
+        verdict = "mixed"
+    against = sum(w == opposite + "s" for w in words)
+    why = (
+        ""
+        if verdict != "does not hold"
+        else f": {against} of them {opposite} significantly"
+        if against
+        else f": no significant {expected} at {min(r['sims'] for r in rows)} simulations per {per}"
+    )
+    return verdict, moving, why
+
+
+def nonfinite_lines(rows) -> list[str]:
     nonfinite = sum(r["nonfinite_sims"] for r in rows)
     if nonfinite:
-        lines.append(f"- {nonfinite} simulations produced non-finite values and are left out of every statistic.")
-    return verdict, "\n".join(lines) + "\n"
+        return [f"- {nonfinite} simulations produced non-finite values and are left out of every statistic."]
+    return []
 
 
 def plot(rows_by_algo, curves_by_algo, path):
@@ -388,8 +408,6 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     configs = {algo: build_config(args, algo) for algo in args.algos}
     out = _common.prepare_out(args.out)
-
-    import numpy as np
 
     from ris_jax.config import config_to_dict
 

@@ -94,7 +94,7 @@ def parse_args(argv=None):
     )
     p.add_argument("--chunk", type=_common.positive_int, default=100, help="episodes per compiled call (progress)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (MDPs, starts, episodes)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress lines")
     args = p.parse_args(argv)
     if args.full:
         args.mdps, args.states, args.episodes = PAPER["mdps"], PAPER["states"], PAPER["episodes"]
@@ -143,7 +143,7 @@ def _initial_tables(plan: Plan, num_mdps: int):
     return tables
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled_setup(num_mdps: int, num_states: int, num_episodes: int, termination_prob: float):
     """jit: (seed, pi [S, 2], gamma) -> (MDPs [M], Q^pi [M, S, 2], episode keys [M, E, 2])."""
     import jax
@@ -167,7 +167,7 @@ def _policy(num_states: int, first_action_prob: float):
     return np.broadcast_to(np.array([first_action_prob, 1.0 - first_action_prob]), (num_states, 2)).copy()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled_chunk(plan: Plan):
     """jit(vmap over MDPs of a scan over episodes).
 

@@ -43,11 +43,13 @@ sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve
 
 import _common  # noqa: E402
 from gap_factor import (  # noqa: E402
-    add_run_options,
-    check_run_options,
     ALGOS,
     TREND_ALPHA,
+    add_run_options,
+    check_run_options,
+    claim_verdict,
     group_stats,
+    nonfinite_lines,
     per_run_scores,
     simulation_grids,
     spread_test,
@@ -68,7 +70,14 @@ def parse_args(argv=None):
     p.add_argument(
         "--betas", type=_common.unit_interval, nargs="+", default=list(DEFAULT_BETAS), help="beta values in [0, 1]"
     )
-    p.add_argument("--sims", type=_common.positive_int, default=DEFAULT_SIMS, help="simulations (seeds) per beta")
+    p.add_argument(
+        "--sims",
+        "--seeds",
+        dest="sims",
+        type=_common.positive_int,
+        default=DEFAULT_SIMS,
+        help="simulations (seeds) per beta",
+    )
     p.add_argument("--full", action="store_true", help=f"the paper's {PAPER_SIMS} simulations per beta")
     p.add_argument(
         "--total-steps",
@@ -230,30 +239,13 @@ def findings(algo: str, rows, g) -> tuple[str, str]:
             f"- {label} (not part of the verdict): {values[0]:.4g} at beta {betas[0]:g}, "
             f"{values[-1]:.4g} at beta {betas[-1]:g}; {t['word']} with beta (Kendall tau {t['tau']:.2f}, p {t['p']:.2g})."
         )
-    falling = sum(w == "decreases" for w in words)
-    if all(stable) and falling == len(words):
-        verdict = "holds"
-    elif falling == 0:
-        verdict = "does not hold"
-    else:
-        verdict = "mixed"
-    rising = sum(w == "increases" for w in words)
-    why = (
-        ""
-        if verdict != "does not hold"
-        else f": {rising} of them increase significantly"
-        if rising
-        else f": no significant decrease at {min(r['sims'] for r in rows)} simulations per beta"
-    )
+    verdict, falling, why = claim_verdict(words, "decrease", all(stable), rows, "beta")
     lines.append(
         f'- **verdict: the claim "total reward is stable while the variance decreases as beta increases" '
         f"{verdict.upper()}**: total reward stable across betas in {sum(stable)} of {len(stable)} measures; "
         f"{falling} of {len(words)} variance measures decrease significantly with beta ({', '.join(words)}){why}."
     )
-    nonfinite = sum(r["nonfinite_sims"] for r in rows)
-    if nonfinite:
-        lines.append(f"- {nonfinite} simulations produced non-finite values and are left out of every statistic.")
-    return verdict, "\n".join(lines) + "\n"
+    return verdict, "\n".join(lines + nonfinite_lines(rows)) + "\n"
 
 
 def plot(algo: str, rows, g, steps, path):
@@ -306,8 +298,6 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     configs = {algo: build_config(args, algo) for algo in args.algos}
     out = _common.prepare_out(args.out)
-
-    import numpy as np
 
     from ris_jax.config import config_to_dict
 

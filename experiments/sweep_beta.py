@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import _common  # noqa: E402
+
 from ris_jax.config import ACTOR_OPTIMIZERS, ALGORITHMS, ConfigError, TrainConfig  # noqa: E402
 
 DEFAULT_BETAS = tuple(round(0.1 * i, 1) for i in range(11))
@@ -110,7 +111,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--out", default=None, help="output folder (default results/sweep_beta/<env>)")
     p.add_argument("--fresh", action="store_true", help="discard what --out holds and start over")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", "--quiet", dest="no_progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
 
@@ -120,7 +121,7 @@ def build_spec(args: argparse.Namespace):
     from ris_jax.sweep import SweepSpec
 
     form = args.form
-    if form is None:  # densities make the paper form unit-dependent (DESIGN.md)
+    if form is None:  # densities make the paper form unit-dependent (docs/DESIGN.md, "Weight forms")
         base_env, params = envs.make(args.env) if args.env in envs.registered() else (None, None)
         form = "exact" if base_env is not None and not hasattr(base_env.action_space(params), "n") else "paper"
     config = TrainConfig(

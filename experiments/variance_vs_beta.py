@@ -43,7 +43,9 @@ ESTIMATORS = ("ris-paper", "ris-exact", "is")
 def parse_args(argv=None):
     p = _common.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="results/variance_vs_beta", help="output folder")
-    p.add_argument("--sims", type=_common.positive_int, default=PAPER_SIMS, help="simulations per beta")
+    p.add_argument(
+        "--sims", "--seeds", dest="sims", type=_common.positive_int, default=PAPER_SIMS, help="simulations per beta"
+    )
     p.add_argument(
         "--samples", type=_common.positive_int, default=1000, help="actions A ~ b drawn in each simulation (>= 2)"
     )
@@ -63,7 +65,7 @@ def parse_args(argv=None):
         action="store_true",
         help=f"the paper's counts ({PAPER_SIMS} simulations per beta; the default already uses them)",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress lines")
     args = p.parse_args(argv)
     if args.full:
         args.sims = PAPER_SIMS
@@ -205,7 +207,7 @@ def findings(rows, betas) -> str:
                 f"Theorem 2 / measured weight variance over "
                 f"[{_fmt((theorem[interior] / wv[interior]).min())}, {_fmt((theorem[interior] / wv[interior]).max())}]."
             )
-        for name, values, ci in (("weight", wv, _series(rows, est, "ci95_weight_var")), ("estimate", ev, ev_ci)):
+        for name, values, _ci in (("weight", wv, _series(rows, est, "ci95_weight_var")), ("estimate", ev, ev_ci)):
             rises = [
                 f"{betas[i]:g}->{betas[i + 1]:g} (+{_fmt(values[i + 1] - values[i])})"
                 for i in range(len(betas) - 1)

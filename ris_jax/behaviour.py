@@ -2,7 +2,7 @@
 
 The paper samples actions from a separate "off-policy network" (24 CReLU units,
 softmax out) but never says how that network is trained. We offer three modes
-(DESIGN.md, "Behaviour policy"):
+(docs/DESIGN.md, "Behaviour modes"):
 
 - ``mixture`` (default): ``b = (1 - g) pi + g u`` with u uniform over the
   actions (or over the action box), held constant in the gradients. The gap

@@ -51,11 +51,9 @@ finished results.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import time
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -63,113 +61,21 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
-from ris_jax import stats
+from ris_jax import analysis, stats
+from ris_jax.comparison_tasks import (  # noqa: F401  (the comparison's data, re-exported)
+    ALGORITHMS,
+    FAST_PRESET,
+    FAST_TASKS,
+    HUMANOID_NUM_ENVS,
+    HUMANOID_RIS,
+    PAPER_BASELINES,
+    RIS_ALGOS,
+    TASKS,
+    Algorithm,
+    Task,
+    env_info,
+)
 from ris_jax.config import TrainConfig
-
-# --------------------------------------------------------------------------- tasks and algorithms
-
-
-@dataclasses.dataclass(frozen=True)
-class Task:
-    """One environment of the paper's comparison.
-
-    Attributes:
-      name: our name of the task (the environment, e.g. ``CartPole-v0``).
-      paper_name: the environment the paper names.
-      discrete_env: the ``envs`` name softmax learners run on, or None.
-      continuous_env: the ``envs`` name continuous-action learners run on, or None.
-      paper_episodes: the paper's budget in episodes.
-      fast_episodes: the budget of the fast CPU preset.
-      paper_algos: the algorithms the paper's tables report on this task.
-    """
-
-    name: str
-    paper_name: str
-    discrete_env: str | None
-    continuous_env: str | None
-    paper_episodes: int
-    fast_episodes: int
-    paper_algos: tuple[str, ...]
-
-    def env_for(self, algo: str) -> str | None:
-        """The environment ``algo`` runs on for this task, None when it cannot run here."""
-        if ALGORITHMS[algo].continuous_only:
-            return self.continuous_env
-        return self.discrete_env if self.discrete_env is not None else self.continuous_env
-
-    @property
-    def time_limit(self) -> int:
-        names = [e for e in (self.discrete_env, self.continuous_env) if e is not None]
-        limits = {env_info(e)[0] for e in names}
-        if len(limits) != 1:  # the budget conversion needs one limit per task
-            raise ValueError(f"task {self.name}: its environments {names} have different time limits {sorted(limits)}")
-        return limits.pop()
-
-
-@functools.lru_cache(maxsize=None)
-def env_info(name: str) -> tuple[int, bool]:
-    """``(time_limit, continuous_actions)`` of the ``envs`` environment ``name``."""
-    import envs
-
-    env, params = envs.make(name)
-    return int(params.max_steps_in_episode), not hasattr(env.action_space(params), "n")
-
-
-@dataclasses.dataclass(frozen=True)
-class Algorithm:
-    """A learner of the comparison.
-
-    Attributes:
-      name: the command-line name.
-      label: the name in the tables.
-      family: ``ris`` (``ris_jax.train``) or ``baseline`` (``ris_jax.baselines``).
-      learner: for ``ris``, ``TrainConfig.algo``; for ``baseline``, the key of ``BASELINES``.
-      weight: for ``ris``, ``TrainConfig.weight``.
-      continuous_only: runs only on continuous actions (SAC).
-      uses_beta: the RIS smoothing parameter matters (``weight="ris"``).
-    """
-
-    name: str
-    label: str
-    family: str
-    learner: str
-    weight: str | None = None
-    continuous_only: bool = False
-
-    @property
-    def uses_beta(self) -> bool:
-        return self.weight == "ris"
-
-
-ALGORITHMS: dict[str, Algorithm] = {
-    a.name: a
-    for a in (
-        Algorithm("ris-off-pac", "RIS-off-PAC", "ris", "ris-off-pac", weight="ris"),
-        Algorithm("ris-off-pnac", "RIS-off-PNAC", "ris", "ris-off-pnac", weight="ris"),
-        Algorithm("off-pac-is", "Off-PAC (IS)", "ris", "ris-off-pac", weight="is"),
-        Algorithm("off-pac-truncated-is", "Off-PAC (truncated IS)", "ris", "ris-off-pac", weight="truncated-is"),
-        Algorithm("a3c", "A3C (as A2C)", "baseline", "a3c"),
-        Algorithm("ppo", "PPO", "baseline", "ppo"),
-        Algorithm("pg", "PG (REINFORCE)", "baseline", "pg"),
-        Algorithm("sac", "SAC", "baseline", "sac", continuous_only=True),
-    )
-}
-RIS_ALGOS = ("ris-off-pac", "ris-off-pnac")
-PAPER_BASELINES = ("a3c", "ppo", "pg", "sac")
-
-_SOFTMAX_SET = ("ris-off-pac", "ris-off-pnac", "a3c", "ppo", "pg")
-TASKS: dict[str, Task] = {
-    t.name: t
-    for t in (
-        Task("CartPole-v0", "CartPole-v0", "CartPole-v0", None, 300, 300, _SOFTMAX_SET),
-        Task("MountainCar-v0", "MountainCar-v0", "MountainCar-v0", None, 100, 100, _SOFTMAX_SET),
-        Task("Pendulum-v1", "Pendulum-v0", "PendulumDiscrete-v1", "Pendulum-v1", 1000, 100, _SOFTMAX_SET + ("sac",)),
-        Task(
-            "Humanoid", "Humanoid-v2", None, "Humanoid", 5000, 50, ("ris-off-pac", "ris-off-pnac", "a3c", "ppo", "sac")
-        ),
-    )
-}
-FAST_TASKS = ("CartPole-v0", "Pendulum-v1", "MountainCar-v0")
 
 # Fields the comparison itself sets; ``--set`` may not change them.
 _RESERVED_FIELDS = (
@@ -208,13 +114,7 @@ class Override:
         return who and (self.task is None or self.task == task)
 
 
-# The fast CPU preset's SAC: CleanRL's (256, 256) networks with 256-transition
-# minibatches took over 15 minutes for 5 seeds x 20k Pendulum steps on the
-# shared 2-core CPU machine; (64, 64) and 64 take about a minute.
-FAST_OVERRIDES = (
-    Override("sac", "hidden_sizes", (64, 64), source="fast CPU preset"),
-    Override("sac", "batch_size", 64, source="fast CPU preset"),
-)
+FAST_OVERRIDES = tuple(Override(t, f, v, source="fast CPU preset") for t, f, v in FAST_PRESET)
 
 
 def _config_class(algo: str) -> type:
@@ -291,7 +191,7 @@ class ComparisonSpec:
     eval_episodes: int = 10
     overrides: tuple[Override, ...] = ()
 
-    def validate(self) -> "ComparisonSpec":
+    def validate(self) -> ComparisonSpec:
         if not self.tasks:
             raise ValueError("no tasks given; choose from " + str(list(TASKS)))
         for task in self.tasks:
@@ -363,10 +263,14 @@ class Run:
     def fingerprint(self, seeds: Sequence[int]) -> dict[str, Any]:
         """Everything that determines the results of this run (compared before reusing saved ones)."""
         return {
-        "task": self.task, "algo": self.algo, "env": self.env, "beta": self.beta,
-        "config_class": type(self.config).__name__, "config": _jsonable(dataclasses.asdict(self.config)),
-        "seeds": [int(s) for s in seeds],
-    }  # fmt: skip
+            "task": self.task,
+            "algo": self.algo,
+            "env": self.env,
+            "beta": self.beta,
+            "config_class": type(self.config).__name__,
+            "config": _jsonable(dataclasses.asdict(self.config)),
+            "seeds": [int(s) for s in seeds],
+        }
 
 
 def _jsonable(obj: Any) -> Any:
@@ -379,10 +283,6 @@ def _steps_per_update(algo: str, config: Any) -> int:
     return config.batch_size
 
 
-_HUMANOID_RIS = {"num_envs": 256, "normalize_observations": True, "actor_lr": 3e-4, "critic_lr": 1e-3}
-_HUMANOID_ENVS = {"a3c": 256, "ppo": 64}
-
-
 def _defaults_for(algo: str, task: Task, env: str, step_budget: int, cls: type) -> tuple[dict[str, Any], list[str]]:
     """What the comparison sets beyond env/budget for ``algo`` on ``task``, and why (for the captions)."""
     values: dict[str, Any] = {}
@@ -391,21 +291,21 @@ def _defaults_for(algo: str, task: Task, env: str, step_budget: int, cls: type) 
     if ALGORITHMS[algo].family == "ris":
         values["weight"] = ALGORITHMS[algo].weight
         values["algo"] = ALGORITHMS[algo].learner
-        if continuous:  # densities make the paper's form unit dependent (DESIGN.md)
+        if continuous:  # densities make the paper's form unit dependent (docs/DESIGN.md, "Weight forms")
             values["form"] = "exact"
             notes.append("RIS weight form exact (continuous actions)")
         if task.name == "Humanoid":
-            values.update(_HUMANOID_RIS)
+            values.update(HUMANOID_RIS)
             notes.append(
                 "Humanoid settings of benchmarks/throughput.py: "
-                + ", ".join(f"{k}={v}" for k, v in _HUMANOID_RIS.items())
+                + ", ".join(f"{k}={v}" for k, v in HUMANOID_RIS.items())
             )
             if algo == "ris-off-pnac":
                 values["fisher_structure"] = "unit"
                 notes.append("per-unit block inverse Fisher (a full one over the Humanoid actor is 160 MB per run)")
-    elif task.name == "Humanoid" and algo in _HUMANOID_ENVS:
-        values["num_envs"] = _HUMANOID_ENVS[algo]
-        notes.append(f"num_envs={_HUMANOID_ENVS[algo]} on Humanoid (GPU throughput)")
+    elif task.name == "Humanoid" and algo in HUMANOID_NUM_ENVS:
+        values["num_envs"] = HUMANOID_NUM_ENVS[algo]
+        notes.append(f"num_envs={HUMANOID_NUM_ENVS[algo]} on Humanoid (GPU throughput)")
     if algo == "pg":
         values["rollout_length"] = 2 * time_limit
         notes.append(f"rollout_length = 2 x time limit = {2 * time_limit}")
@@ -535,6 +435,10 @@ def betas_from_sweep(path: str | Path, algos: Sequence[str], env: str | None = N
 def run_entry(run: Run, seeds: Sequence[int]) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """Runs every seed of ``run`` as ONE compiled program (``jax.jit(jax.vmap(train))``).
 
+    The whole run is one program here, not a ``ris_jax.grid`` of segments: the
+    stored comparison results were made this way, and splitting the program
+    changes XLA's rounding of the diagnostics (and of SAC's returns).
+
     Returns:
       ``(metrics, timing)``: the learner's metrics with a leading ``[seeds]``
       axis, as NumPy arrays; ``timing`` with ``compile_s`` and ``run_s``.
@@ -542,18 +446,12 @@ def run_entry(run: Run, seeds: Sequence[int]) -> tuple[dict[str, np.ndarray], di
     import jax
     import jax.numpy as jnp
 
+    from ris_jax import grid, loop
+
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, jnp.uint32))
-    if ALGORITHMS[run.algo].family == "ris":
-        from ris_jax.train import make_train
-
-        train = make_train(run.config)
-        beta = jnp.asarray(run.config.beta, jnp.float32)
-        program = jax.jit(jax.vmap(lambda key: train(key, beta)[1]))  # metrics only: the state is not copied out
-    else:
-        from ris_jax.baselines import BASELINES
-
-        train = BASELINES[ALGORITHMS[run.algo].learner][1](run.config)
-        program = jax.jit(jax.vmap(lambda key: train(key)[1]))
+    train = loop.train_of(grid.learner_for(run.config))
+    hyper = run.config.hyperparams() if ALGORITHMS[run.algo].family == "ris" else None
+    program = jax.jit(jax.vmap(lambda key: train(key, hyper)[1]))  # metrics only: the state is not copied out
     start = time.perf_counter()
     compiled = program.lower(keys).compile()
     compiled_at = time.perf_counter()
@@ -595,39 +493,19 @@ def load_result(path: Path, run: Run, seeds: Sequence[int]):
 # --------------------------------------------------------------------------- statistics
 
 
-def diverged_seeds(metrics: Mapping[str, np.ndarray]) -> np.ndarray:
-    """``[seeds]`` bool: the run produced a non-finite value (loss, weight, parameter or evaluation)."""
-    bad = np.asarray(metrics["nonfinite"]).reshape(len(metrics["eval_return"]), -1).sum(axis=1) > 0
-    bad |= ~np.isfinite(np.asarray(metrics["eval_return"], np.float64)).all(axis=1)
-    if "first_nonfinite" in metrics:
-        bad |= np.asarray(metrics["first_nonfinite"]) >= 0
-    return bad
-
-
-def last_episode_returns(metrics: Mapping[str, np.ndarray]) -> list[np.ndarray]:
-    """Per seed, the returns of its last (up to 100) finished behaviour episodes, oldest first."""
-    recent = np.asarray(metrics["recent_returns"], np.float64)
-    return [row[np.isfinite(row)] for row in recent]
+diverged_seeds = analysis.diverged
+last_episode_returns = analysis.last_episode_returns
 
 
 def seed_scores(metrics: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Per-seed scores ``[seeds]``: ``last100`` (mean of the last finished episodes; NaN if none) and ``final_eval``."""
-    last = [r.mean() if r.size else np.nan for r in last_episode_returns(metrics)]
-    return {"last100": np.asarray(last), "final_eval": np.asarray(metrics["eval_return"], np.float64)[:, -1]}
+    return {"last100": analysis.last100(metrics), "final_eval": np.asarray(metrics["eval_return"], np.float64)[:, -1]}
 
 
 SCORES = {"last100": "mean return of the last 100 behaviour episodes", "final_eval": "final evaluation return of pi"}
 
 
-def _ci(values: np.ndarray) -> tuple[float, float]:
-    """``(mean, Student-t 95% half-width)``; NaN half-width for fewer than 2 values, NaN mean for none."""
-    values = np.asarray(values, np.float64)
-    if values.size == 0:
-        return math.nan, math.nan
-    if values.size < 2:
-        return float(values.mean()), math.nan
-    mean, half = stats.mean_ci95(values)
-    return float(mean), float(half)
+_ci = analysis.mean_ci
 
 
 @dataclasses.dataclass(frozen=True)
@@ -679,19 +557,32 @@ def table1_rows(results: Results) -> list[dict[str, Any]]:
             last_mean, last_ci = _ci(res.scores("last100"))
             pooled_mean, pooled_ci = _ci(pooled)
             eval_mean, eval_ci = _ci(res.scores("final_eval"))
-            rows.append({
-          "task": task, "env": run.env, "algo": algo, "label": ALGORITHMS[algo].label,
-          "budget_episodes": run.episodes, "time_limit": run.time_limit, "step_budget": run.step_budget,
-          "env_steps": int(np.asarray(m["env_steps"])[0, -1]), "beta": "" if run.beta is None else run.beta,
-          "n_seeds": int(res.good.sum()),
-          "diverged_seeds": " ".join(str(i) for i in np.flatnonzero(~res.good)),
-          "episodes_finished_mean": float(np.mean(m["episodes_total"])),
-          "last_episodes_min": int(min((r.size for r in last_episode_returns(m)), default=0)),
-          "last100_mean": last_mean, "last100_ci95_seeds": last_ci,
-          "pooled_mean": pooled_mean, "pooled_ci95_episodes": pooled_ci, "pooled_n": int(pooled.size),
-          "final_eval_mean": eval_mean, "final_eval_ci95_seeds": eval_ci,
-          "compile_s": round(res.timing.get("compile_s", math.nan), 2), "run_s": round(res.timing.get("run_s", math.nan), 2),
-      })  # fmt: skip
+            rows.append(
+                {
+                    "task": task,
+                    "env": run.env,
+                    "algo": algo,
+                    "label": ALGORITHMS[algo].label,
+                    "budget_episodes": run.episodes,
+                    "time_limit": run.time_limit,
+                    "step_budget": run.step_budget,
+                    "env_steps": int(np.asarray(m["env_steps"])[0, -1]),
+                    "beta": "" if run.beta is None else run.beta,
+                    "n_seeds": int(res.good.sum()),
+                    "diverged_seeds": " ".join(str(i) for i in np.flatnonzero(~res.good)),
+                    "episodes_finished_mean": float(np.mean(m["episodes_total"])),
+                    "last_episodes_min": int(min((r.size for r in last_episode_returns(m)), default=0)),
+                    "last100_mean": last_mean,
+                    "last100_ci95_seeds": last_ci,
+                    "pooled_mean": pooled_mean,
+                    "pooled_ci95_episodes": pooled_ci,
+                    "pooled_n": int(pooled.size),
+                    "final_eval_mean": eval_mean,
+                    "final_eval_ci95_seeds": eval_ci,
+                    "compile_s": round(res.timing.get("compile_s", math.nan), 2),
+                    "run_s": round(res.timing.get("run_s", math.nan), 2),
+                }
+            )
     return rows
 
 
@@ -739,14 +630,26 @@ def table2_rows(results: Results) -> list[dict[str, Any]]:
                 x, y = ris.scores("last100"), res.scores("last100")
                 h_s, p_s = _kruskal(x, y)
                 diff = float(ris_pooled.mean() - pooled.mean()) if ris_pooled.size and pooled.size else math.nan
-                rows.append({
-            "task": task, "ris_algo": ris_algo, "baseline": other,
-            "pair": f"{ALGORITHMS[ris_algo].label} vs. {ALGORITHMS[other].label}",
-            "n_ris_episodes": int(ris_pooled.size), "n_baseline_episodes": int(pooled.size),
-            "H_episodes": h_ep, "p_episodes": p_ep, "n_ris_seeds": int(x.size), "n_baseline_seeds": int(y.size),
-            "H_seed_means": h_s, "p_seed_means": p_s, "mean_difference": diff,
-            "ris_higher": "" if math.isnan(diff) else ("yes" if diff > 0 else "no" if diff < 0 else "equal"),
-        })  # fmt: skip
+                rows.append(
+                    {
+                        "task": task,
+                        "ris_algo": ris_algo,
+                        "baseline": other,
+                        "pair": f"{ALGORITHMS[ris_algo].label} vs. {ALGORITHMS[other].label}",
+                        "n_ris_episodes": int(ris_pooled.size),
+                        "n_baseline_episodes": int(pooled.size),
+                        "H_episodes": h_ep,
+                        "p_episodes": p_ep,
+                        "n_ris_seeds": int(x.size),
+                        "n_baseline_seeds": int(y.size),
+                        "H_seed_means": h_s,
+                        "p_seed_means": p_s,
+                        "mean_difference": diff,
+                        "ris_higher": ""
+                        if math.isnan(diff)
+                        else ("yes" if diff > 0 else "no" if diff < 0 else "equal"),
+                    }
+                )
     return rows
 
 
@@ -763,8 +666,18 @@ def iqm_rows(results: Results, reps: int = 2000, seed: int = 0) -> list[dict[str
                 value, low, high = (
                     stats.iqm_bootstrap_ci(values[:, None], reps=reps, seed=seed) if values.size else (math.nan,) * 3
                 )
-                rows.append({"task": task, "algo": algo, "label": ALGORITHMS[algo].label, "score": score,
-                     "n_seeds": int(values.size), "iqm": value, "ci_low": low, "ci_high": high})  # fmt: skip
+                rows.append(
+                    {
+                        "task": task,
+                        "algo": algo,
+                        "label": ALGORITHMS[algo].label,
+                        "score": score,
+                        "n_seeds": int(values.size),
+                        "iqm": value,
+                        "ci_low": low,
+                        "ci_high": high,
+                    }
+                )
     return rows
 
 
@@ -810,39 +723,56 @@ def probability_of_improvement_rows(results: Results, reps: int = 2000, seed: in
     for ris_algo in RIS_ALGOS:
         for other in others:
             for score in SCORES:
-                pairs = [(task, by_algo[ris_algo].scores(score), by_algo[other].scores(score))
-                 for task, by_algo in results.items() if ris_algo in by_algo and other in by_algo]  # fmt: skip
+                pairs = [
+                    (task, by_algo[ris_algo].scores(score), by_algo[other].scores(score))
+                    for task, by_algo in results.items()
+                    if ris_algo in by_algo and other in by_algo
+                ]
                 pairs = [p for p in pairs if p[1].size and p[2].size]
                 for task, x, y in pairs:
                     prob, low, high = probability_of_improvement_ci([x], [y], reps, seed)
-                    rows.append({"task": task, "ris_algo": ris_algo, "baseline": other, "score": score, "n_tasks": 1,
-                       "probability": prob, "ci_low": low, "ci_high": high})  # fmt: skip
+                    rows.append(
+                        {
+                            "task": task,
+                            "ris_algo": ris_algo,
+                            "baseline": other,
+                            "score": score,
+                            "n_tasks": 1,
+                            "probability": prob,
+                            "ci_low": low,
+                            "ci_high": high,
+                        }
+                    )
                 if len(pairs) > 1:
                     prob, low, high = probability_of_improvement_ci(
                         [p[1] for p in pairs], [p[2] for p in pairs], reps, seed
                     )
-                    rows.append({"task": "all", "ris_algo": ris_algo, "baseline": other, "score": score, "n_tasks": len(pairs),
-                       "probability": prob, "ci_low": low, "ci_high": high})  # fmt: skip
+                    rows.append(
+                        {
+                            "task": "all",
+                            "ris_algo": ris_algo,
+                            "baseline": other,
+                            "score": score,
+                            "n_tasks": len(pairs),
+                            "probability": prob,
+                            "ci_low": low,
+                            "ci_high": high,
+                        }
+                    )
     return rows
 
 
 # --------------------------------------------------------------------------- markdown
 
 
-def _fmt(x: Any, digits: int = 4) -> str:
-    if isinstance(x, (float, np.floating)):
-        return "--" if math.isnan(x) else f"{x:.{digits}g}"
-    return str(x)
+_fmt = analysis.cell
 
 
 def _pm(mean: float, half: float) -> str:
     return "--" if math.isnan(mean) else f"{mean:.4g} ± {_fmt(half, 3)}"
 
 
-def _markdown(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(_fmt(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
+_markdown = analysis.markdown_table
 
 
 def _algo_order(results: Results) -> list[str]:
@@ -896,8 +826,14 @@ def table1_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
                 ]
         body.append(row)
     n_seeds = max(r["n_seeds"] for r in rows)
-    behaviours = sorted({(r.run.config.behaviour, r.run.config.gap) for by in results.values() for r in by.values()
-                       if ALGORITHMS[r.run.algo].family == "ris"})  # fmt: skip
+    behaviours = sorted(
+        {
+            (r.run.config.behaviour, r.run.config.gap)
+            for by in results.values()
+            for r in by.values()
+            if ALGORITHMS[r.run.algo].family == "ris"
+        }
+    )
     ris_text = "".join(
         f" For the RIS learners these are episodes of the behaviour policy b (`{mode}`"
         + (f": b = (1 - g) pi + g uniform, g = {gap:g}" if mode == "mixture" else "")
@@ -1029,17 +965,7 @@ def probability_of_improvement_markdown(rows: Sequence[Mapping[str, Any]], resul
 # --------------------------------------------------------------------------- figures
 
 
-def _curve(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and Student-t 95% half-width over seeds per point; NaN where a seed has no value there."""
-    values = np.asarray(values, np.float64)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a point where no seed has a value is NaN, as documented
-        mean = np.nanmean(values, axis=0)
-    half = np.full(values.shape[1], np.nan)
-    ok = np.isfinite(values).all(axis=0)
-    if values.shape[0] >= 2 and ok.any():
-        half[ok] = stats.mean_ci95(values[:, ok], axis=0)[1]
-    return mean, half
+_curve = analysis.mean_ci_columns
 
 
 def plot_learning_curves(path: Path, task: str, by_algo: Mapping[str, Result]) -> Path:
@@ -1055,7 +981,7 @@ def plot_learning_curves(path: Path, task: str, by_algo: Mapping[str, Result]) -
         ("eval_return", "evaluation return of pi"),
     ]
     for ax, (key, label) in zip(axes, panels):
-        for i, (algo, res) in enumerate(by_algo.items()):
+        for algo, res in by_algo.items():
             good = res.good
             if not good.any():
                 continue

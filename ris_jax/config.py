@@ -31,8 +31,6 @@ ALGORITHMS = ("ris-off-pac", "ris-off-pnac")
 ACTOR_OPTIMIZERS = ("adam", "sgd")
 
 
-
-
 def _choice(field: str, value: Any, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise ConfigError(f"{field}={value!r} is not allowed; choose one of {list(allowed)}")
@@ -184,7 +182,7 @@ class TrainConfig:
         values.update(overrides)
         return HyperParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 
-    def validate(self) -> "TrainConfig":
+    def validate(self) -> TrainConfig:
         """Raise ``ConfigError`` on the first bad field; return ``self`` when all are good."""
         import envs  # local: envs imports nothing of ris_jax, keep the dependency one-way
 

@@ -31,14 +31,14 @@ class RecentReturns:
     count: jax.Array
 
     @classmethod
-    def create(cls, capacity: int = 100) -> "RecentReturns":
+    def create(cls, capacity: int = 100) -> RecentReturns:
         return cls(
             returns=jnp.full((capacity,), jnp.nan, jnp.float32),
             lengths=jnp.zeros((capacity,), jnp.int32),
             count=jnp.zeros((), jnp.int32),
         )
 
-    def add(self, done: jax.Array, returns: jax.Array, lengths: jax.Array) -> "RecentReturns":
+    def add(self, done: jax.Array, returns: jax.Array, lengths: jax.Array) -> RecentReturns:
         """Append the episodes where ``done [N]`` is true, in env order; ``returns, lengths [N]``."""
         chex.assert_rank([done, returns, lengths], 1)
         capacity = self.returns.shape[0]
@@ -68,10 +68,10 @@ class EpisodeTally:
     length_sum: jax.Array
 
     @classmethod
-    def zeros(cls) -> "EpisodeTally":
+    def zeros(cls) -> EpisodeTally:
         return cls(jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32))
 
-    def add(self, done: jax.Array, returns: jax.Array, lengths: jax.Array) -> "EpisodeTally":
+    def add(self, done: jax.Array, returns: jax.Array, lengths: jax.Array) -> EpisodeTally:
         chex.assert_rank([done, returns, lengths], 1)
         return EpisodeTally(
             episodes=self.episodes + jnp.sum(done, dtype=jnp.int32),

@@ -24,8 +24,10 @@ import dataclasses
 import functools
 import itertools
 import numbers
+import time
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Mapping, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -46,7 +48,7 @@ class Grid:
     Attributes:
       config: the static configuration (and the defaults of the traced fields not on an axis).
       axes: ``{field: values}`` (a mapping or pairs), each field of ``HyperParams``, each value once.
-      seeds: seeds per group (``0 .. seeds-1``).
+      seeds: seeds per group (``0 .. seeds-1``), or the seeds themselves (a tuple).
       key_seed: None for ``PRNGKey(seed)``, else seed ``s`` gets key ``s`` of ``split(PRNGKey(key_seed), seeds)``.
       segments: calls of the compiled program (save points); must divide ``config.num_logs``.
       seed_name: the name of the seed column in the results (``seed``; ``sim`` for simulations).
@@ -62,7 +64,7 @@ class Grid:
     def __post_init__(self):
         pairs = tuple(self.axes.items()) if isinstance(self.axes, Mapping) else tuple(self.axes)
         self.config.validate()
-        fields = [f.name for f in dataclasses.fields(HyperParams)]
+        fields = [f.name for f in dataclasses.fields(HyperParams)] if isinstance(self.config, TrainConfig) else []
         for name, values in pairs:
             if name not in fields:
                 raise ConfigError(f"axes: {name!r} is not a traced field; choose from {fields}")
@@ -82,7 +84,14 @@ class Grid:
                         f"{name}s={list(values)!r} is not allowed; {values[i]!r} appears more than once "
                         "(each value once; seeds give the repeats)"
                     )
-        if not (isinstance(self.seeds, int) and not isinstance(self.seeds, bool) and self.seeds >= 1):
+        if isinstance(self.seeds, (tuple, list)):
+            ok = self.seeds and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in self.seeds)
+            if not (ok and len(set(self.seeds)) == len(self.seeds) and self.key_seed is None):
+                raise ConfigError(
+                    f"seeds={self.seeds!r} is not allowed; give distinct non-negative integers (and no key_seed)"
+                )
+            object.__setattr__(self, "seeds", tuple(int(x) for x in self.seeds))
+        elif not (isinstance(self.seeds, int) and not isinstance(self.seeds, bool) and self.seeds >= 1):
             raise ConfigError(f"seeds={self.seeds!r} is not allowed; it must be a positive integer")
         num_logs = self.config.num_logs
         if not (isinstance(self.segments, int) and self.segments >= 1 and num_logs % self.segments == 0):
@@ -97,16 +106,21 @@ class Grid:
         return list(itertools.product(*(values for _, values in self.axes)))
 
     @property
+    def seed_values(self) -> tuple[int, ...]:
+        """The seeds of every group: ``0 .. seeds-1``, or the given ones."""
+        return self.seeds if isinstance(self.seeds, tuple) else tuple(range(self.seeds))
+
+    @property
     def num_runs(self) -> int:
-        return len(self.groups) * self.seeds
+        return len(self.groups) * len(self.seed_values)
 
     def run_values(self, name: str) -> np.ndarray:
         """``[num_runs]`` float32: the value of axis ``name`` of every run."""
         index = [n for n, _ in self.axes].index(name)
-        return np.repeat(np.asarray([g[index] for g in self.groups], np.float32), self.seeds)
+        return np.repeat(np.asarray([g[index] for g in self.groups], np.float32), len(self.seed_values))
 
     def run_seeds(self) -> np.ndarray:
-        return np.tile(np.arange(self.seeds, dtype=np.int32), len(self.groups))
+        return np.tile(np.asarray(self.seed_values, dtype=np.int32), len(self.groups))
 
     def keys(self) -> jax.Array:
         """``[num_runs, 2]`` PRNG keys (the same for a seed in every group)."""
@@ -114,8 +128,13 @@ class Grid:
             return jax.vmap(jax.random.PRNGKey)(jnp.asarray(self.run_seeds()))
         return jnp.tile(jax.random.split(jax.random.PRNGKey(self.key_seed), self.seeds), (len(self.groups), 1))
 
-    def hyper(self) -> HyperParams:
-        """``HyperParams`` with ``[num_runs]`` leaves: the axis values, the config's defaults elsewhere."""
+    def hyper(self) -> HyperParams | None:
+        """``HyperParams`` with ``[num_runs]`` leaves: the axis values, the config's defaults elsewhere.
+
+        None for a learner without traced hyperparameters (the baselines).
+        """
+        if not isinstance(self.config, TrainConfig):
+            return None
         values = {name: self.run_values(name) for name, _ in self.axes}
         base = self.config.hyperparams(**{name: 0.0 for name in values})
         return jax.tree.map(lambda leaf: jnp.full((self.num_runs,), leaf), base).replace(
@@ -128,7 +147,7 @@ class Grid:
             "format": RESULT_FORMAT_VERSION,
             "config": config_to_dict(self.config),
             "axes": [[name, list(values)] for name, values in self.axes],
-            "seeds": self.seeds,
+            "seeds": list(self.seed_values) if isinstance(self.seeds, tuple) else self.seeds,
             "key_seed": self.key_seed,
             "segments": self.segments,
         }
@@ -155,19 +174,32 @@ class GridProgram(NamedTuple):
     updates_per_chunk: int
 
 
+def learner_for(config: Any) -> Any:
+    """The ``ris_jax.loop.Learner`` of a config: a ``TrainConfig`` (RIS) or a baseline's config."""
+    if isinstance(config, TrainConfig):
+        return make_learner(config)
+    from ris_jax import baselines
+
+    for config_class, _ in baselines.BASELINES.values():
+        if isinstance(config, config_class):
+            return getattr(baselines, type(config).__module__.rsplit(".", 1)[-1]).make_agent(config).learner
+    raise ConfigError(f"config of type {type(config).__name__} is no learner's config")
+
+
 @functools.lru_cache(maxsize=16)
-def _program(config: TrainConfig, chunks_per_segment: int, devices: tuple[Any, ...]) -> GridProgram:
-    learner = make_learner(config)
+def _program(config: Any, chunks_per_segment: int, devices: tuple[Any, ...]) -> GridProgram:
+    learner = learner_for(config)
     sharding = NamedSharding(run_mesh(devices), PartitionSpec("runs"))
     init = jax.jit(jax.vmap(learner.init), out_shardings=sharding)
+    # ``start`` (chunks already run) is one unbatched scalar for all runs.
     run_segment = jax.jit(
-        jax.vmap(lambda s: learner.run(s, chunks_per_segment)),
-        in_shardings=(sharding,),
+        jax.vmap(lambda s, start: learner.run(s, chunks_per_segment, start), in_axes=(0, None)),
+        in_shardings=(sharding, None),
         out_shardings=sharding,
         donate_argnums=0,
     )
     summarize = jax.jit(jax.vmap(learner.summary))
-    return GridProgram(init, run_segment, summarize, sharding, config.updates_per_log)
+    return GridProgram(init, run_segment, summarize, sharding, learner.updates_per_chunk)
 
 
 def _pad_runs(tree: Any, num_runs: int, multiple: int) -> Any:
@@ -193,8 +225,12 @@ def run_segments(
     *,
     on_segment: Callable[[int, int], None] | None = None,
     devices: Sequence[Any] | None = None,
+    timing: dict[str, float] | None = None,
 ) -> dict[str, np.ndarray]:
     """Run every run of ``grid``; returns per-run metrics ``[num_runs, ...]`` plus the axis and seed columns.
+
+    With ``timing`` (a dict), the segment program is compiled first and
+    ``timing["compile_s"]``, ``timing["run_s"]`` record the seconds of each.
 
     With ``out_dir``, saves the states after each segment (``store.Checkpoints``
     named ``name``) and resumes from what is saved. ``on_segment(done, total)`` is
@@ -221,8 +257,15 @@ def run_segments(
         state = jax.device_put(state, program.sharding)
     if on_segment:
         on_segment(done, grid.segments)
+    chunks_per_segment = grid.config.num_logs // grid.segments
+    run_segment = program.run_segment
+    if timing is not None:
+        started = time.perf_counter()
+        run_segment = run_segment.lower(state, jnp.asarray(0, jnp.int32)).compile()
+        timing["compile_s"] = time.perf_counter() - started
+        started = time.perf_counter()
     while done < grid.segments:
-        state, segment_metrics = program.run_segment(state)
+        state, segment_metrics = run_segment(state, jnp.asarray(done * chunks_per_segment, jnp.int32))
         segment_metrics = jax.tree.map(np.asarray, segment_metrics)
         metrics = {
             k: np.concatenate([metrics[k], v], axis=1) if k in metrics else v for k, v in segment_metrics.items()
@@ -233,6 +276,8 @@ def run_segments(
         if on_segment:
             on_segment(done, grid.segments)
     metrics.update(jax.tree.map(np.asarray, program.summarize(state)))
+    if timing is not None:
+        timing["run_s"] = time.perf_counter() - started
     metrics = {k: v[: grid.num_runs] for k, v in metrics.items()}
     for axis, _ in grid.axes:
         metrics[axis] = grid.run_values(axis)

@@ -12,7 +12,7 @@ Dense layers broadcast) to its outputs; learners ``jax.vmap`` as they need.
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import flax.linen as nn
 import jax

@@ -17,10 +17,10 @@ class RunningMeanStd:
     count: jax.Array
 
     @classmethod
-    def create(cls, dim: int) -> "RunningMeanStd":
+    def create(cls, dim: int) -> RunningMeanStd:
         return cls(jnp.zeros((dim,), jnp.float32), jnp.ones((dim,), jnp.float32), jnp.asarray(1e-4, jnp.float32))
 
-    def update(self, batch: jax.Array) -> "RunningMeanStd":
+    def update(self, batch: jax.Array) -> RunningMeanStd:
         """Fold in a batch ``[N, D]``."""
         chex.assert_rank(batch, 2)
         n = jnp.asarray(batch.shape[0], jnp.float32)

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import csv
 import io
-import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
-from ris_jax.stats import mean_ci95
+from ris_jax import analysis
 
 SUMMARY_COLUMNS = (
     "env", "algo", "beta", "n_seeds", "return_last100_mean", "return_last100_ci95",
@@ -19,23 +19,7 @@ SUMMARY_COLUMNS = (
 )  # fmt: skip
 
 
-def _mean_ci(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``mean_ci95`` over the first axis where it is defined.
-
-    Where fewer than two values, or a NaN (a chunk in which no episode finished),
-    leave the interval undefined, the mean ignores NaN and the half-width is NaN.
-    With no values at all (every seed of a beta went non-finite) both are NaN.
-    """
-    x = np.asarray(x, np.float64)
-    flat = x.reshape(x.shape[0], int(np.prod(x.shape[1:])))  # explicit: -1 fails for zero runs
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns (no runs) give NaN, as documented
-        mean = np.nanmean(flat, axis=0)
-    half = np.full_like(mean, np.nan)
-    defined = np.all(np.isfinite(flat), axis=0)
-    if flat.shape[0] >= 2 and defined.any():
-        half[defined] = mean_ci95(flat[:, defined], axis=0)[1]
-    return mean.reshape(x.shape[1:]), half.reshape(x.shape[1:])
+_mean_ci = analysis.mean_ci_columns
 
 
 def run_scores(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -47,18 +31,12 @@ def run_scores(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     returns are not finite; such runs are left out of every statistic here and
     listed by ``nonfinite_runs``.
     """
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a run with no finished episode: NaN
-        return_last100 = np.nanmean(metrics["recent_returns"], axis=1)
-    finite = (metrics["first_nonfinite"] < 0) & np.isfinite(metrics["eval_return"]).all(axis=1)
-    if "nonfinite" in metrics:
-        finite &= np.sum(metrics["nonfinite"], axis=1) == 0
     return {
-        "return_last100": return_last100,
+        "return_last100": analysis.last100(metrics, np.float32),
         "eval_return": metrics["eval_return"][:, -1],
         "behaviour_return_final": metrics["episode_return"][:, -1],
         "weight_var": np.mean(metrics["weight_var"], axis=1),
-        "finite": finite,
+        "finite": ~analysis.diverged(metrics),
     }
 
 
@@ -108,12 +86,16 @@ def nonfinite_runs(results: dict[str, dict[str, np.ndarray]]) -> list[dict[str, 
         for r in np.flatnonzero(bad):
             counts = np.asarray(metrics["nonfinite"][r]) if "nonfinite" in metrics else np.zeros(1, int)
             chunks = np.flatnonzero(counts)
-            out.append({
-          "algo": algo, "beta": round(float(metrics["beta"][r]), 6), "seed": int(metrics["seed"][r]),
-          "first_nonfinite_update": int(metrics["first_nonfinite"][r]),
-          "first_nonfinite_chunk": int(chunks[0]) if chunks.size else -1,
-          "nonfinite_values": int(counts.sum()),
-      })  # fmt: skip
+            out.append(
+                {
+                    "algo": algo,
+                    "beta": round(float(metrics["beta"][r]), 6),
+                    "seed": int(metrics["seed"][r]),
+                    "first_nonfinite_update": int(metrics["first_nonfinite"][r]),
+                    "first_nonfinite_chunk": int(chunks[0]) if chunks.size else -1,
+                    "nonfinite_values": int(counts.sum()),
+                }
+            )
     return out
 
 
@@ -126,13 +108,7 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]
     path.write_text(buf.getvalue())
 
 
-def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
-    def fmt(v: Any) -> str:
-        return f"{v:.4g}" if isinstance(v, float) else str(v)
-
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(fmt(row.get(c, "")) for c in columns) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
+markdown_table = analysis.markdown_rows
 
 
 def plot_sweep(out_dir: Path, env: str, results: dict[str, dict[str, np.ndarray]]) -> list[Path]:

@@ -38,8 +38,9 @@ from __future__ import annotations
 import dataclasses
 import numbers
 import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -81,7 +82,7 @@ class SweepSpec:
     seeds: int
     segments: int = 1
 
-    def validate(self) -> "SweepSpec":
+    def validate(self) -> SweepSpec:
         """Raise ``ConfigError`` naming the first bad field; return ``self`` when all are good."""
         if not (isinstance(self.algos, (tuple, list)) and self.algos and all(isinstance(a, str) for a in self.algos)):
             raise ConfigError(

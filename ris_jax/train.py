@@ -22,7 +22,7 @@ parallel environments (``num_envs = 1`` is the paper exactly):
 
 The same TD error serves critic and actor, computed before either update, as
 in Algorithms 1 and 2. Without a weight on the critic, V estimates the value
-of the behaviour policy (DESIGN.md).
+of the behaviour policy (docs/DESIGN.md, "The critic estimates V of the behaviour policy").
 
 ``make_learner(config)`` exposes the pieces (``init``, ``run`` for a number of
 logging chunks) so that a sweep can save its state between chunks and resume.
@@ -30,7 +30,8 @@ logging chunks) so that a sweep can save its state between chunks and resume.
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import chex
 import flax.struct
@@ -90,9 +91,9 @@ class Batch(NamedTuple):
 
 
 class Learner(NamedTuple):
-    """The parts of a run.
+    """The parts of a run: the library's learner contract (``ris_jax.loop.Learner``) plus ``learn``.
 
-    ``init(key, hyper) -> state``; ``run(state, chunks) -> (state, metrics)``;
+    ``init(key, hyper) -> state``; ``run(state, chunks, start=0) -> (state, metrics)``;
     ``summary(state) -> metrics``; ``learn(state, batch) -> (state, info)`` is one
     update of Algorithm 1 or 2 on a given ``Batch`` (no environment step), the
     piece the transition tests check against a NumPy reference.
@@ -100,8 +101,9 @@ class Learner(NamedTuple):
 
     config: TrainConfig
     init: Callable[[chex.PRNGKey, HyperParams], RunState]
-    run: Callable[[RunState, int], tuple[RunState, Metrics]]
+    run: Callable[..., tuple[RunState, Metrics]]
     summary: Callable[[RunState], Metrics]
+    updates_per_chunk: int
     learn: Callable[[RunState, Batch], tuple[RunState, Metrics]]
 
 
@@ -120,7 +122,7 @@ class _ChunkSums:
     nonfinite: jax.Array
 
     @classmethod
-    def zeros(cls) -> "_ChunkSums":
+    def zeros(cls) -> _ChunkSums:
         z = jnp.zeros((), jnp.float32)
         return cls(EpisodeTally.zeros(), z, z, jnp.full((), -jnp.inf), z, z, z, z, jnp.zeros((), jnp.int32))
 
@@ -370,8 +372,12 @@ def make_learner(config: TrainConfig) -> Learner:
         }
         return rs, metrics
 
-    def run(rs: RunState, num_chunks: int) -> tuple[RunState, Metrics]:
-        """Run ``num_chunks`` logging chunks; metrics have a leading ``[num_chunks]`` axis."""
+    def run(rs: RunState, num_chunks: int, start: Any = 0) -> tuple[RunState, Metrics]:
+        """Run ``num_chunks`` logging chunks; metrics have a leading ``[num_chunks]`` axis.
+
+        ``start`` (chunks already run) is not needed: the state carries its own key and counters.
+        """
+        del start
         return jax.lax.scan(chunk, rs, None, length=num_chunks)
 
     def summary(rs: RunState) -> Metrics:
@@ -384,7 +390,7 @@ def make_learner(config: TrainConfig) -> Learner:
             "first_nonfinite": rs.first_nonfinite,
         }
 
-    return Learner(config=config, init=init, run=run, summary=summary, learn=learn)
+    return Learner(config, init, run, summary, config.updates_per_log, learn)
 
 
 def make_train(config: TrainConfig) -> Callable[..., tuple[RunState, Metrics]]:

@@ -90,11 +90,17 @@ def corner_row(
     env: str, form: str, algo: str, behaviour: str, variant: str, run: dict[str, np.ndarray]
 ) -> dict[str, Any]:
     return {
-      "env": env, "form": form, "algo": algo, "behaviour": behaviour, "variant": variant,
-      "nonfinite_values": int(np.sum(run["nonfinite"])), "first_nonfinite_update": int(run["first_nonfinite"]),
-      "weight_max": float(np.max(run["weight_max"])), "eval_return_final": float(run["eval_return"][-1]),
-      "uncounted_nonfinite": " ".join(uncounted_nonfinite(run)) or "none",
-  }  # fmt: skip
+        "env": env,
+        "form": form,
+        "algo": algo,
+        "behaviour": behaviour,
+        "variant": variant,
+        "nonfinite_values": int(np.sum(run["nonfinite"])),
+        "first_nonfinite_update": int(run["first_nonfinite"]),
+        "weight_max": float(np.max(run["weight_max"])),
+        "eval_return_final": float(run["eval_return"][-1]),
+        "uncounted_nonfinite": " ".join(uncounted_nonfinite(run)) or "none",
+    }
 
 
 def grid() -> list[tuple[str, str, str, str, dict[str, dict[str, float]]]]:

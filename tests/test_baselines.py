@@ -11,7 +11,6 @@ training program is compiled once (module-scoped fixtures).
 from __future__ import annotations
 
 import collections
-import math
 
 import hypothesis
 import hypothesis.strategies as st

@@ -228,12 +228,21 @@ def test_damaged_saved_result_gives_one_message_and_is_recomputed(saved, tmp_pat
 
 def test_plan_budgets_envs_and_applicability():
     spec = compare.ComparisonSpec(
-      tasks=("Pendulum-v1", "CartPole-v0"), algos=("ris-off-pac", "sac", "pg"),
-      episodes=(("Pendulum-v1", 40), ("CartPole-v0", 40)), seeds=SEEDS, betas=(("ris-off-pac", 0.3),), num_logs=5,
-  )  # fmt: skip
+        tasks=("Pendulum-v1", "CartPole-v0"),
+        algos=("ris-off-pac", "sac", "pg"),
+        episodes=(("Pendulum-v1", 40), ("CartPole-v0", 40)),
+        seeds=SEEDS,
+        betas=(("ris-off-pac", 0.3),),
+        num_logs=5,
+    )
     runs = {(r.task, r.algo): r for r in compare.plan_runs(spec)}
-    assert set(runs) == {("Pendulum-v1", "ris-off-pac"), ("Pendulum-v1", "sac"), ("Pendulum-v1", "pg"),
-                       ("CartPole-v0", "ris-off-pac"), ("CartPole-v0", "pg")}  # fmt: skip
+    assert set(runs) == {
+        ("Pendulum-v1", "ris-off-pac"),
+        ("Pendulum-v1", "sac"),
+        ("Pendulum-v1", "pg"),
+        ("CartPole-v0", "ris-off-pac"),
+        ("CartPole-v0", "pg"),
+    }
     assert runs["Pendulum-v1", "ris-off-pac"].env == "PendulumDiscrete-v1"
     assert runs["Pendulum-v1", "sac"].env == "Pendulum-v1"
     assert runs["Pendulum-v1", "ris-off-pac"].config.beta == 0.3
@@ -299,8 +308,12 @@ def test_bad_input_exits_2_with_one_message(argv, words, capsys, tmp_path):
 
 
 def test_bad_input_exit_status_of_the_real_script(tmp_path):
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--envs", "Acrobot-v1", "--out", str(tmp_path)],
-                        capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--envs", "Acrobot-v1", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0 and "Acrobot-v1" in proc.stderr
 
@@ -308,8 +321,24 @@ def test_bad_input_exit_status_of_the_real_script(tmp_path):
 # --------------------------------------------------------------------------- end to end
 
 
-E2E_ARGS = ["--envs", "CartPole-v0", "--algos", "ris-off-pac", "a3c", "--budget", "8", "--seeds", "3",
-            "--num-logs", "3", "--eval-episodes", "2", "--bootstrap-reps", "100", "--quiet"]  # fmt: skip
+E2E_ARGS = [
+    "--envs",
+    "CartPole-v0",
+    "--algos",
+    "ris-off-pac",
+    "a3c",
+    "--budget",
+    "8",
+    "--seeds",
+    "3",
+    "--num-logs",
+    "3",
+    "--eval-episodes",
+    "2",
+    "--bootstrap-reps",
+    "100",
+    "--quiet",
+]
 
 
 @pytest.fixture(scope="module")

@@ -138,7 +138,7 @@ def test_num_actions_and_names():
     assert envs.make("PendulumDiscrete-v1")[0].num_actions == 5
     assert envs.make("PendulumDiscrete-v1", num_torques=7)[0].num_actions == 7
     with pytest.raises(AttributeError, match="continuous"):
-        envs.make("Pendulum-v1")[0].num_actions
+        _ = envs.make("Pendulum-v1")[0].num_actions
 
 
 # ------------------------------------------------------- the step contract

@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import functools
 import zlib
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import gymnasium as gym
 import jax

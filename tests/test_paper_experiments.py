@@ -230,7 +230,11 @@ def test_group_stats_against_numpy():
 def test_simulation_keys_repeat_across_groups():
     import jax
 
-    keys = np.asarray(gap_factor.simulation_keys(7, 4, 3))
+    from ris_jax.config import TrainConfig
+    from ris_jax.grid import Grid
+
+    config = TrainConfig(total_steps=64, num_envs=4, num_logs=1)
+    keys = np.asarray(Grid(config, {"gap": (0.0, 0.5, 1.0)}, 4, key_seed=7).keys())
     assert keys.shape == (12, 2)
     expected = np.asarray(jax.random.split(jax.random.PRNGKey(7), 4))
     for g in range(3):

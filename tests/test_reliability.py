@@ -38,7 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import corner_grid  # noqa: E402
 import sweep_beta  # noqa: E402
-from ris_jax import report, sweep  # noqa: E402
+
+from ris_jax import grid, report, sweep  # noqa: E402
 from ris_jax.config import ConfigError, TrainConfig  # noqa: E402
 from ris_jax.weights import WEIGHT_FORMS, WEIGHT_KINDS, importance_weight  # noqa: E402
 
@@ -47,12 +48,12 @@ BASE = TrainConfig(env="CartPole-v1", total_steps=1024, num_envs=4, num_logs=4, 
 
 @pytest.fixture
 def nothing_compiles(monkeypatch):
-    """Fail the test if a sweep gets as far as building its compiled program."""
+    """Fail the test if a sweep gets as far as building its compiled program (``ris_jax.grid``)."""
 
     def refuse(*args, **kwargs):
         raise AssertionError("a sweep program was built: validation came too late")
 
-    monkeypatch.setattr(sweep, "_program", refuse)
+    monkeypatch.setattr(grid, "_program", refuse)
 
 
 # --------------------------------------------------------------------------- bad input: Python
@@ -178,9 +179,19 @@ def test_output_path_that_is_a_file_exits_2(nothing_compiles, tmp_path, capsys):
 def test_real_command_line_exit_status_and_no_traceback(tmp_path):
     """The script itself (not only ``main``): status 2, one line on stderr, nothing on stdout."""
     proc = subprocess.run(
-      [sys.executable, str(ROOT / "experiments" / "sweep_beta.py"), "--betas", "0", "nan", "--out", str(tmp_path / "o")],
-      capture_output=True, text=True, timeout=300,
-  )  # fmt: skip
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "sweep_beta.py"),
+            "--betas",
+            "0",
+            "nan",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         "error: sweep_beta.py: betas[1]=nan is not allowed; it must lie in [0, 1]"
@@ -230,7 +241,7 @@ def test_some_runs_diverge_and_each_is_named(diverging):
     expected = [(1.0, int(s), int(u)) for s, u in zip(runs["seed"][bad], runs["first_nonfinite"][bad])]
     assert [(float(r["beta"]), int(r["seed"]), int(r["first_nonfinite_update"])) for r in listed] == expected
     assert all(r["algo"] == "ris-off-pac" for r in listed)
-    for beta, seed, update in expected:
+    for _beta, seed, update in expected:
         assert f"non-finite values in ris-off-pac beta=1 seed={seed} (first after update {update}," in stderr
     # The update named is where it began: its chunk is the first with a non-zero count.
     updates_per_chunk = 1024 // 4 // 8
@@ -276,12 +287,15 @@ def test_diverging_runs_leave_the_other_runs_untouched(diverging, tmp_path):
 
 def test_all_seeds_of_a_beta_diverged_gives_an_empty_row_not_an_error():
     runs = {
-      "beta": np.asarray([0.0, 0.0, 1.0, 1.0], np.float32), "seed": np.asarray([0, 1, 0, 1]),
-      "first_nonfinite": np.asarray([-1, -1, 5, 9]), "nonfinite": np.asarray([[0, 0], [0, 0], [3, 4], [0, 2]]),
-      "recent_returns": np.asarray([[10.0, 12.0], [14.0, np.nan], [np.nan, np.nan], [1.0, 2.0]]),
-      "eval_return": np.asarray([[1.0, 2.0], [3.0, 5.0], [np.nan, np.nan], [7.0, 8.0]]),
-      "episode_return": np.ones((4, 2)), "weight_var": np.full((4, 2), 0.5),
-  }  # fmt: skip
+        "beta": np.asarray([0.0, 0.0, 1.0, 1.0], np.float32),
+        "seed": np.asarray([0, 1, 0, 1]),
+        "first_nonfinite": np.asarray([-1, -1, 5, 9]),
+        "nonfinite": np.asarray([[0, 0], [0, 0], [3, 4], [0, 2]]),
+        "recent_returns": np.asarray([[10.0, 12.0], [14.0, np.nan], [np.nan, np.nan], [1.0, 2.0]]),
+        "eval_return": np.asarray([[1.0, 2.0], [3.0, 5.0], [np.nan, np.nan], [7.0, 8.0]]),
+        "episode_return": np.ones((4, 2)),
+        "weight_var": np.full((4, 2), 0.5),
+    }
     rows = report.summary_rows("CartPole-v1", {"ris-off-pac": runs}, 1024, {})
     assert [r["n_seeds"] for r in rows] == [2, 0]
     assert rows[1]["nonfinite_seeds"] == "0 1" and all(

@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 
 import sweep_beta  # noqa: E402
+
 from ris_jax import sweep  # noqa: E402
 from ris_jax.config import ConfigError  # noqa: E402
 from ris_jax.train import make_train  # noqa: E402
@@ -327,9 +328,11 @@ def test_sigkilled_command_restarted_equals_the_uninterrupted_run(reference, tmp
     out = tmp_path / "out"
     command = [sys.executable, str(ROOT / "experiments" / "sweep_beta.py"), *REFERENCE, "--out", str(out)]
     env = {
-      **os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax_cache"),
-      "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-  }  # fmt: skip
+        **os.environ,
+        "JAX_PLATFORMS": "cpu",
+        "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax_cache"),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
     proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
     while _segments_saved(out) < 3 and proc.poll() is None and time.monotonic() < deadline:
@@ -373,7 +376,7 @@ except Stop:
 # The same cached program run_sweep used: where do its states and metrics live?
 program, inputs = sweep.sweep_program(spec, "{algo}")
 state = program.init(*inputs)
-state, metrics = program.run_segment(state)
+state, metrics = program.run_segment(state, jax.numpy.asarray(0, jax.numpy.int32))
 def where(tree):
   leaves = jax.tree.leaves(tree)
   return {{
@@ -395,9 +398,14 @@ def test_sweep_sharded_over_four_devices_equals_one_device(reference, tmp_path, 
     """
     npz, facts, saved = tmp_path / "sharded.npz", tmp_path / "facts.json", tmp_path / "saved_on_4"
     code = _SHARDED.format(
-      root=str(ROOT), experiments=str(ROOT / "experiments"), argv=REFERENCE, algo=ALGO, npz=str(npz),
-      facts=str(facts), saved=str(saved),
-  )  # fmt: skip
+        root=str(ROOT),
+        experiments=str(ROOT / "experiments"),
+        argv=REFERENCE,
+        algo=ALGO,
+        npz=str(npz),
+        facts=str(facts),
+        saved=str(saved),
+    )
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
     proc = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600, cwd=tmp_path
@@ -413,5 +421,8 @@ def test_sweep_sharded_over_four_devices_equals_one_device(reference, tmp_path, 
     for name, value in expected.items():
         np.testing.assert_allclose(sharded[name], value, rtol=1e-5, atol=1e-6, err_msg=name)
     resumed, log = _resumed(saved, caplog)
-    assert "it was saved for 8 padded runs, this device count needs 6" in log and f"recomputing {ALGO} from the start" in log
+    assert (
+        "it was saved for 8 padded runs, this device count needs 6" in log
+        and f"recomputing {ALGO} from the start" in log
+    )
     _assert_same_arrays(resumed, expected)

@@ -228,9 +228,14 @@ def _clip_by_global_norm(grads, max_norm):
 
 def test_one_ppo_minibatch_step_equals_the_numpy_reference():
     config = ppo.PPOConfig(
-        env="CartPole-v1", num_envs=2, rollout_length=4, num_minibatches=1, hidden_sizes=(HIDDEN,), num_logs=1,
+        env="CartPole-v1",
+        num_envs=2,
+        rollout_length=4,
+        num_minibatches=1,
+        hidden_sizes=(HIDDEN,),
+        num_logs=1,
         total_steps=8,
-    )  # fmt: skip
+    )
     agent = ppo.make_agent(config)
     params = jax.jit(agent.model.init)(jax.random.PRNGKey(1))
     opt_state = agent.optimizer.init(params)
@@ -285,8 +290,9 @@ def test_one_ppo_minibatch_step_equals_the_numpy_reference():
 
 
 def test_one_a2c_step_equals_the_numpy_reference():
-    config = a2c.A2CConfig(env="CartPole-v1", num_envs=2, rollout_length=3, hidden_sizes=(HIDDEN,), num_logs=1,
-                           total_steps=6)  # fmt: skip
+    config = a2c.A2CConfig(
+        env="CartPole-v1", num_envs=2, rollout_length=3, hidden_sizes=(HIDDEN,), num_logs=1, total_steps=6
+    )
     agent = a2c.make_agent(config)
     params = jax.jit(agent.model.init)(jax.random.PRNGKey(2))
     opt_state = agent.optimizer.init(params)
@@ -329,8 +335,15 @@ def test_one_a2c_step_equals_the_numpy_reference():
 
 
 def test_one_sac_gradient_step_equals_the_numpy_reference():
-    config = sac.SACConfig(env="Pendulum-v1", num_envs=1, hidden_sizes=(HIDDEN,), batch_size=4, num_logs=1,
-                           total_steps=8, learning_starts=4)  # fmt: skip
+    config = sac.SACConfig(
+        env="Pendulum-v1",
+        num_envs=1,
+        hidden_sizes=(HIDDEN,),
+        batch_size=4,
+        num_logs=1,
+        total_steps=8,
+        learning_starts=4,
+    )
     agent = sac.make_agent(config)
     params = jax.jit(agent.init_params)(jax.random.PRNGKey(4))
     b, d = 4, 1

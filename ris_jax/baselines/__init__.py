@@ -4,7 +4,8 @@ Each module offers a frozen config dataclass and ``make_train(config) -> train(k
 a pure function whose whole run is one ``lax.scan`` (so
 ``jax.jit(jax.vmap(make_train(config)))(keys)`` runs many seeds at once) and
 which returns ``(final_state, metrics)`` with the metrics of
-``ris_jax.baselines.common.run_chunks``.
+``ris_jax.loop.chunked``, and ``make_agent(config)``, whose ``learner`` follows the
+library's one learner contract (``ris_jax.loop.Learner``: ``init``, ``run``, ``summary``).
 
 ``BASELINES`` maps the names of the comparison tables to ``(ConfigClass, make_train)``:
 

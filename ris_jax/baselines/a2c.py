@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import losses
+from ris_jax import loop, losses
 from ris_jax.baselines import common
 from ris_jax.normalization import RunningMeanStd
 
@@ -88,7 +88,7 @@ def n_step_returns(
 
 
 @dataclasses.dataclass(frozen=True)
-class A2CConfig:
+class A2CConfig(common.RolloutConfig):
     """A2C ("A3C" in the comparison tables) hyperparameters; defaults in the module docstring.
 
     Attributes:
@@ -147,19 +147,6 @@ class A2CConfig:
             common.check_flag(field, getattr(self, field))
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
 
-    @property
-    def batch_size(self) -> int:
-        return self.num_envs * self.rollout_length
-
-    @property
-    def updates_per_chunk(self) -> int:
-        return self.total_steps // self.batch_size // self.num_logs
-
-    def validate(self) -> "A2CConfig":
-        """Checks that depend on the environment (it is built); returns ``self``."""
-        common.make_environment(self.env, self.env_overrides)
-        return self
-
 
 @flax.struct.dataclass
 class A2CState:
@@ -173,7 +160,7 @@ class A2CState:
 def make_agent(config: A2CConfig) -> common.Agent:
     """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
 
-    ``train(key) -> (A2CState, metrics)``; see ``common.run_chunks`` for the metrics.
+    ``train(key) -> (A2CState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``grad_norm`` (+ ``_max``).
@@ -206,7 +193,10 @@ def make_agent(config: A2CConfig) -> common.Agent:
         del index
         params = state.params
         preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
-        act = lambda k, obs: (model.sample(k, params, preprocess(obs))[0], ())
+
+        def act(k, obs):
+            return model.sample(k, params, preprocess(obs))[0], ()
+
         env_state, obs, trajectory = common.rollout(key, spec, state.env_state, state.obs, act, config.rollout_length)
         next_value = model.value(params, preprocess(trajectory.next_obs))
         returns = jax.vmap(n_step_returns, in_axes=(1, 1, 1, 1, None), out_axes=1)(
@@ -226,29 +216,15 @@ def make_agent(config: A2CConfig) -> common.Agent:
         preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
         return common.evaluate_with(spec, model.evaluation_policy(state.params, preprocess), config.eval_episodes, key)
 
-    def train(key: chex.PRNGKey):
+    def init_state(key: chex.PRNGKey):
         init_key, env_key, loop_key = jax.random.split(key, 3)
         params = model.init(init_key)
         obs, env_state = common.reset_all(env_key, spec, config.num_envs)
-        state = A2CState(
-            params=params,
-            opt_state=optimizer.init(params),
-            env_state=env_state,
-            obs=obs,
-            obs_stats=RunningMeanStd.create(spec.obs_dim),
-        )
-        return common.run_chunks(
-            loop_key,
-            state,
-            update,
-            evaluate,
-            config.num_logs,
-            config.updates_per_chunk,
-            config.batch_size,
-            config.recent_episodes,
-        )
+        obs_stats = RunningMeanStd.create(spec.obs_dim)
+        return A2CState(params, optimizer.init(params), env_state, obs, obs_stats), loop_key
 
-    return common.Agent(train, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
+    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
+    return common.Agent(learner, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
 
 
 def make_train(config: A2CConfig):

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import chex
 import flax.linen as nn
@@ -22,12 +23,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from ris_jax import networks, policies
-from ris_jax.episodes import EpisodeTally, RecentReturns
+from ris_jax import loop, networks, policies
 from ris_jax.errors import ConfigError
 from ris_jax.evaluation import evaluate_policy
-from ris_jax.normalization import RunningMeanStd
 from ris_jax.networks import ACTIVATIONS
+from ris_jax.normalization import RunningMeanStd
 
 Metrics = dict[str, jax.Array]
 
@@ -35,8 +35,6 @@ Metrics = dict[str, jax.Array]
 #
 # The baselines do not depend on the RIS learner's configuration module; they share
 # its one error class, ``ris_jax.errors.ConfigError``.
-
-
 
 
 def is_finite_number(value: Any) -> bool:
@@ -100,6 +98,26 @@ def check_updates_fit(config: Any, steps_per_update: int, what: str) -> None:
             f"total_steps={config.total_steps} is too small: one update takes {what} = {steps_per_update} "
             f"env steps and num_logs={config.num_logs} chunks need one update each, so at least {needed}"
         )
+
+
+class RolloutConfig:
+    """What the on-policy baselines' configs (``num_envs`` x ``rollout_length`` per update) share.
+
+    A mixin of methods only: each config declares its own fields and defaults.
+    """
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.rollout_length
+
+    @property
+    def updates_per_chunk(self) -> int:
+        return self.total_steps // self.batch_size // self.num_logs
+
+    def validate(self):
+        """Checks that depend on the environment (it is built); returns ``self``."""
+        make_environment(self.env, self.env_overrides)
+        return self
 
 
 # --------------------------------------------------------------------------- environments
@@ -239,7 +257,7 @@ def observation_preprocessor(enabled: bool, stats: RunningMeanStd) -> Callable[[
     return stats.normalize if enabled else (lambda obs: obs)
 
 
-def updated_observation_stats(enabled: bool, stats: RunningMeanStd, trajectory: "Trajectory") -> RunningMeanStd:
+def updated_observation_stats(enabled: bool, stats: RunningMeanStd, trajectory: Trajectory) -> RunningMeanStd:
     """Folds a rollout's observations ``[T, N, obs_dim]`` into ``stats`` if ``enabled``.
 
     Learners normalise a whole update with the statistics from its start, so that
@@ -335,7 +353,7 @@ class FinishedEpisodes:
     lengths: jax.Array
 
     @classmethod
-    def of(cls, trajectory: Trajectory, keep: jax.Array | None = None) -> "FinishedEpisodes":
+    def of(cls, trajectory: Trajectory, keep: jax.Array | None = None) -> FinishedEpisodes:
         """The episodes a ``[T, N]`` trajectory finished (time-major flattening keeps their order).
 
         ``keep [T, N]`` (optional) drops episodes that must not be counted.
@@ -344,140 +362,38 @@ class FinishedEpisodes:
         return cls(done.reshape(-1), trajectory.episode_return.reshape(-1), trajectory.episode_length.reshape(-1))
 
 
-# --------------------------------------------------------------------------- diagnostics
+# --------------------------------------------------------------------------- diagnostics and the learner
 
-
-def count_nonfinite(*trees: Any) -> jax.Array:
-    """Number of NaN/inf entries in all leaves of ``trees`` (int32 scalar)."""
-    leaves = jax.tree.leaves(trees)
-    return sum((jnp.sum(~jnp.isfinite(x), dtype=jnp.int32) for x in leaves), jnp.zeros((), jnp.int32))
-
-
-# --------------------------------------------------------------------------- a learner's pieces
+count_nonfinite = loop.count_nonfinite
 
 
 @dataclasses.dataclass(frozen=True)
 class Agent:
-    """What a baseline's ``make_agent(config)`` returns: its run and the pieces of its update.
+    """What a baseline's ``make_agent(config)`` returns: its learner and the pieces of its update.
 
-    ``train(key) -> (state, metrics)`` is the whole run; ``update(state, key, index)``
-    and ``evaluate(state, key)`` are what ``run_chunks`` calls; ``pieces`` (also
-    readable as attributes, e.g. ``agent.loss_fn``) are the networks, optimizers,
-    losses and inner steps of the update, callable alone (the transition tests
-    check them against NumPy references).
+    ``learner`` is the library's one learner contract (``ris_jax.loop.Learner``:
+    ``init``, ``run``, ``summary``, built by ``loop.chunked``), so a grid can run,
+    checkpoint and resume it; ``train(key) -> (state, metrics)`` is the whole run.
+    ``update(state, key, index)`` and ``evaluate(state, key)`` are what the loop
+    calls; ``pieces`` (also readable as attributes, e.g. ``agent.loss_fn``) are
+    the networks, optimizers, losses and inner steps of the update, callable
+    alone (the transition tests check them against NumPy references).
     """
 
-    train: Callable[..., Any]
+    learner: loop.Learner
     update: Callable[..., Any]
     evaluate: Callable[..., Any]
     pieces: Mapping[str, Any]
+
+    @property
+    def train(self) -> Callable[..., Any]:
+        return loop.train_of(self.learner)
 
     def __getattr__(self, name: str) -> Any:
         try:
             return self.__dict__["pieces"][name]
         except KeyError:
             raise AttributeError(name) from None
-
-
-# --------------------------------------------------------------------------- the training loop
-
-
-UpdateFn = Callable[[Any, chex.PRNGKey, jax.Array], tuple[Any, FinishedEpisodes, Metrics]]
-EvaluateFn = Callable[[Any, chex.PRNGKey], tuple[jax.Array, jax.Array]]
-
-
-def _reduce_chunk(stats: Metrics) -> Metrics:
-    """Per-update ``[U]`` statistics to one value per chunk.
-
-    ``nonfinite`` and names ending in ``_count`` are summed; the rest are averaged
-    ignoring NaN (an update that did not learn, e.g. SAC before
-    ``learning_starts``, reports NaN); gradient norms also get their maximum.
-    """
-    out = {}
-    for name, values in stats.items():
-        if name == "nonfinite" or name.endswith("_count"):
-            out[name] = jnp.sum(values)
-        else:
-            out[name] = jnp.nanmean(values)
-            if name.endswith("grad_norm"):
-                out[name + "_max"] = jnp.nanmax(values)
-    return out
-
-
-def run_chunks(
-    key: chex.PRNGKey,
-    learner: Any,
-    update: UpdateFn,
-    evaluate: EvaluateFn,
-    num_logs: int,
-    updates_per_chunk: int,
-    steps_per_update: int,
-    recent_episodes: int = 100,
-) -> tuple[Any, Metrics]:
-    """The whole run: ``num_logs`` chunks of ``updates_per_chunk`` updates, each chunk closed by an evaluation.
-
-    Args:
-      key: PRNG key of the run.
-      learner: the learner's initial state, a pytree with a ``params`` field (its
-        non-finite entries are counted at every chunk end).
-      update: ``update(learner, key, index) -> (learner, finished_episodes, stats)``.
-        ``index`` is the update's number (0-based), an UNBATCHED int32 even under
-        ``vmap`` over seeds, so branching on it stays a real ``lax.cond``.
-        ``stats`` is a dict of scalars, one of them ``nonfinite``.
-      evaluate: ``evaluate(learner, key) -> (returns [E], lengths [E])``.
-      num_logs: chunks (static).
-      updates_per_chunk: updates per chunk (static).
-      steps_per_update: environment steps of one update, over all envs (static).
-      recent_episodes: capacity of the recent-returns record.
-
-    Returns:
-      ``(learner, metrics)``: per chunk (leading axis ``num_logs``) ``env_steps``,
-      ``episode_return``, ``episode_length``, ``episodes``, ``eval_return``,
-      ``eval_length``, the update ``stats`` reduced by ``_reduce_chunk`` plus
-      the non-finite entries of ``learner.params`` at the chunk end added to
-      ``nonfinite``; whole-run
-      ``recent_returns [recent_episodes]``, ``recent_lengths``, ``episodes_total``.
-    """
-
-    def one_update(carry, xs):
-        learner, tally, recent = carry
-        update_key, index = xs
-        learner, finished, stats = update(learner, update_key, index)
-        tally = tally.add(finished.done, finished.returns, finished.lengths)
-        recent = recent.add(finished.done, finished.returns, finished.lengths)
-        return (learner, tally, recent), stats
-
-    def one_chunk(carry, xs):
-        learner, recent = carry
-        chunk_key, chunk_index = xs
-        update_key, eval_key = jax.random.split(chunk_key)
-        indices = chunk_index * updates_per_chunk + jnp.arange(updates_per_chunk, dtype=jnp.int32)
-        (learner, tally, recent), stats = jax.lax.scan(
-            one_update,
-            (learner, EpisodeTally.zeros(), recent),
-            (jax.random.split(update_key, updates_per_chunk), indices),
-        )
-        eval_returns, eval_lengths = evaluate(learner, eval_key)
-        episode_return, episode_length = tally.means()
-        metrics = _reduce_chunk(stats)
-        metrics["nonfinite"] = metrics["nonfinite"] + count_nonfinite(learner.params)
-        metrics.update(
-            episode_return=episode_return,
-            episode_length=episode_length,
-            episodes=tally.episodes,
-            eval_return=jnp.mean(eval_returns),
-            eval_length=jnp.mean(eval_lengths.astype(jnp.float32)),
-        )
-        return (learner, recent), metrics
-
-    chunk_keys = jax.random.split(key, num_logs)
-    (learner, recent), metrics = jax.lax.scan(
-        one_chunk, (learner, RecentReturns.create(recent_episodes)), (chunk_keys, jnp.arange(num_logs, dtype=jnp.int32))
-    )
-    recent_returns, recent_lengths = recent.chronological()
-    metrics["env_steps"] = jnp.arange(1, num_logs + 1, dtype=jnp.int32) * (updates_per_chunk * steps_per_update)
-    metrics.update(recent_returns=recent_returns, recent_lengths=recent_lengths, episodes_total=recent.count)
-    return learner, metrics
 
 
 def evaluate_with(spec: EnvironmentSpec, act: Callable[[chex.PRNGKey, jax.Array], jax.Array], num_episodes: int, key):

@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from ris_jax import loop
 from ris_jax.baselines import common
 from ris_jax.normalization import RunningMeanStd
 
@@ -90,7 +91,7 @@ def episode_start_steps(done: jax.Array) -> jax.Array:
 
 
 @dataclasses.dataclass(frozen=True)
-class PGConfig:
+class PGConfig(common.RolloutConfig):
     """REINFORCE hyperparameters; the episode scheme and defaults are in the module docstring.
 
     Attributes:
@@ -141,15 +142,7 @@ class PGConfig:
             common.check_flag(field, getattr(self, field))
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
 
-    @property
-    def batch_size(self) -> int:
-        return self.num_envs * self.rollout_length
-
-    @property
-    def updates_per_chunk(self) -> int:
-        return self.total_steps // self.batch_size // self.num_logs
-
-    def validate(self) -> "PGConfig":
+    def validate(self) -> PGConfig:
         """Checks that depend on the environment (it is built); returns ``self``."""
         spec = common.make_environment(self.env, self.env_overrides)
         if self.rollout_length < spec.max_steps:
@@ -174,7 +167,7 @@ def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
 def make_agent(config: PGConfig) -> common.Agent:
     """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
 
-    ``train(key) -> (PGState, metrics)``; see ``common.run_chunks`` for the metrics.
+    ``train(key) -> (PGState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``
     (0 without baseline), ``entropy``, ``used_step_fraction``, ``grad_norm`` (+ ``_max``).
@@ -212,7 +205,10 @@ def make_agent(config: PGConfig) -> common.Agent:
         params = state.params
         preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
         obs, env_state = common.reset_all(reset_key, spec, config.num_envs)
-        act = lambda k, o: (model.sample(k, params, preprocess(o))[0], ())
+
+        def act(k, o):
+            return model.sample(k, params, preprocess(o))[0], ()
+
         _, _, trajectory = common.rollout(rollout_key, spec, env_state, obs, act, config.rollout_length)
         returns = jax.vmap(monte_carlo_returns, in_axes=(1, 1, None), out_axes=1)(
             trajectory.reward, trajectory.done, config.gamma
@@ -236,21 +232,13 @@ def make_agent(config: PGConfig) -> common.Agent:
         preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
         return common.evaluate_with(spec, model.evaluation_policy(state.params, preprocess), config.eval_episodes, key)
 
-    def train(key: chex.PRNGKey):
+    def init_state(key: chex.PRNGKey):
         init_key, loop_key = jax.random.split(key)
         params = model.init(init_key)
-        return common.run_chunks(
-            loop_key,
-            PGState(params, optimizer.init(params), RunningMeanStd.create(spec.obs_dim)),
-            update,
-            evaluate,
-            config.num_logs,
-            config.updates_per_chunk,
-            config.batch_size,
-            config.recent_episodes,
-        )
+        return PGState(params, optimizer.init(params), RunningMeanStd.create(spec.obs_dim)), loop_key
 
-    return common.Agent(train, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
+    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
+    return common.Agent(learner, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
 
 
 def make_train(config: PGConfig):

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import losses
+from ris_jax import loop, losses
 from ris_jax.baselines import common
 from ris_jax.normalization import RunningMeanStd
 
@@ -86,7 +86,7 @@ def generalized_advantage_estimation(
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(common.RolloutConfig):
     """PPO hyperparameters (defaults: PureJaxRL / CleanRL CartPole; see the module docstring).
 
     Attributes:
@@ -153,21 +153,8 @@ class PPOConfig:
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
 
     @property
-    def batch_size(self) -> int:
-        return self.num_envs * self.rollout_length
-
-    @property
-    def updates_per_chunk(self) -> int:
-        return self.total_steps // self.batch_size // self.num_logs
-
-    @property
     def num_updates(self) -> int:
         return self.updates_per_chunk * self.num_logs
-
-    def validate(self) -> "PPOConfig":
-        """Checks that depend on the environment (it is built); returns ``self``."""
-        common.make_environment(self.env, self.env_overrides)
-        return self
 
 
 @flax.struct.dataclass
@@ -182,7 +169,7 @@ class PPOState:
 def make_agent(config: PPOConfig) -> common.Agent:
     """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
 
-    ``train(key) -> (PPOState, metrics)``; see ``common.run_chunks`` for the metrics.
+    ``train(key) -> (PPOState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``approx_kl``, ``clip_fraction``, ``grad_norm`` (+ ``_max``).
@@ -292,29 +279,20 @@ def make_agent(config: PPOConfig) -> common.Agent:
         preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
         return common.evaluate_with(spec, model.evaluation_policy(state.params, preprocess), config.eval_episodes, key)
 
-    def train(key: chex.PRNGKey):
+    def init_state(key: chex.PRNGKey):
         init_key, env_key, loop_key = jax.random.split(key, 3)
         params = model.init(init_key)
         obs, env_state = common.reset_all(env_key, spec, config.num_envs)
-        state = PPOState(
-            params=params,
-            opt_state=optimizer.init(params),
-            env_state=env_state,
-            obs=obs,
-            obs_stats=RunningMeanStd.create(spec.obs_dim),
-        )
-        return common.run_chunks(
-            loop_key,
-            state,
-            update,
-            evaluate,
-            config.num_logs,
-            config.updates_per_chunk,
-            config.batch_size,
-            config.recent_episodes,
-        )
+        obs_stats = RunningMeanStd.create(spec.obs_dim)
+        return PPOState(params, optimizer.init(params), env_state, obs, obs_stats), loop_key
 
-    return common.Agent(train, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn, "minibatch_step": minibatch_step, "epoch": epoch})
+    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
+    return common.Agent(
+        learner,
+        update,
+        evaluate,
+        {"model": model, "optimizer": optimizer, "loss_fn": loss_fn, "minibatch_step": minibatch_step, "epoch": epoch},
+    )
 
 
 def make_train(config: PPOConfig):

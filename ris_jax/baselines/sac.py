@@ -36,7 +36,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import chex
 import flax.linen as nn
@@ -46,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ris_jax import losses, networks, policies
+from ris_jax import loop, losses, networks, policies
 from ris_jax.baselines import common
 
 LOG_STD_MIN = policies.LOG_STD_MIN
@@ -216,7 +217,7 @@ class SACConfig:
     def capacity(self) -> int:
         return min(self.buffer_size, self.env_steps)
 
-    def validate(self) -> "SACConfig":
+    def validate(self) -> SACConfig:
         """Checks that depend on the environment (it is built); returns ``self``."""
         spec = common.make_environment(self.env, self.env_overrides)
         if spec.discrete:
@@ -243,7 +244,7 @@ class ReplayBuffer:
     next_obs: jax.Array
 
     @classmethod
-    def create(cls, capacity: int, obs_dim: int, action_dim: int) -> "ReplayBuffer":
+    def create(cls, capacity: int, obs_dim: int, action_dim: int) -> ReplayBuffer:
         return cls(
             obs=jnp.zeros((capacity, obs_dim), jnp.float32),
             action=jnp.zeros((capacity, action_dim), jnp.float32),
@@ -252,7 +253,7 @@ class ReplayBuffer:
             next_obs=jnp.zeros((capacity, obs_dim), jnp.float32),
         )
 
-    def add(self, first: jax.Array, obs, action, reward, terminated, next_obs) -> "ReplayBuffer":
+    def add(self, first: jax.Array, obs, action, reward, terminated, next_obs) -> ReplayBuffer:
         """Writes ``N`` transitions (``[N, ...]`` each) as numbers ``first .. first + N - 1``."""
         capacity = self.reward.shape[0]
         slots = (first + jnp.arange(reward.shape[0])) % capacity
@@ -264,7 +265,7 @@ class ReplayBuffer:
             next_obs=self.next_obs.at[slots].set(next_obs),
         )
 
-    def sample(self, key: chex.PRNGKey, size: jax.Array, batch_size: int) -> "ReplayBuffer":
+    def sample(self, key: chex.PRNGKey, size: jax.Array, batch_size: int) -> ReplayBuffer:
         """``batch_size`` transitions drawn uniformly, with replacement, from the first ``size`` slots."""
         idx = jax.random.randint(key, (batch_size,), 0, size)
         return jax.tree.map(lambda x: x[idx], self)
@@ -282,7 +283,7 @@ class SACState:
 def make_agent(config: SACConfig) -> common.Agent:
     """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
 
-    ``train(key) -> (SACState, metrics)``; see ``common.run_chunks`` for the metrics.
+    ``train(key) -> (SACState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones (means over the gradient steps
     of the chunk; NaN in chunks before ``learning_starts``): ``critic_loss``,
@@ -449,7 +450,7 @@ def make_agent(config: SACConfig) -> common.Agent:
         actor_key, critic_key, _, _ = jax.random.split(key, 4)
         return init_networks(actor_key, critic_key)
 
-    def train(key: chex.PRNGKey):
+    def init_state(key: chex.PRNGKey):
         actor_key, critic_key, env_key, loop_key = jax.random.split(key, 4)
         params = init_networks(actor_key, critic_key)
         opt_states = {
@@ -458,18 +459,13 @@ def make_agent(config: SACConfig) -> common.Agent:
             "alpha": alpha_tx.init(params["log_alpha"]),
         }
         obs, env_state = common.reset_all(env_key, spec, n)
-        state = SACState(
-            params=params,
-            opt_states=opt_states,
-            buffer=ReplayBuffer.create(config.capacity, spec.obs_dim, action_dim),
-            env_state=env_state,
-            obs=obs,
-        )
-        return common.run_chunks(
-            loop_key, state, update, evaluate, config.num_logs, config.updates_per_chunk, n, config.recent_episodes
-        )
+        buffer = ReplayBuffer.create(config.capacity, spec.obs_dim, action_dim)
+        return SACState(params, opt_states, buffer, env_state, obs), loop_key
 
-    return common.Agent(train, update, evaluate, {"actor": actor, "critic": critic, "critic_loss_fn": critic_loss_fn, "actor_loss_fn": actor_loss_fn, "alpha_loss_fn": alpha_loss_fn, "gradient_step": gradient_step, "init_params": init_params})
+    learner = loop.chunked(config, init_state, update, evaluate, n)
+    pieces = {"actor": actor, "critic": critic, "gradient_step": gradient_step, "init_params": init_params}
+    losses_ = {"critic_loss_fn": critic_loss_fn, "actor_loss_fn": actor_loss_fn, "alpha_loss_fn": alpha_loss_fn}
+    return common.Agent(learner, update, evaluate, {**pieces, **losses_})
 
 
 def make_train(config: SACConfig):

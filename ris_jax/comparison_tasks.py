@@ -1,0 +1,139 @@
+"""The comparison's data: its tasks, algorithms, budgets and per-task settings.
+
+Everything the comparison (``ris_jax.compare``, ``experiments/compare.py``)
+runs is named here, as values; the code that plans, runs and reports reads
+them. What the tables say about the paper is in ``docs/RESULTS.md``.
+
+Tasks are named by the environment the paper used: ``Pendulum-v1`` runs the
+softmax learners (RIS, A3C, PPO, PG) on ``PendulumDiscrete-v1`` (the same
+dynamics, reward and time limit with 5 torque levels) and SAC, which needs
+continuous actions, on ``Pendulum-v1``; ``Humanoid`` runs every learner on
+continuous actions (Gaussian heads).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+from ris_jax import config
+
+RIS_ALGOS = config.ALGORITHMS
+"""The RIS learners (``TrainConfig.algo``), whose beta the comparison sets."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """One environment of the paper's comparison.
+
+    Attributes:
+      name: our name of the task (the environment, e.g. ``CartPole-v0``).
+      paper_name: the environment the paper names.
+      discrete_env: the ``envs`` name softmax learners run on, or None.
+      continuous_env: the ``envs`` name continuous-action learners run on, or None.
+      paper_episodes: the paper's budget in episodes.
+      fast_episodes: the budget of the fast CPU preset.
+      paper_algos: the algorithms the paper's tables report on this task.
+    """
+
+    name: str
+    paper_name: str
+    discrete_env: str | None
+    continuous_env: str | None
+    paper_episodes: int
+    fast_episodes: int
+    paper_algos: tuple[str, ...]
+
+    def env_for(self, algo: str) -> str | None:
+        """The environment ``algo`` runs on for this task, None when it cannot run here."""
+        if ALGORITHMS[algo].continuous_only:
+            return self.continuous_env
+        return self.discrete_env if self.discrete_env is not None else self.continuous_env
+
+    @property
+    def time_limit(self) -> int:
+        names = [e for e in (self.discrete_env, self.continuous_env) if e is not None]
+        limits = {env_info(e)[0] for e in names}
+        if len(limits) != 1:  # the budget conversion needs one limit per task
+            raise ValueError(f"task {self.name}: its environments {names} have different time limits {sorted(limits)}")
+        return limits.pop()
+
+
+@functools.cache
+def env_info(name: str) -> tuple[int, bool]:
+    """``(time_limit, continuous_actions)`` of the ``envs`` environment ``name``."""
+    import envs
+
+    env, params = envs.make(name)
+    return int(params.max_steps_in_episode), not hasattr(env.action_space(params), "n")
+
+
+@dataclasses.dataclass(frozen=True)
+class Algorithm:
+    """A learner of the comparison.
+
+    Attributes:
+      name: the command-line name.
+      label: the name in the tables.
+      family: ``ris`` (``ris_jax.train``) or ``baseline`` (``ris_jax.baselines``).
+      learner: for ``ris``, ``TrainConfig.algo``; for ``baseline``, the key of ``BASELINES``.
+      weight: for ``ris``, ``TrainConfig.weight``.
+      continuous_only: runs only on continuous actions (SAC).
+      uses_beta: the RIS smoothing parameter matters (``weight="ris"``).
+    """
+
+    name: str
+    label: str
+    family: str
+    learner: str
+    weight: str | None = None
+    continuous_only: bool = False
+
+    @property
+    def uses_beta(self) -> bool:
+        return self.weight == "ris"
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    a.name: a
+    for a in (
+        Algorithm("ris-off-pac", "RIS-off-PAC", "ris", "ris-off-pac", weight="ris"),
+        Algorithm("ris-off-pnac", "RIS-off-PNAC", "ris", "ris-off-pnac", weight="ris"),
+        Algorithm("off-pac-is", "Off-PAC (IS)", "ris", "ris-off-pac", weight="is"),
+        Algorithm("off-pac-truncated-is", "Off-PAC (truncated IS)", "ris", "ris-off-pac", weight="truncated-is"),
+        Algorithm("a3c", "A3C (as A2C)", "baseline", "a3c"),
+        Algorithm("ppo", "PPO", "baseline", "ppo"),
+        Algorithm("pg", "PG (REINFORCE)", "baseline", "pg"),
+        Algorithm("sac", "SAC", "baseline", "sac", continuous_only=True),
+    )
+}
+PAPER_BASELINES = ("a3c", "ppo", "pg", "sac")
+
+_SOFTMAX_SET = ("ris-off-pac", "ris-off-pnac", "a3c", "ppo", "pg")
+TASKS: dict[str, Task] = {
+    t.name: t
+    for t in (
+        Task("CartPole-v0", "CartPole-v0", "CartPole-v0", None, 300, 300, _SOFTMAX_SET),
+        Task("MountainCar-v0", "MountainCar-v0", "MountainCar-v0", None, 100, 100, _SOFTMAX_SET),
+        Task("Pendulum-v1", "Pendulum-v0", "PendulumDiscrete-v1", "Pendulum-v1", 1000, 100, _SOFTMAX_SET + ("sac",)),
+        Task(
+            "Humanoid", "Humanoid-v2", None, "Humanoid", 5000, 50, ("ris-off-pac", "ris-off-pnac", "a3c", "ppo", "sac")
+        ),
+    )
+}
+FAST_TASKS = ("CartPole-v0", "Pendulum-v1", "MountainCar-v0")
+
+
+# Humanoid (GPU): the RIS learners' settings of benchmarks/throughput.py, and the
+# baselines' parallel environments for GPU throughput.
+HUMANOID_RIS = {"num_envs": 256, "normalize_observations": True, "actor_lr": 3e-4, "critic_lr": 1e-3}
+HUMANOID_NUM_ENVS = {"a3c": 256, "ppo": 64}
+
+
+# The fast CPU preset's SAC: CleanRL's (256, 256) networks with 256-transition
+# minibatches took over 15 minutes for 5 seeds x 20k Pendulum steps on the
+# shared 2-core CPU machine; (64, 64) and 64 take about a minute.
+FAST_PRESET = (
+    ("sac", "hidden_sizes", (64, 64)),
+    ("sac", "batch_size", 64),
+)

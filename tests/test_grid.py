@@ -1,0 +1,109 @@
+"""The one grid runner with every kind of learner: a baseline checkpoints and resumes mid-run bit for bit,
+the grid's runs equal ``train`` alone, traced axes other than beta work, and bad grids are refused."""
+
+from __future__ import annotations
+
+import logging
+
+import jax
+import numpy as np
+import pytest
+
+from ris_jax import grid as grid_lib
+from ris_jax.baselines import PPOConfig, ppo
+from ris_jax.config import ConfigError, TrainConfig
+
+PPO = PPOConfig(
+    env="CartPole-v1", num_envs=2, rollout_length=16, total_steps=128, num_logs=4, eval_episodes=1, hidden_sizes=(8,)
+)
+RIS = TrainConfig(total_steps=256, num_envs=4, num_logs=4, eval_episodes=1, hidden_sizes=(8,))
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_after(done_wanted):
+    def on_segment(done, total):
+        if done == done_wanted:
+            raise _Stop
+
+    return on_segment
+
+
+def _same(a, b):
+    assert sorted(a) == sorted(b)
+    for k in a:
+        assert np.array_equal(a[k], b[k], equal_nan=np.asarray(a[k]).dtype.kind == "f"), k
+
+
+@pytest.fixture(scope="module")
+def ppo_reference():
+    return grid_lib.run_segments(grid_lib.Grid(PPO, {}, (0, 3), segments=4))
+
+
+def test_a_baseline_resumes_mid_run_bit_for_bit(ppo_reference, tmp_path, caplog):
+    grid = grid_lib.Grid(PPO, {}, (0, 3), segments=4)
+    with pytest.raises(_Stop):
+        grid_lib.run_grid(grid, tmp_path, "ppo", on_segment=_stop_after(2))
+    assert (tmp_path / "progress_ppo.npz").exists() and not (tmp_path / "runs_ppo.npz").exists()
+    with caplog.at_level(logging.INFO, logger="ris_jax"):
+        resumed = grid_lib.run_grid(grid, tmp_path, "ppo")
+    assert "ppo: resuming after segment 2 of 4" in caplog.text
+    _same(resumed, ppo_reference)
+    assert not (tmp_path / "checkpoint_ppo").exists()
+
+
+def test_a_baseline_grid_equals_train_alone(ppo_reference):
+    train = jax.jit(ppo.make_train(PPO))
+    _, alone = train(jax.random.PRNGKey(3))
+    for name, value in alone.items():  # vmapped against alone: equal up to float rounding
+        np.testing.assert_allclose(ppo_reference[name][1], np.asarray(value), rtol=1e-4, atol=1e-6, err_msg=name)
+
+
+def test_a_damaged_baseline_checkpoint_gives_one_message_and_a_recompute(ppo_reference, tmp_path, caplog):
+    grid = grid_lib.Grid(PPO, {}, (0, 3), segments=4)
+    with pytest.raises(_Stop):
+        grid_lib.run_grid(grid, tmp_path, "ppo", on_segment=_stop_after(1))
+    progress = tmp_path / "progress_ppo.npz"
+    progress.write_bytes(progress.read_bytes()[:50])
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="ris_jax"):
+        again = grid_lib.run_grid(grid, tmp_path, "ppo")
+    (line,) = [r.getMessage() for r in caplog.records]
+    assert line.startswith("ignoring progress_ppo.npz: it is unreadable (") and line.endswith(
+        "; recomputing ppo from the start"
+    )
+    _same(again, ppo_reference)
+
+
+def test_any_traced_field_is_an_axis():
+    grid = grid_lib.Grid(RIS, {"gap": (0.0, 0.5), "actor_lr": (1e-3, 3e-3)}, 2)
+    assert grid.num_runs == 8
+    np.testing.assert_array_equal(grid.run_values("gap"), np.repeat(np.float32([0.0, 0.0, 0.5, 0.5]), 2))
+    np.testing.assert_array_equal(grid.run_values("actor_lr"), np.repeat(np.float32([1e-3, 3e-3, 1e-3, 3e-3]), 2))
+    hyper = grid.hyper()
+    np.testing.assert_array_equal(hyper.gap, grid.run_values("gap"))
+    np.testing.assert_array_equal(hyper.beta, np.full(8, RIS.beta, np.float32))
+
+
+@pytest.mark.parametrize(
+    "axes, seeds, message",
+    [
+        ({"depth": (1.0,)}, 2, "'depth' is not a traced field"),
+        ({"gap": (0.2, 1.5)}, 2, r"gaps\[1\]=1.5 is not allowed; it must lie in \[0, 1\]"),
+        ({"actor_lr": (0.0,)}, 2, r"actor_lrs\[0\]=0.0 is not allowed; it must be a positive finite number"),
+        ({"beta": (0.5, 0.5)}, 2, "0.5 appears more than once"),
+        ({"beta": ()}, 2, "give a non-empty tuple"),
+        ({}, 0, "seeds=0 is not allowed"),
+        ({}, (1, 1), "give distinct non-negative integers"),
+    ],
+)
+def test_bad_grids_are_refused_before_anything_compiles(axes, seeds, message):
+    with pytest.raises(ConfigError, match=message):
+        grid_lib.Grid(RIS, axes, seeds)
+
+
+def test_a_baseline_has_no_traced_axes():
+    with pytest.raises(ConfigError, match="'beta' is not a traced field"):
+        grid_lib.Grid(PPO, {"beta": (0.5,)}, 2)
