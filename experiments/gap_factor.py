@@ -409,8 +409,6 @@ def main(argv=None) -> int:
     configs = {algo: build_config(args, algo) for algo in args.algos}
     out = _common.prepare_out(args.out)
 
-    from ris_jax.config import config_to_dict
-
     start = time.perf_counter()
     gaps = args.gaps
     _common.progress(
@@ -421,6 +419,7 @@ def main(argv=None) -> int:
     results, timings = _common.run_grids(simulation_grids(configs, "gap", gaps, args), out, args.quiet)
     rows_by_algo, curves_by_algo, verdicts, texts = {}, {}, {}, []
     for algo, metrics in results.items():
+        _common.progress(f"{algo}: writing", args.quiet)
         rows = summarise(algo, gaps, args.sims, metrics)
         rows_by_algo[algo] = rows
         scores = {k: v.reshape(len(gaps), args.sims) for k, v in per_run_scores(metrics).items()}
@@ -478,29 +477,35 @@ def main(argv=None) -> int:
         "## Table (95% CI over simulations; more columns in gap_factor.csv)\n\n" + table
     )
     _common.write_markdown(out / "summary.md", text)
+    finish(out, "gap_factor", "gap", gaps, args, configs, timings, elapsed, verdicts, "gap_factor.csv, gap_factor.png")
+    return 0
+
+
+def finish(out, experiment: str, axis: str, values, args, configs, timings, elapsed: float, verdicts, files: str):
+    """config.json of a simulation experiment (`axis` values x `args.sims`) and its last progress line."""
+    from ris_jax.config import config_to_dict
+
     _common.write_config(
         out / "config.json",
         {
-            "experiment": "gap_factor",
+            "experiment": experiment,
             "seed": args.seed,
-            "seed_rule": "simulation i uses key i of jax.random.split(PRNGKey(seed), sims) at every gap",
+            "seed_rule": f"simulation i uses key i of jax.random.split(PRNGKey(seed), sims) at every {axis}",
             "sims": args.sims,
-            "gaps": gaps,
+            f"{axis}s": values,
             "algos": args.algos,
             "segments": args.segments,
             "train_config": {algo: config_to_dict(c) for algo, c in configs.items()},
-            "env_steps_per_run": config0.env_steps,
+            "env_steps_per_run": next(iter(configs.values())).env_steps,
             "timings_s": timings,
             "wall_time_s": round(elapsed, 2),
             "verdicts": verdicts,
         },
     )
     _common.progress(
-        f"gap_factor: wrote {out}/gap_factor.csv, gap_factor.png, summary.md, config.json, "
-        f"runs_*.npz ({elapsed:.0f} s); verdict {verdicts}",
+        f"{experiment}: wrote {out}/{files}, summary.md, config.json, runs_*.npz ({elapsed:.0f} s); verdict {verdicts}",
         args.quiet,
     )
-    return 0
 
 
 if __name__ == "__main__":

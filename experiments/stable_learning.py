@@ -48,6 +48,7 @@ from gap_factor import (  # noqa: E402
     add_run_options,
     check_run_options,
     claim_verdict,
+    finish,
     group_stats,
     nonfinite_lines,
     per_run_scores,
@@ -299,8 +300,6 @@ def main(argv=None) -> int:
     configs = {algo: build_config(args, algo) for algo in args.algos}
     out = _common.prepare_out(args.out)
 
-    from ris_jax.config import config_to_dict
-
     start = time.perf_counter()
     betas = args.betas
     config0 = configs[args.algos[0]]
@@ -313,6 +312,7 @@ def main(argv=None) -> int:
     results, timings = _common.run_grids(simulation_grids(configs, "beta", betas, args), out, args.quiet)
     all_rows, verdicts, texts = [], {}, []
     for algo, metrics in results.items():
+        _common.progress(f"{algo}: writing", args.quiet)
         g = grouped(metrics, len(betas), args.sims)
         rows = summarise(algo, betas, g)
         all_rows += rows
@@ -367,28 +367,8 @@ def main(argv=None) -> int:
         + table
     )
     _common.write_markdown(out / "summary.md", text)
-    _common.write_config(
-        out / "config.json",
-        {
-            "experiment": "stable_learning",
-            "seed": args.seed,
-            "seed_rule": "simulation i uses key i of jax.random.split(PRNGKey(seed), sims) at every beta",
-            "sims": args.sims,
-            "betas": betas,
-            "algos": args.algos,
-            "segments": args.segments,
-            "train_config": {algo: config_to_dict(c) for algo, c in configs.items()},
-            "env_steps_per_run": config0.env_steps,
-            "timings_s": timings,
-            "wall_time_s": round(elapsed, 2),
-            "verdicts": verdicts,
-        },
-    )
-    _common.progress(
-        f"stable_learning: wrote {out}/stable_learning.csv, stable_learning_*.png, summary.md, "
-        f"config.json, runs_*.npz ({elapsed:.0f} s); verdict {verdicts}",
-        args.quiet,
-    )
+    files = "stable_learning.csv, stable_learning_*.png"
+    finish(out, "stable_learning", "beta", betas, args, configs, timings, elapsed, verdicts, files)
     return 0
 
 

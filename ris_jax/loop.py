@@ -80,6 +80,13 @@ class LoopState:
         return self.learner.params
 
 
+def recent_records(recent: RecentReturns) -> Metrics:
+    """The whole-run record of the last finished episodes, oldest first: ``recent_returns``,
+    ``recent_lengths`` (``[recent_episodes]``, NaN / 0 padding first) and ``episodes_total``."""
+    recent_returns, recent_lengths = recent.chronological()
+    return {"recent_returns": recent_returns, "recent_lengths": recent_lengths, "episodes_total": recent.count}
+
+
 def count_nonfinite(*trees: Any) -> jax.Array:
     """Number of NaN/inf entries in all leaves of ``trees`` (int32 scalar)."""
     leaves = jax.tree.leaves(trees)
@@ -181,11 +188,6 @@ def chunked(
         return state.replace(learner=learner, recent=recent, update=done), metrics
 
     def summary(state: LoopState) -> Metrics:
-        recent_returns, recent_lengths = state.recent.chronological()
-        return {
-            "recent_returns": recent_returns,
-            "recent_lengths": recent_lengths,
-            "episodes_total": state.recent.count,
-        }
+        return recent_records(state.recent)
 
     return Learner(config, init, run, summary, updates_per_chunk)

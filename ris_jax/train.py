@@ -41,7 +41,7 @@ import optax
 
 import envs
 from ris_jax import behaviour as behaviour_lib
-from ris_jax import losses, natural_gradient, networks, policies, weights
+from ris_jax import loop, losses, natural_gradient, networks, policies, weights
 from ris_jax.config import HyperParams, TrainConfig
 from ris_jax.episodes import EpisodeTally, RecentReturns
 from ris_jax.evaluation import evaluate_policy
@@ -381,14 +381,8 @@ def make_learner(config: TrainConfig) -> Learner:
         return jax.lax.scan(chunk, rs, None, length=num_chunks)
 
     def summary(rs: RunState) -> Metrics:
-        """Whole-run records: the last finished behaviour episodes, oldest first."""
-        recent_returns, recent_lengths = rs.recent.chronological()
-        return {
-            "recent_returns": recent_returns,
-            "recent_lengths": recent_lengths,
-            "episodes_total": rs.recent.count,
-            "first_nonfinite": rs.first_nonfinite,
-        }
+        """Whole-run records: the last finished behaviour episodes, oldest first, and the first non-finite update."""
+        return {**loop.recent_records(rs.recent), "first_nonfinite": rs.first_nonfinite}
 
     return Learner(config, init, run, summary, config.updates_per_log, learn)
 

@@ -374,5 +374,5 @@ def test_vmapped_seeds_equal_seeds_run_one_by_one(name):
             state.params,
         )
         if getattr(TINY[name], "normalize_observations", False):  # every observation acted on was folded in
-            assert float(state.obs_stats.count) == pytest.approx(1e-4 + float(metrics["env_steps"][-1]))
+            assert float(state.learner.obs_stats.count) == pytest.approx(1e-4 + float(metrics["env_steps"][-1]))
             assert np.all(np.asarray(metrics["nonfinite"]) == 0)

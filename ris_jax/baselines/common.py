@@ -399,3 +399,26 @@ class Agent:
 def evaluate_with(spec: EnvironmentSpec, act: Callable[[chex.PRNGKey, jax.Array], jax.Array], num_episodes: int, key):
     """``evaluate_policy`` on the plain (not auto-resetting) environment of ``spec``, actions through ``env_action``."""
     return evaluate_policy(key, spec.env, spec.params, lambda k, obs: spec.env_action(act(k, obs)), num_episodes)
+
+
+def actor_critic_evaluate(config: Any, spec: EnvironmentSpec, model: ActorCritic) -> Callable[..., Any]:
+    """``evaluate(state, key)`` of an actor-critic baseline: ``config.eval_episodes`` episodes of its policy."""
+
+    def evaluate(state: Any, key: chex.PRNGKey):
+        preprocess = observation_preprocessor(config.normalize_observations, state.obs_stats)
+        return evaluate_with(spec, model.evaluation_policy(state.params, preprocess), config.eval_episodes, key)
+
+    return evaluate
+
+
+def actor_critic_init(config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any, state_class: type):
+    """``init_state(key) -> (state_class(params, opt_state, env_state, obs, obs_stats), loop_key)`` of A2C and PPO."""
+
+    def init_state(key: chex.PRNGKey):
+        init_key, env_key, loop_key = jax.random.split(key, 3)
+        params = model.init(init_key)
+        obs, env_state = reset_all(env_key, spec, config.num_envs)
+        obs_stats = RunningMeanStd.create(spec.obs_dim)
+        return state_class(params, optimizer.init(params), env_state, obs, obs_stats), loop_key
+
+    return init_state

@@ -228,9 +228,7 @@ def make_agent(config: PGConfig) -> common.Agent:
         obs_stats = common.updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
         return PGState(params, opt_state, obs_stats), common.FinishedEpisodes.of(trajectory, keep=used), stats
 
-    def evaluate(state: PGState, key: chex.PRNGKey):
-        preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
-        return common.evaluate_with(spec, model.evaluation_policy(state.params, preprocess), config.eval_episodes, key)
+    evaluate = common.actor_critic_evaluate(config, spec, model)
 
     def init_state(key: chex.PRNGKey):
         init_key, loop_key = jax.random.split(key)

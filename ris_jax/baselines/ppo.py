@@ -275,16 +275,8 @@ def make_agent(config: PPOConfig) -> common.Agent:
         new_state = PPOState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, obs_stats=obs_stats)
         return new_state, common.FinishedEpisodes.of(trajectory), stats
 
-    def evaluate(state: PPOState, key: chex.PRNGKey):
-        preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
-        return common.evaluate_with(spec, model.evaluation_policy(state.params, preprocess), config.eval_episodes, key)
-
-    def init_state(key: chex.PRNGKey):
-        init_key, env_key, loop_key = jax.random.split(key, 3)
-        params = model.init(init_key)
-        obs, env_state = common.reset_all(env_key, spec, config.num_envs)
-        obs_stats = RunningMeanStd.create(spec.obs_dim)
-        return PPOState(params, optimizer.init(params), env_state, obs, obs_stats), loop_key
+    evaluate = common.actor_critic_evaluate(config, spec, model)
+    init_state = common.actor_critic_init(config, spec, model, optimizer, PPOState)
 
     learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
     return common.Agent(
