@@ -5,7 +5,7 @@ The paper runs RIS off-policy learning on CartPole-v1, 500 simulations per
 gap factor, and claims that "when the gap widens, variance escalates", in the
 total rewards across episodes and, as the cause, in the importance weights.
 It does not define the gap; here it is the gap g of the `mixture` behaviour
-policy b = (1 - g) pi + g uniform (DESIGN.md): g = 0 is on-policy, g = 1 a
+policy b = (1 - g) pi + g uniform (docs/DESIGN.md, "Behaviour modes"): g = 0 is on-policy, g = 1 a
 uniformly random behaviour. Per gap, over the simulations (seeds):
 
   rewards: pi's final evaluation return (mean of --eval-episodes episodes of
@@ -32,8 +32,9 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
 
@@ -47,87 +48,26 @@ ALGOS = ("ris-off-pac", "ris-off-pnac")
 
 
 # ---------------------------------------------------------------------------
-# Running a grid of runs: one compiled program, called once per segment.
-# stable_learning.py imports these helpers and the statistics below.
+# Helpers stable_learning.py shares.
 
 
-def run_grid(
-    config, keys, hyper, segments: int, desc: str, quiet: bool = False
-) -> tuple[dict[str, Any], dict[str, float]]:
-    """Runs `R` independent runs of `config` as one compiled program.
-
-    Args:
-      config: `ris_jax.config.TrainConfig`; `num_logs` must be a multiple of `segments`.
-      keys: PRNG keys `[R, 2]`; run r starts from `keys[r]`.
-      hyper: `HyperParams` whose leaves all have shape `[R]` (traced: no recompilation per value).
-      segments: calls of the compiled program (the progress bar's steps).
-      desc: progress label.
-    Returns:
-      `(metrics, timings)`: NumPy arrays with a leading `[R]` axis (per-chunk
-      `[R, num_logs]` ones and the whole-run `recent_returns [R, 100]`,
-      `episodes_total`, `first_nonfinite`), and the wall seconds of
-      compilation and of running.
-    """
-    import jax
-    import numpy as np
-    from tqdm import tqdm
-
-    from ris_jax.train import make_learner
-
-    if config.num_logs % segments:
-        raise ValueError(f"segments={segments} must divide num_logs={config.num_logs}")
-    learner = make_learner(config)
-    chunks = config.num_logs // segments
-    init = jax.jit(jax.vmap(learner.init))
-    run_segment = jax.jit(jax.vmap(lambda state: learner.run(state, chunks)), donate_argnums=0)
-    summary = jax.jit(jax.vmap(learner.summary))
-
-    _common.progress(f"{desc}: compiling ({len(keys)} runs in one program)", quiet)
-    start = time.perf_counter()
-    state = init(keys, hyper)
-    compiled = run_segment.lower(state).compile()
-    compile_s = time.perf_counter() - start
-
-    _common.progress(f"{desc}: compiled in {compile_s:.1f} s; running", quiet)
-    start = time.perf_counter()
-    parts = []
-    for _ in tqdm(range(segments), desc=desc, unit="segment", disable=quiet, file=sys.stderr):
-        state, segment_metrics = compiled(state)
-        parts.append(jax.tree.map(np.asarray, segment_metrics))
-    metrics = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
-    metrics.update(jax.tree.map(np.asarray, summary(state)))
-    run_s = time.perf_counter() - start
-    _common.progress(f"{desc}: ran in {run_s:.1f} s", quiet)
-    return metrics, {"compile_s": round(compile_s, 2), "run_s": round(run_s, 2)}
+def timing_text(timings: dict[str, float]) -> str:
+    return ", ".join(f"{a}: {t:.0f} s" for a, t in timings.items())
 
 
-def grid_hyper(config, **per_run):
-    """`config.hyperparams()` with every leaf of shape `[R]`: the `per_run` ones
-    (e.g. `gap=[R]` values) as given, the others repeated."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
+def simulation_grids(configs, axis: str, values, args):
+    """One `Grid` per algorithm: `values` of `axis` x `args.sims` simulations, simulation i with key i of
+    `split(PRNGKey(args.seed), sims)` at every value."""
+    from ris_jax.config import ConfigError
+    from ris_jax.grid import Grid
 
-    num_runs = {len(np.asarray(v)) for v in per_run.values()}
-    if len(num_runs) != 1:
-        raise ValueError(f"per-run values must all have one length; got {sorted(num_runs)}")
-    (r,) = num_runs
-    hyper = config.hyperparams(**{k: 0.0 for k in per_run})
-    return jax.tree.map(lambda leaf: jnp.full((r,), leaf), hyper).replace(
-        **{k: jnp.asarray(v, jnp.float32) for k, v in per_run.items()}
-    )
-
-
-def timing_text(timings: dict[str, dict[str, float]]) -> str:
-    return ", ".join(f"{a}: compile {t['compile_s']:.0f} s, run {t['run_s']:.0f} s" for a, t in timings.items())
-
-
-def simulation_keys(seed: int, sims: int, groups: int):
-    """PRNG keys `[groups * sims, 2]`: run `g * sims + i` gets key i of `split(PRNGKey(seed), sims)`."""
-    import jax
-    import jax.numpy as jnp
-
-    return jnp.tile(jax.random.split(jax.random.PRNGKey(seed), sims), (groups, 1))
+    try:
+        return {
+            algo: Grid(config, {axis: values}, args.sims, key_seed=args.seed, segments=args.segments, seed_name="sim")
+            for algo, config in configs.items()
+        }
+    except ConfigError as err:
+        _common.fail(str(err))
 
 
 # ---------------------------------------------------------------------------
@@ -158,16 +98,13 @@ def group_stats(values, name: str) -> dict[str, float]:
     """Mean, Student-t 95% half-width and sample variance (ddof = 1) of the finite `values`."""
     import numpy as np
 
-    from ris_jax.stats import mean_ci95
+    from ris_jax.analysis import mean_ci
 
     v = np.asarray(values, np.float64)
     v = v[np.isfinite(v)]
-    if v.size >= 2:
-        mean, half = mean_ci95(v)
-        var = float(np.var(v, ddof=1))
-    else:
-        mean, half, var = (float(v[0]) if v.size else float("nan")), float("nan"), float("nan")
-    return {f"{name}_mean": float(mean), f"{name}_ci95": float(half), f"{name}_var": var}
+    mean, half = mean_ci(v)
+    var = float(np.var(v, ddof=1)) if v.size >= 2 else float("nan")
+    return {f"{name}_mean": mean, f"{name}_ci95": half, f"{name}_var": var}
 
 
 def trend(x: Sequence[float], y: Sequence[float]) -> dict[str, Any]:
@@ -223,7 +160,7 @@ def add_run_options(p, *, fisher_default: str, fisher_help: str) -> None:
         help="calls of each compiled program (progress steps); must divide --num-logs",
     )
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the simulations")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress output")
 
 
 def check_run_options(args) -> None:
@@ -245,7 +182,14 @@ def parse_args(argv=None):
         default=list(DEFAULT_GAPS),
         help="gap factors g in [0, 1] of the behaviour b = (1-g) pi + g uniform",
     )
-    p.add_argument("--sims", type=_common.positive_int, default=DEFAULT_SIMS, help="simulations (seeds) per gap")
+    p.add_argument(
+        "--sims",
+        "--seeds",
+        dest="sims",
+        type=_common.positive_int,
+        default=DEFAULT_SIMS,
+        help="simulations (seeds) per gap",
+    )
     p.add_argument("--full", action="store_true", help=f"the paper's {PAPER_SIMS} simulations per gap")
     p.add_argument(
         "--total-steps",
@@ -374,30 +318,45 @@ def findings(algo: str, rows, scores_by_gap) -> tuple[str, str]:
         f"{rows[-1]['weight_var_mean']:.4g} at gap {gaps[-1]:g}; {tw['word']} with the gap "
         f"(Kendall tau {tw['tau']:.2f}, p {tw['p']:.2g}); largest single weight {max(r['weight_max'] for r in rows):.3g}."
     )
-    rising = sum(w == "increases" for w in words)
-    if rising == len(words) and tw["word"] == "increases":
-        verdict = "holds"
-    elif rising == 0:
-        verdict = "does not hold"
-    else:
-        verdict = "mixed"
-    falling = sum(w == "decreases" for w in words)
-    why = (
-        ""
-        if verdict != "does not hold"
-        else f": {falling} of them decrease significantly"
-        if falling
-        else f": no significant increase at {min(r['sims'] for r in rows)} simulations per gap"
-    )
+    verdict, rising, why = claim_verdict(words, "increase", tw["word"] == "increases", rows, "gap")
     lines.append(
         f'- **verdict: the claim "when the gap widens, variance escalates" {verdict.upper()}**: '
         f"{rising} of {len(words)} reward-variance measures increase significantly with the gap "
         f"({', '.join(words)}){why}; the weight variance {tw['word']}."
     )
+    return verdict, "\n".join(lines + nonfinite_lines(rows)) + "\n"
+
+
+def claim_verdict(words, expected: str, also: bool, rows, per: str) -> tuple[str, int, str]:
+    """`(verdict, moving, why)` of a claim that every measure `expected`s ("increase"/"decrease") significantly.
+
+    "holds" when all of `words` (trend words) go the expected way and `also`; "does
+    not hold" when none does; else "mixed". `why` explains a "does not hold".
+    """
+    opposite = "decrease" if expected == "increase" else "increase"
+    moving = sum(w == expected + "s" for w in words)
+    if moving == len(words) and also:
+        verdict = "holds"
+    elif moving == 0:
+        verdict = "does not hold"
+    else:
+        verdict = "mixed"
+    against = sum(w == opposite + "s" for w in words)
+    why = (
+        ""
+        if verdict != "does not hold"
+        else f": {against} of them {opposite} significantly"
+        if against
+        else f": no significant {expected} at {min(r['sims'] for r in rows)} simulations per {per}"
+    )
+    return verdict, moving, why
+
+
+def nonfinite_lines(rows) -> list[str]:
     nonfinite = sum(r["nonfinite_sims"] for r in rows)
     if nonfinite:
-        lines.append(f"- {nonfinite} simulations produced non-finite values and are left out of every statistic.")
-    return verdict, "\n".join(lines) + "\n"
+        return [f"- {nonfinite} simulations produced non-finite values and are left out of every statistic."]
+    return []
 
 
 def plot(rows_by_algo, curves_by_algo, path):
@@ -450,10 +409,6 @@ def main(argv=None) -> int:
     configs = {algo: build_config(args, algo) for algo in args.algos}
     out = _common.prepare_out(args.out)
 
-    import numpy as np
-
-    from ris_jax.sweep import config_to_dict, save_npz
-
     start = time.perf_counter()
     gaps = args.gaps
     _common.progress(
@@ -461,16 +416,10 @@ def main(argv=None) -> int:
         f"{configs[args.algos[0]].env_steps:,} env steps per run, seed {args.seed}",
         args.quiet,
     )
-    keys = simulation_keys(args.seed, args.sims, len(gaps))
-    run_gaps = np.repeat(np.asarray(gaps, np.float32), args.sims)
-    rows_by_algo, curves_by_algo, timings, verdicts, texts = {}, {}, {}, {}, []
-    for algo, config in configs.items():
-        hyper = grid_hyper(config, gap=run_gaps)
-        metrics, timings[algo] = run_grid(config, keys, hyper, args.segments, algo, args.quiet)
+    results, timings = _common.run_grids(simulation_grids(configs, "gap", gaps, args), out, args.quiet)
+    rows_by_algo, curves_by_algo, verdicts, texts = {}, {}, {}, []
+    for algo, metrics in results.items():
         _common.progress(f"{algo}: writing", args.quiet)
-        metrics["gap"] = run_gaps
-        metrics["sim"] = np.tile(np.arange(args.sims, dtype=np.int32), len(gaps))
-        save_npz(out / f"runs_{algo}.npz", metrics)
         rows = summarise(algo, gaps, args.sims, metrics)
         rows_by_algo[algo] = rows
         scores = {k: v.reshape(len(gaps), args.sims) for k, v in per_run_scores(metrics).items()}
@@ -528,29 +477,35 @@ def main(argv=None) -> int:
         "## Table (95% CI over simulations; more columns in gap_factor.csv)\n\n" + table
     )
     _common.write_markdown(out / "summary.md", text)
+    finish(out, "gap_factor", "gap", gaps, args, configs, timings, elapsed, verdicts, "gap_factor.csv, gap_factor.png")
+    return 0
+
+
+def finish(out, experiment: str, axis: str, values, args, configs, timings, elapsed: float, verdicts, files: str):
+    """config.json of a simulation experiment (`axis` values x `args.sims`) and its last progress line."""
+    from ris_jax.config import config_to_dict
+
     _common.write_config(
         out / "config.json",
         {
-            "experiment": "gap_factor",
+            "experiment": experiment,
             "seed": args.seed,
-            "seed_rule": "simulation i uses key i of jax.random.split(PRNGKey(seed), sims) at every gap",
+            "seed_rule": f"simulation i uses key i of jax.random.split(PRNGKey(seed), sims) at every {axis}",
             "sims": args.sims,
-            "gaps": gaps,
+            f"{axis}s": values,
             "algos": args.algos,
             "segments": args.segments,
             "train_config": {algo: config_to_dict(c) for algo, c in configs.items()},
-            "env_steps_per_run": config0.env_steps,
+            "env_steps_per_run": next(iter(configs.values())).env_steps,
             "timings_s": timings,
             "wall_time_s": round(elapsed, 2),
             "verdicts": verdicts,
         },
     )
     _common.progress(
-        f"gap_factor: wrote {out}/gap_factor.csv, gap_factor.png, summary.md, config.json, "
-        f"runs_*.npz ({elapsed:.0f} s); verdict {verdicts}",
+        f"{experiment}: wrote {out}/{files}, summary.md, config.json, runs_*.npz ({elapsed:.0f} s); verdict {verdicts}",
         args.quiet,
     )
-    return 0
 
 
 if __name__ == "__main__":

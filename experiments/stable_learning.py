@@ -43,15 +43,16 @@ sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve
 
 import _common  # noqa: E402
 from gap_factor import (  # noqa: E402
-    add_run_options,
-    check_run_options,
     ALGOS,
     TREND_ALPHA,
-    grid_hyper,
+    add_run_options,
+    check_run_options,
+    claim_verdict,
+    finish,
     group_stats,
+    nonfinite_lines,
     per_run_scores,
-    run_grid,
-    simulation_keys,
+    simulation_grids,
     spread_test,
     timing_text,
     trend,
@@ -70,7 +71,14 @@ def parse_args(argv=None):
     p.add_argument(
         "--betas", type=_common.unit_interval, nargs="+", default=list(DEFAULT_BETAS), help="beta values in [0, 1]"
     )
-    p.add_argument("--sims", type=_common.positive_int, default=DEFAULT_SIMS, help="simulations (seeds) per beta")
+    p.add_argument(
+        "--sims",
+        "--seeds",
+        dest="sims",
+        type=_common.positive_int,
+        default=DEFAULT_SIMS,
+        help="simulations (seeds) per beta",
+    )
     p.add_argument("--full", action="store_true", help=f"the paper's {PAPER_SIMS} simulations per beta")
     p.add_argument(
         "--total-steps",
@@ -232,30 +240,13 @@ def findings(algo: str, rows, g) -> tuple[str, str]:
             f"- {label} (not part of the verdict): {values[0]:.4g} at beta {betas[0]:g}, "
             f"{values[-1]:.4g} at beta {betas[-1]:g}; {t['word']} with beta (Kendall tau {t['tau']:.2f}, p {t['p']:.2g})."
         )
-    falling = sum(w == "decreases" for w in words)
-    if all(stable) and falling == len(words):
-        verdict = "holds"
-    elif falling == 0:
-        verdict = "does not hold"
-    else:
-        verdict = "mixed"
-    rising = sum(w == "increases" for w in words)
-    why = (
-        ""
-        if verdict != "does not hold"
-        else f": {rising} of them increase significantly"
-        if rising
-        else f": no significant decrease at {min(r['sims'] for r in rows)} simulations per beta"
-    )
+    verdict, falling, why = claim_verdict(words, "decrease", all(stable), rows, "beta")
     lines.append(
         f'- **verdict: the claim "total reward is stable while the variance decreases as beta increases" '
         f"{verdict.upper()}**: total reward stable across betas in {sum(stable)} of {len(stable)} measures; "
         f"{falling} of {len(words)} variance measures decrease significantly with beta ({', '.join(words)}){why}."
     )
-    nonfinite = sum(r["nonfinite_sims"] for r in rows)
-    if nonfinite:
-        lines.append(f"- {nonfinite} simulations produced non-finite values and are left out of every statistic.")
-    return verdict, "\n".join(lines) + "\n"
+    return verdict, "\n".join(lines + nonfinite_lines(rows)) + "\n"
 
 
 def plot(algo: str, rows, g, steps, path):
@@ -309,10 +300,6 @@ def main(argv=None) -> int:
     configs = {algo: build_config(args, algo) for algo in args.algos}
     out = _common.prepare_out(args.out)
 
-    import numpy as np
-
-    from ris_jax.sweep import config_to_dict, save_npz
-
     start = time.perf_counter()
     betas = args.betas
     config0 = configs[args.algos[0]]
@@ -322,17 +309,10 @@ def main(argv=None) -> int:
         f"seed {args.seed}",
         args.quiet,
     )
-    keys = simulation_keys(args.seed, args.sims, len(betas))
-    run_betas = np.repeat(np.asarray(betas, np.float32), args.sims)
-    all_rows, timings, verdicts, texts = [], {}, {}, []
-    for algo, config in configs.items():
-        metrics, timings[algo] = run_grid(
-            config, keys, grid_hyper(config, beta=run_betas), args.segments, algo, args.quiet
-        )
+    results, timings = _common.run_grids(simulation_grids(configs, "beta", betas, args), out, args.quiet)
+    all_rows, verdicts, texts = [], {}, []
+    for algo, metrics in results.items():
         _common.progress(f"{algo}: writing", args.quiet)
-        metrics["beta"] = run_betas
-        metrics["sim"] = np.tile(np.arange(args.sims, dtype=np.int32), len(betas))
-        save_npz(out / f"runs_{algo}.npz", metrics)
         g = grouped(metrics, len(betas), args.sims)
         rows = summarise(algo, betas, g)
         all_rows += rows
@@ -387,28 +367,8 @@ def main(argv=None) -> int:
         + table
     )
     _common.write_markdown(out / "summary.md", text)
-    _common.write_config(
-        out / "config.json",
-        {
-            "experiment": "stable_learning",
-            "seed": args.seed,
-            "seed_rule": "simulation i uses key i of jax.random.split(PRNGKey(seed), sims) at every beta",
-            "sims": args.sims,
-            "betas": betas,
-            "algos": args.algos,
-            "segments": args.segments,
-            "train_config": {algo: config_to_dict(c) for algo, c in configs.items()},
-            "env_steps_per_run": config0.env_steps,
-            "timings_s": timings,
-            "wall_time_s": round(elapsed, 2),
-            "verdicts": verdicts,
-        },
-    )
-    _common.progress(
-        f"stable_learning: wrote {out}/stable_learning.csv, stable_learning_*.png, summary.md, "
-        f"config.json, runs_*.npz ({elapsed:.0f} s); verdict {verdicts}",
-        args.quiet,
-    )
+    files = "stable_learning.csv, stable_learning_*.png"
+    finish(out, "stable_learning", "beta", betas, args, configs, timings, elapsed, verdicts, files)
     return 0
 
 

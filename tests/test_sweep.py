@@ -2,7 +2,7 @@
 
 One tiny configuration (the ``REFERENCE`` command line: RIS-off-PNAC on
 CartPole-v1, 3 betas x 2 seeds, 8 segments) serves every test here, so the
-in-process tests share one compiled program (``ris_jax.sweep`` caches it).
+in-process tests share one compiled program (``ris_jax.grid`` caches it).
 The uninterrupted in-process run of the command is the reference that
 everything is compared against, bit for bit unless said otherwise: a second
 run of the same command, each run alone through ``make_train`` (float
@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 
 import sweep_beta  # noqa: E402
+
 from ris_jax import sweep  # noqa: E402
 from ris_jax.config import ConfigError  # noqa: E402
 from ris_jax.train import make_train  # noqa: E402
@@ -135,7 +136,7 @@ def _stopped_after(out: Path, segments_done: int, spec: sweep.SweepSpec | None =
 
 def _resumed(out: Path, caplog) -> tuple[dict[str, np.ndarray], str]:
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="ris_jax.sweep"):
+    with caplog.at_level(logging.INFO, logger="ris_jax"):
         results = sweep.run_sweep(_spec(), out)[ALGO]
     return results, caplog.text
 
@@ -178,7 +179,7 @@ def test_runs_file_of_another_spec_is_not_taken(reference, tmp_path, caplog):
     foreign[sweep.FINGERPRINT_KEY] = np.asarray(json.dumps({"another": "sweep"}))
     sweep.save_npz(tmp_path / RUNS_FILE, foreign)
     results, log = _resumed(tmp_path, caplog)
-    assert "it belongs to another sweep spec" in log
+    assert f"ignoring {RUNS_FILE}: it belongs to another run; recomputing {ALGO}" in log
     _assert_same_arrays(results, _results_without_fingerprint(reference / RUNS_FILE))
 
 
@@ -196,7 +197,7 @@ def test_damaged_progress_or_checkpoint_starts_the_algorithm_over(reference, tmp
             if f.is_file() and f.stat().st_size > 0:
                 f.write_bytes(b"\0" * f.stat().st_size)
     results, log = _resumed(tmp_path, caplog)
-    assert f"ignoring {PROGRESS_FILE}" in log and f"starting {ALGO} over" in log
+    assert f"ignoring {PROGRESS_FILE}" in log and f"recomputing {ALGO} from the start" in log
     assert "resuming" not in log
     _assert_same_arrays(results, _results_without_fingerprint(reference / RUNS_FILE))
 
@@ -249,11 +250,11 @@ def test_fresh_on_the_command_line_starts_over(reference, tmp_path, capsys):
 
 def test_unreadable_spec_file_or_unexplained_files_are_refused(tmp_path):
     (tmp_path / "sweep_spec.json").write_text('{"format": 2, "conf')
-    with pytest.raises(ConfigError, match="sweep_spec.json is unreadable.*--fresh"):
+    with pytest.raises(ConfigError, match=r"sweep_spec.json is unreadable.*\(fresh=True\)"):
         sweep.run_sweep(_spec(), tmp_path)
     (tmp_path / "sweep_spec.json").unlink()
     (tmp_path / RUNS_FILE).write_bytes(b"whatever")
-    with pytest.raises(ConfigError, match=f"holds sweep files \\({RUNS_FILE}\\) but no sweep_spec.json"):
+    with pytest.raises(ConfigError, match=f"holds saved files \\({RUNS_FILE}\\) but no sweep_spec.json"):
         sweep.run_sweep(_spec(), tmp_path)
 
 
@@ -262,7 +263,7 @@ def test_a_second_sweep_in_a_busy_folder_is_refused(tmp_path):
         held.write("12345")
         held.flush()
         fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        with pytest.raises(ConfigError, match=r"another sweep \(pid 12345\) is running in"):
+        with pytest.raises(ConfigError, match=r"another run \(pid 12345\) is writing in"):
             sweep.run_sweep(_spec(), tmp_path)
     assert not (tmp_path / "sweep_spec.json").exists()
 
@@ -327,9 +328,11 @@ def test_sigkilled_command_restarted_equals_the_uninterrupted_run(reference, tmp
     out = tmp_path / "out"
     command = [sys.executable, str(ROOT / "experiments" / "sweep_beta.py"), *REFERENCE, "--out", str(out)]
     env = {
-      **os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax_cache"),
-      "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-  }  # fmt: skip
+        **os.environ,
+        "JAX_PLATFORMS": "cpu",
+        "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax_cache"),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
     proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
     while _segments_saved(out) < 3 and proc.poll() is None and time.monotonic() < deadline:
@@ -373,7 +376,7 @@ except Stop:
 # The same cached program run_sweep used: where do its states and metrics live?
 program, inputs = sweep.sweep_program(spec, "{algo}")
 state = program.init(*inputs)
-state, metrics = program.run_segment(state)
+state, metrics = program.run_segment(state, jax.numpy.asarray(0, jax.numpy.int32))
 def where(tree):
   leaves = jax.tree.leaves(tree)
   return {{
@@ -395,9 +398,14 @@ def test_sweep_sharded_over_four_devices_equals_one_device(reference, tmp_path, 
     """
     npz, facts, saved = tmp_path / "sharded.npz", tmp_path / "facts.json", tmp_path / "saved_on_4"
     code = _SHARDED.format(
-      root=str(ROOT), experiments=str(ROOT / "experiments"), argv=REFERENCE, algo=ALGO, npz=str(npz),
-      facts=str(facts), saved=str(saved),
-  )  # fmt: skip
+        root=str(ROOT),
+        experiments=str(ROOT / "experiments"),
+        argv=REFERENCE,
+        algo=ALGO,
+        npz=str(npz),
+        facts=str(facts),
+        saved=str(saved),
+    )
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
     proc = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600, cwd=tmp_path
@@ -413,5 +421,8 @@ def test_sweep_sharded_over_four_devices_equals_one_device(reference, tmp_path, 
     for name, value in expected.items():
         np.testing.assert_allclose(sharded[name], value, rtol=1e-5, atol=1e-6, err_msg=name)
     resumed, log = _resumed(saved, caplog)
-    assert "it was saved for 8 padded runs, this device count needs 6" in log and f"starting {ALGO} over" in log
+    assert (
+        "it was saved for 8 padded runs, this device count needs 6" in log
+        and f"recomputing {ALGO} from the start" in log
+    )
     _assert_same_arrays(resumed, expected)
