@@ -4,11 +4,24 @@
     obs, state = env.reset(key, params)
     obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
 
-See `envs.core` for the contract and `envs.registered()` for the names.
+See `envs.core` for the contract, `envs.registered()` for the names,
+`envs.register` to add one, and `gymnax:NAME` / `brax:NAME` for the gymnax
+and brax environments (`envs.gymnax_adapter`, `envs.brax_adapter`).
 """
 
 from envs import spaces
 from envs.core import AutoReset, AutoResetState, Environment
-from envs.registry import make, registered
+from envs.gymnax_adapter import from_gymnax
+from envs.registry import from_constructor, make, register, registered
 
-__all__ = ["AutoReset", "AutoResetState", "Environment", "make", "registered", "spaces"]
+__all__ = [
+    "AutoReset",
+    "AutoResetState",
+    "Environment",
+    "from_constructor",
+    "from_gymnax",
+    "make",
+    "register",
+    "registered",
+    "spaces",
+]

@@ -52,6 +52,7 @@ class CartPoleParams:
     reset_bound: float = 0.05  # reset state uniform in (-reset_bound, reset_bound)
     sutton_barto_reward: bool = False
     max_steps_in_episode: int = 500
+    time_limit: bool = True  # False: never truncated (Gymnasium without TimeLimit)
 
 
 @struct.dataclass

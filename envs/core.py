@@ -10,7 +10,13 @@ both `flax.struct.dataclass`es:
 `terminated` marks a true terminal state (do not bootstrap); `truncated` is the
 time limit exactly as Gymnasium's `TimeLimit` wrapper sets it:
 `truncated = (steps since reset >= params.max_steps_in_episode)`, independent
-of `terminated` (both may be true on the same step).
+of `terminated` (both may be true on the same step). Params with a bool field
+`time_limit` set to False never truncate (Gymnasium without `TimeLimit`);
+`time` still counts.
+
+`envs.AutoReset` and the learners rely on nothing else: they end an episode
+on `terminated | truncated`, bootstrap unless `terminated`, and read
+`observation_space(params).shape` and `action_space(params)`.
 """
 
 from __future__ import annotations
@@ -36,7 +42,8 @@ class Environment(abc.ABC, Generic[EnvState, EnvParams]):
     Subclasses implement `name`, `default_params`, `reset_env`, `step_env`,
     `observation_space` and `action_space`, and may override `check_params`.
     Contract for subclasses:
-      - `params` has an integer field `max_steps_in_episode` (the time limit);
+      - `params` has an integer field `max_steps_in_episode` (the time limit),
+        and may have a bool field `time_limit` (False: never truncated);
       - `state` has an int32 field `time`, 0 after `reset_env`; `step_env`
         leaves it alone: `step` increments it and derives `truncated`;
       - `step_env` returns `(obs, state, reward, terminated, info)`, with the
@@ -85,6 +92,9 @@ class Environment(abc.ABC, Generic[EnvState, EnvParams]):
         max_steps = getattr(params, "max_steps_in_episode")
         if isinstance(max_steps, numbers.Real) and (max_steps < 1 or int(max_steps) != max_steps):
             raise ValueError(f"{self.name}: max_steps_in_episode must be a positive integer; got {max_steps!r}")
+        time_limit = getattr(params, "time_limit", True)
+        if not isinstance(time_limit, (bool, jax.Array)):
+            raise ValueError(f"{self.name}: time_limit must be True or False; got {time_limit!r}")
 
     @property
     def num_actions(self) -> int:
@@ -133,7 +143,8 @@ class Environment(abc.ABC, Generic[EnvState, EnvParams]):
           reward: float32 scalar.
           terminated: bool scalar, a true terminal state was reached.
           truncated: bool scalar, `state.time >= params.max_steps_in_episode`
-            (the new time), whatever `terminated` is, as Gymnasium's `TimeLimit`.
+            (the new time), whatever `terminated` is, as Gymnasium's `TimeLimit`;
+            always False where `params.time_limit` is False.
           info: dict of arrays, same keys and shapes on every step.
         """
         if params is None:
@@ -142,7 +153,8 @@ class Environment(abc.ABC, Generic[EnvState, EnvParams]):
         obs, next_state, reward, terminated, info = self.step_env(key, state, action, params)
         time = state.time + 1
         next_state = next_state.replace(time=time)
-        truncated = time >= params.max_steps_in_episode
+        # `time_limit` is optional (envs without it always have a time limit) and traced.
+        truncated = (time >= params.max_steps_in_episode) & jnp.asarray(getattr(params, "time_limit", True))
         chex.assert_shape([reward, terminated, truncated], ())
         return (
             jnp.asarray(obs, jnp.float32),

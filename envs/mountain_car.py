@@ -44,6 +44,7 @@ class MountainCarParams:
     reset_low: float = -0.6
     reset_high: float = -0.4
     max_steps_in_episode: int = 200
+    time_limit: bool = True  # False: never truncated (Gymnasium without TimeLimit)
 
 
 @struct.dataclass

@@ -59,6 +59,7 @@ class PendulumParams:
     reset_theta_bound: float = math.pi
     reset_theta_dot_bound: float = 1.0
     max_steps_in_episode: int = 200
+    time_limit: bool = True  # False: never truncated (Gymnasium without TimeLimit)
 
 
 @struct.dataclass
