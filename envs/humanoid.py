@@ -27,25 +27,23 @@ in `HumanoidParams`: the time limit and the reset noise. For the reset noise
 `reset_env` repeats brax's `Humanoid.reset` with the noise scale read from
 `params` (same key splits, so it gives brax's bits at the default scale).
 
-Brax's `EpisodeWrapper`/`AutoResetWrapper` are not used: `envs.core.Environment`
+Stepping, spaces and the time limit are those of every brax environment
+(`envs.brax_adapter.BraxEnv`, which this subclasses): brax's
+`EpisodeWrapper`/`AutoResetWrapper` are not used, `envs.core.Environment`
 counts time and truncates, `envs.AutoReset` starts new episodes.
 
-brax is imported only by this module, so `import envs` stays light.
+brax is imported only here and in `envs.brax_adapter`, so `import envs` stays light.
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from typing import Any
 
-import brax.envs
-import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs import core, spaces
+from envs.brax_adapter import BraxEnv, BraxState
 
 
 @struct.dataclass
@@ -63,30 +61,21 @@ class HumanoidParams:
     reset_noise_scale: float = 0.01
 
 
-@struct.dataclass
-class HumanoidState:
-    """State of `Humanoid`.
+# Humanoid's state is a `BraxState` (pipeline_state, time, info).
+HumanoidState = BraxState
 
-    Attributes:
-      pipeline_state: brax's MJX pipeline state (`brax.mjx.base.State`, a
-        `mujoco.mjx.Data` with brax's `q`, `qd`, `x`, `xd`); arrays only.
-      time: int32 (), steps since reset.
+
+class Humanoid(BraxEnv):
+    """brax's MJX Humanoid (see the module docstring for the exact task).
+
+    `step` is `BraxEnv`'s: actions float (17,), observations float32 (244,),
+    and `info` brax's metrics, float32 () each: forward_reward, reward_linvel,
+    reward_quadctrl, reward_alive, x_position, y_position,
+    distance_from_origin, x_velocity, y_velocity.
     """
 
-    pipeline_state: Any
-    time: jax.Array
-
-
-class Humanoid(core.Environment):
-    """brax's MJX Humanoid (see the module docstring for the exact task)."""
-
     def __init__(self):
-        self._brax_env = brax.envs.get_environment("humanoid", backend="mjx")
-
-    @property
-    def brax_env(self) -> brax.envs.Env:
-        """The wrapped brax environment (read-only use: tests, rendering)."""
-        return self._brax_env
+        super().__init__("humanoid")
 
     @property
     def name(self) -> str:
@@ -109,7 +98,7 @@ class Humanoid(core.Environment):
           obs: float32 (244,).
           state: `HumanoidState` with `time == 0`.
         """
-        brax_env = self._brax_env
+        brax_env = self.brax_env
         sys = brax_env.sys
         # Same splits as brax's reset, so that the default scale gives its bits.
         _, key_qpos, key_qvel = jax.random.split(key, 3)
@@ -119,52 +108,3 @@ class Humanoid(core.Environment):
         pipeline_state = brax_env.pipeline_init(qpos, qvel)
         obs = brax_env._get_obs(pipeline_state, jnp.zeros(sys.act_size()))  # pylint: disable=protected-access
         return obs, HumanoidState(pipeline_state=pipeline_state, time=jnp.zeros((), jnp.int32))
-
-    def step_env(
-        self,
-        key: jax.Array,
-        state: HumanoidState,
-        action: jax.Array,
-        params: HumanoidParams,
-    ) -> tuple[jax.Array, HumanoidState, jax.Array, jax.Array, dict[str, jax.Array]]:
-        """One brax step (5 MJX substeps); `key` is unused (deterministic dynamics).
-
-        Args:
-          action: float (17,), nominally in [-1, 1] (not clipped, see module doc).
-        Returns:
-          obs: float32 (244,); state; reward: float32 (); terminated: bool ();
-          info: brax's metrics, float32 () each: forward_reward, reward_linvel,
-            reward_quadctrl, reward_alive, x_position, y_position,
-            distance_from_origin, x_velocity, y_velocity.
-        """
-        del key
-        chex.assert_shape(action, (self._brax_env.action_size,))
-        # brax's step reads only pipeline_state; it writes metrics into the dict
-        # it is given, so hand it a fresh one each call.
-        brax_state = brax.envs.State(
-            pipeline_state=state.pipeline_state,
-            obs=jnp.zeros(self._observation_shape, jnp.float32),
-            reward=jnp.zeros((), jnp.float32),
-            done=jnp.zeros((), jnp.float32),
-            metrics={},
-        )
-        next_brax_state = self._brax_env.step(brax_state, jnp.asarray(action, jnp.float32))
-        info = {name: jnp.asarray(value, jnp.float32) for name, value in sorted(next_brax_state.metrics.items())}
-        return (
-            next_brax_state.obs,
-            state.replace(pipeline_state=next_brax_state.pipeline_state),
-            next_brax_state.reward,
-            next_brax_state.done > 0.5,
-            info,
-        )
-
-    @functools.cached_property
-    def _observation_shape(self) -> tuple[int, ...]:
-        # Traced shape of brax's reset: follows brax's observation, no compile.
-        return jax.eval_shape(self._brax_env.reset, jax.random.PRNGKey(0)).obs.shape
-
-    def observation_space(self, params: HumanoidParams) -> spaces.Box:
-        return spaces.Box(-jnp.inf, jnp.inf, self._observation_shape, jnp.float32)
-
-    def action_space(self, params: HumanoidParams) -> spaces.Box:
-        return spaces.Box(-1.0, 1.0, (self._brax_env.action_size,), jnp.float32)
