@@ -112,7 +112,8 @@ def test_register_rejects_duplicates_prefixes_and_bad_make_fns(clean_registry):
 
 
 def test_default_names_are_unchanged_and_families_are_members():
-    assert envs.registered() == ("CartPole-v0", "CartPole-v1", "MountainCar-v0", "Pendulum-v1", "PendulumDiscrete-v1", "Humanoid")
+    builtin = ("CartPole-v0", "CartPole-v1", "MountainCar-v0", "Pendulum-v1", "PendulumDiscrete-v1", "Humanoid")
+    assert envs.registered() == builtin
     for name in gymnax.registered_envs:
         assert f"gymnax:{name}" in envs.registered()
     assert "gymnax:CartPole-v9" not in envs.registered() and "other:CartPole-v1" not in envs.registered()
@@ -216,7 +217,8 @@ def test_gymnax_terminated_and_truncated_on_the_same_step():
     falling = state.replace(x=jnp.float32(2.399), x_dot=jnp.float32(1.0), time=jnp.int32(9))
     _, _, _, terminated, truncated, _ = env.step(jax.random.key(1), falling, jnp.int32(1), params)
     assert bool(terminated) and bool(truncated)
-    _, _, _, terminated, truncated, _ = env.step(jax.random.key(1), falling.replace(time=jnp.int32(3)), jnp.int32(1), params)
+    early = falling.replace(time=jnp.int32(3))
+    _, _, _, terminated, truncated, _ = env.step(jax.random.key(1), early, jnp.int32(1), params)
     assert bool(terminated) and not bool(truncated)
 
 
@@ -298,3 +300,18 @@ def test_time_limit_true_is_the_default_and_traced():
     assert bool(step(late, params)) and not bool(step(late, params.replace(time_limit=False)))
     with pytest.raises(ValueError, match="time_limit"):
         envs.make("CartPole-v0", time_limit="no")
+
+
+# ------------------------------------------------------ through a learner
+
+
+def test_a_learner_runs_on_a_gymnax_env_and_a_registered_one(clean_registry):
+    """The learners take these names unchanged (TrainConfig validates against `registered()`)."""
+    from ris_jax import TrainConfig
+    from ris_jax.train import make_train
+
+    envs.register("Walk", functools.partial(envs.from_constructor, Walk))
+    for name in ("gymnax:CartPole-v1", "Walk"):
+        config = TrainConfig(env=name, total_steps=256, num_envs=4, num_logs=2, eval_episodes=2).validate()
+        _, metrics = jax.jit(make_train(config))(jax.random.PRNGKey(0), 0.5)
+        assert np.isfinite(np.asarray(metrics["eval_return"])).all()
