@@ -4,8 +4,10 @@
     env, params = envs.from_gymnax(gymnax_env, gymnax_params)   # by instance
 
 The adapter calls gymnax's non-resetting `reset_env` and `step_env`, so that
-`envs.AutoReset` does the resetting: with the same key, `AutoReset`'s step
-splits it as gymnax's auto-resetting `step` does and gives its bits.
+`envs.AutoReset` does the resetting: it splits the key as gymnax's
+auto-resetting `step` does, so with the same key and action it computes what
+that `step` computes (the same bits up to XLA's fusion: Acrobot's RK4 may
+differ in the last ulp).
 
 Termination and time limit. gymnax (0.0.x, the locked 0.0.9) folds the time
 limit into its `done` (`is_terminal` is "terminal or time >= max_steps_in_episode");
