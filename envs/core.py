@@ -16,7 +16,8 @@ of `terminated` (both may be true on the same step). Params with a bool field
 
 `envs.AutoReset` and the learners rely on nothing else: they end an episode
 on `terminated | truncated`, bootstrap unless `terminated`, and read
-`observation_space(params).shape` and `action_space(params)`.
+`observation_space(params).shape` (the learners' networks take vectors,
+`(obs_dim,)`), `action_space(params)` and `params.max_steps_in_episode`.
 """
 
 from __future__ import annotations
