@@ -108,8 +108,8 @@ class GymnaxEnv(Environment):
         if not isinstance(space, _gymnax().environments.spaces.Box):
             raise ValueError(f"{self.name}: observation space {type(space).__name__} is not a Box")
         size = math.prod(space.shape)
-        flat = lambda bound: jnp.ravel(jnp.broadcast_to(jnp.asarray(bound, jnp.float32), space.shape))  # noqa: E731
-        return spaces.Box(flat(space.low), flat(space.high), (size,), jnp.float32)
+        low, high = (jnp.broadcast_to(jnp.asarray(b, jnp.float32), space.shape) for b in (space.low, space.high))
+        return spaces.Box(jnp.ravel(low), jnp.ravel(high), (size,), jnp.float32)
 
     def action_space(self, params: Any) -> spaces.Discrete | spaces.Box:
         space = self._env.action_space(params)
