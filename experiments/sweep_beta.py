@@ -53,8 +53,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--total-steps",
         type=int,
-        default=50_000,
-        help="environment steps per run, over all its parallel envs (the default keeps the whole default sweep, PNAC included, within about 5 minutes on 2 CPU cores)",
+        default=200_000,
+        help="environment steps per run, over all its parallel envs (the default: the best beta solves CartPole-v1 "
+        "and the whole default sweep fits 5 minutes on 2 CPU cores; README)",
     )
     p.add_argument(
         "--num-envs",
@@ -68,8 +69,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument(
         "--form",
-        default=None,
-        help="RIS weight form: paper (eq. 4) or exact (Yamada et al.); default paper, exact for continuous actions",
+        default="exact",
+        help="RIS weight form: exact (Yamada et al.'s relative ratio, the sweep's default: with the default mixture "
+        "behaviour eq. 4 keeps every weight within about 20%% of 1, so beta barely acts) or paper (eq. 4)",
     )
     p.add_argument("--weight", default=d.weight, help="importance weight: ris, is, truncated-is or none")
     p.add_argument("--max-weight", type=float, default=d.max_weight, help="truncation level of --weight truncated-is")
@@ -90,7 +92,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=d.fisher_damping,
         help="pull of the inverse Fisher towards I per step, in [0, 1); 0 = the paper's recursion",
     )
-    p.add_argument("--fisher-structure", default=d.fisher_structure, help="inverse Fisher: full, block or woodbury")
+    p.add_argument("--fisher-structure", default=d.fisher_structure, help="inverse Fisher: full, block, unit or woodbury")
     p.add_argument(
         "--max-grad-norm", type=float, default=d.max_grad_norm, help="global-norm clipping of each update, 0 for none"
     )
@@ -117,13 +119,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def build_spec(args: argparse.Namespace):
     """The validated ``SweepSpec`` of the options; raises ``ConfigError`` (nothing compiled yet)."""
-    import envs
     from ris_jax.sweep import SweepSpec
 
     form = args.form
-    if form is None:  # densities make the paper form unit-dependent (docs/DESIGN.md, "Weight forms")
-        base_env, params = envs.make(args.env) if args.env in envs.registered() else (None, None)
-        form = "exact" if base_env is not None and not hasattr(base_env.action_space(params), "n") else "paper"
     config = TrainConfig(
         env=args.env,
         total_steps=args.total_steps,
@@ -283,7 +281,9 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
         "nonfinite_seeds",
         "wall_s",
     )
-    (out / "summary.md").write_text(header + report.markdown_table(rows, table_columns))
+    (out / "summary.md").write_text(
+        header + report.markdown_table(rows, table_columns) + "\n" + report.beta_effect(results)
+    )
     figures = report.plot_sweep(out, args.env, results)
     for row in rows:
         print(

@@ -111,8 +111,59 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]
 markdown_table = analysis.markdown_rows
 
 
+def beta_effect(results: dict[str, dict[str, np.ndarray]]) -> str:
+    """Markdown: does beta change the outcome? Kruskal-Wallis across betas, and the weights per beta.
+
+    For each algorithm, the Kruskal-Wallis test (``stats.kruskal``) of the
+    final evaluation returns of pi of the finite runs, one sample per beta;
+    then per beta the range of the importance weights the runs applied: the
+    mean weight, the mean per-batch variance and the largest weight seen.
+    """
+    from ris_jax import stats
+
+    lines = ["## Does beta matter?\n"]
+    for algo, metrics in results.items():
+        scores = run_scores(metrics)
+        betas = np.unique(metrics["beta"])
+        samples = [scores["eval_return"][(metrics["beta"] == b) & scores["finite"]] for b in betas]
+        samples = [x for x in samples if x.size]
+        try:
+            h, p = stats.kruskal(*samples)
+            verdict = "differs across betas (p < 0.05)" if p < 0.05 else "no detectable difference across betas (p >= 0.05)"
+            lines.append(
+                f"- {algo}: Kruskal-Wallis over {len(samples)} betas of the final evaluation return: "
+                f"H = {h:.2f}, p = {p:.3g}: {verdict}."
+            )
+        except ValueError as err:  # fewer than two betas, or every return identical
+            lines.append(f"- {algo}: no Kruskal-Wallis test ({err}).")
+    lines.append("\nImportance weights applied per beta (over all updates of the finite runs):\n")
+    rows = []
+    for algo, metrics in results.items():
+        finite = run_scores(metrics)["finite"]
+        for beta in np.unique(metrics["beta"]):
+            runs = (metrics["beta"] == beta) & finite
+            if not runs.any():
+                continue
+            rows.append(
+                {
+                    "algo": algo,
+                    "beta": round(float(beta), 6),
+                    "weight_mean": float(np.mean(metrics["weight_mean"][runs])),
+                    "weight_var": float(np.mean(metrics["weight_var"][runs])),
+                    "weight_max": float(np.max(metrics["weight_max"][runs])),
+                }
+            )
+    return "\n".join(lines) + "\n" + markdown_table(rows, ("algo", "beta", "weight_mean", "weight_var", "weight_max"))
+
+
 def plot_sweep(out_dir: Path, env: str, results: dict[str, dict[str, np.ndarray]]) -> list[Path]:
-    """Learning curves per beta with 95% CI bands, final return vs beta, RIS-weight variance vs beta."""
+    """Learning curves, final return vs beta, RIS-weight variance vs beta; PNG paths.
+
+    Learning curves show the betas nearest 0, 0.5 and 1 with 95% CI bands,
+    clipped to the range the runs' returns reached, and the other betas as
+    thin faint lines; the algorithms' error bars against beta are offset
+    sideways so that they do not overlap.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -130,32 +181,45 @@ def plot_sweep(out_dir: Path, env: str, results: dict[str, dict[str, np.ndarray]
         ):
             ax = axes[row, col]
             finite = run_scores(m)["finite"]
+            highlighted = {betas[np.argmin(np.abs(betas - target))] for target in (0.0, 0.5, 1.0)}
+            reached = m[key][finite]
+            low, high = (np.min(reached), np.max(reached)) if reached.size else (-np.inf, np.inf)
             for i, beta in enumerate(betas):
                 runs = (m["beta"] == beta) & finite  # a diverged run's curve is not a result
                 if not runs.any():
                     continue
                 x = m["env_steps"][runs][0]
-                curves = m[key][runs]
-                mean, half = _mean_ci(curves)
-                ax.plot(x, mean, color=cmap(i), label=f"beta={beta:.2f}")
-                ax.fill_between(x, mean - half, mean + half, color=cmap(i), alpha=0.15)
+                mean, half = _mean_ci(m[key][runs])
+                if beta in highlighted:
+                    ax.plot(x, mean, color=cmap(i), lw=2, label=f"beta={beta:.2f}")
+                    band = np.clip(mean - half, low, high), np.clip(mean + half, low, high)
+                    ax.fill_between(x, *band, color=cmap(i), alpha=0.15)
+                else:
+                    ax.plot(x, mean, color=cmap(i), lw=0.8, alpha=0.35)
             ax.set_title(f"{env} {algo}")
             ax.set_xlabel("environment steps")
             ax.set_ylabel(label)
-        axes[0, col].legend(fontsize=7, ncol=2)
+        axes[0, col].legend(fontsize=8, title="faint: the other betas", title_fontsize=7)
     fig.tight_layout()
     paths.append(out_dir / "learning_curves.png")
-    fig.savefig(paths[-1], dpi=110)
+    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    for algo in algos:
+    for index, algo in enumerate(algos):
         m = results[algo]
         scores = run_scores(m)
         betas = np.unique(m["beta"])
+        spacing = np.min(np.diff(betas)) if betas.size > 1 else 1.0
+        shift = (index - (len(algos) - 1) / 2) * 0.15 * spacing
         for ax, key in zip(axes, ("eval_return", "return_last100")):
-            stats = [_mean_ci(scores[key][(m["beta"] == b) & scores["finite"]]) for b in betas]
-            ax.errorbar(betas, [s[0] for s in stats], yerr=[s[1] for s in stats], marker="o", capsize=3, label=algo)
+            reached = scores[key][scores["finite"]]
+            stats = np.array([_mean_ci(scores[key][(m["beta"] == b) & scores["finite"]]) for b in betas])
+            mean, half = stats[:, 0], stats[:, 1]
+            # CIs clipped to the range the runs reached (CartPole's returns cannot pass 500).
+            below = np.minimum(half, mean - np.min(reached)) if reached.size else half
+            above = np.minimum(half, np.max(reached) - mean) if reached.size else half
+            ax.errorbar(betas + shift, mean, yerr=[below, above], marker="o", capsize=3, label=algo)
             ax.set_xlabel("beta")
             ax.set_ylabel(
                 {
@@ -167,7 +231,7 @@ def plot_sweep(out_dir: Path, env: str, results: dict[str, dict[str, np.ndarray]
     fig.suptitle(f"{env}: final return vs beta (mean and 95% CI over seeds)")
     fig.tight_layout()
     paths.append(out_dir / "return_vs_beta.png")
-    fig.savefig(paths[-1], dpi=110)
+    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 4.5))
@@ -178,12 +242,12 @@ def plot_sweep(out_dir: Path, env: str, results: dict[str, dict[str, np.ndarray]
         stats = [_mean_ci(np.mean(m["weight_var"][(m["beta"] == b) & finite], axis=1)) for b in betas]
         ax.errorbar(betas, [s[0] for s in stats], yerr=[s[1] for s in stats], marker="o", capsize=3, label=algo)
     ax.set_xlabel("beta")
-    ax.set_ylabel("variance of the importance weight (per update batch, mean over training)")
+    ax.set_ylabel("weight variance per update batch\n(mean over training)")
     ax.set_yscale("symlog", linthresh=1e-6)  # beta = 1 gives exactly zero variance
     ax.legend()
     ax.set_title(f"{env}: RIS-weight variance vs beta")
     fig.tight_layout()
     paths.append(out_dir / "weight_variance_vs_beta.png")
-    fig.savefig(paths[-1], dpi=110)
+    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
     return paths

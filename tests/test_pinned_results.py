@@ -27,7 +27,7 @@ SMALL = ["--total-steps", "1600", "--num-envs", "8", "--num-logs", "2", "--segme
 COMMANDS = {
     "sweep": (
         "sweep_beta.py",
-        ["--betas", "0", "0.5", "1", "--seeds", "2", *SMALL, "--no-progress"],
+        ["--betas", "0", "0.5", "1", "--seeds", "2", "--form", "paper", *SMALL, "--no-progress"],
         ("summary.csv",),
     ),
     "compare": (
