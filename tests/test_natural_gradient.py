@@ -659,3 +659,64 @@ def test_fisher_memory_bytes_is_the_state_size():
         assert fisher_memory_bytes(abstract, structure) == held
     with pytest.raises(ValueError, match="structure=.diag."):
         fisher_memory_bytes(POLICY_PARAMS, "diag")
+
+
+def mean_head_scores(seed, num_updates, num_samples, fan_in=24, sigma=0.25):
+    """[updates, N, fan_in + 1] scores of one Gaussian mean-head unit, Humanoid-sized.
+
+    psi = (a - mu) / sigma^2 * [h, 1]: h ReLU activations with per-unit scales
+    up to 50 (three units dead), actions uniform in [-1, 1] against a drifting
+    mean, sigma = 0.25; |psi| reaches about 5e3.
+    """
+    rng = np.random.default_rng(seed)
+    scale = rng.uniform(2.0, 50.0, size=fan_in)
+    scale[:3] = 0.0
+    mean, batches = 0.0, []
+    for _ in range(num_updates):
+        mean = 0.98 * mean + 0.1 * rng.normal()
+        hidden = np.maximum(0.0, (rng.normal(size=(num_samples, fan_in)) + 0.5) * scale)
+        z = (rng.uniform(-1.0, 1.0, size=num_samples) - mean) / sigma
+        batches.append((z / sigma)[:, None] * np.concatenate([hidden, np.ones((num_samples, 1))], axis=1))
+    return np.stack(batches)
+
+
+@pytest.mark.parametrize("log_condition", [0, 2, 4])
+def test_direct_form_stays_above_the_damping_floor_at_humanoid_score_magnitudes(log_condition):
+    # The mean head's unit blocks of the 2026-12-16 GPU Humanoid runs (25 x
+    # 25, N = 256 >= 25: the "direct" form, a = 0.01, damping 0.02) left
+    # positive-definiteness there. This does NOT reproduce that on CPU: in
+    # float32 the LU solve of the direct form stays at or above the floor D
+    # at every one of 40 updates from G_inv of condition 1, 1e2 and 1e4, and
+    # ends 4.4e-8 from the float64 recursion. It guards against symmetric
+    # rewrites that are worse: L (I + W^T W)^-1 L^T (S = L L^T, W = U L) fell
+    # to 0.9907 < D = 0.9943 from condition 1e2 (forming W^T W squares the
+    # conditioning).
+    alpha, damping, num_updates, num_samples, size = 0.01, 0.02, 40, 256, 25
+    psis = mean_head_scores(37, num_updates, num_samples).astype(np.float32)
+    assert np.abs(psis).max() > 3e3
+    rng = np.random.default_rng(38)
+    basis = np.linalg.qr(rng.normal(size=(size, size)))[0]
+    start = (basis * np.logspace(-log_condition / 2, log_condition / 2, size)) @ basis.T
+    start = 0.5 * (start + start.T)
+
+    @jax.jit
+    def run(g_inv, batches):
+        def step(matrix, batch):
+            matrix = batched_sherman_morrison(matrix, batch, alpha, damping=damping)
+            return matrix, jnp.linalg.eigvalsh(matrix)[0]
+
+        return jax.lax.scan(step, g_inv, batches)
+
+    got, smallest = run(jnp.asarray(start, jnp.float32), jnp.asarray(psis))
+    got = np.asarray(got, np.float64)
+    weights = alpha * (1.0 - alpha) ** np.arange(num_samples - 1, -1, -1)
+    pull = 1.0 - (1.0 - damping) ** num_samples
+    want = start
+    for batch in psis.astype(np.float64):
+        fisher = (1.0 - alpha) ** num_samples * np.linalg.inv(want) + (batch.T * weights) @ batch
+        want = (1.0 - pull) * np.linalg.inv(fisher) + pull * np.eye(size)
+        want = 0.5 * (want + want.T)
+    assert np.isfinite(got).all()
+    np.testing.assert_array_equal(got, got.T)
+    assert np.asarray(smallest).min() >= pull * (1 - 1e-5)
+    assert relative_error(got, want) < 1e-4
