@@ -345,8 +345,17 @@ def make_learner(config: TrainConfig) -> Learner:
         (rs, sums), _ = jax.lax.scan(update_step, (rs, _ChunkSums.zeros()), None, length=config.updates_per_log)
         key, eval_key = jax.random.split(rs.key)
         eval_returns, eval_lengths = evaluate(rs, eval_key)
-        param_nonfinite = _count_nonfinite(rs.actor_params, rs.critic_params, rs.behaviour_params)
-        nonfinite = sums.nonfinite + param_nonfinite
+        # The optimizer states too: an inverse Fisher can hold NaN for chunks before the
+        # parameters do (seen on Humanoid, BENCHMARKS.md).
+        state_nonfinite = _count_nonfinite(
+            rs.actor_params,
+            rs.critic_params,
+            rs.behaviour_params,
+            rs.actor_opt_state,
+            rs.critic_opt_state,
+            rs.behaviour_opt_state,
+        )
+        nonfinite = sums.nonfinite + state_nonfinite
         rs = rs.replace(
             key=key,
             first_nonfinite=jnp.where((rs.first_nonfinite < 0) & (nonfinite > 0), rs.update, rs.first_nonfinite),
