@@ -45,9 +45,11 @@ def _locked_versions(python: str) -> dict[str, Version]:
     return versions
 
 
-def _requirements() -> list[Requirement]:
-    extras = [r for group in PROJECT.get("optional-dependencies", {}).values() for r in group]
-    return [Requirement(r) for r in PROJECT["dependencies"] + extras]
+def _requirements(extras: tuple[str, ...] | None = None) -> list[Requirement]:
+    """The project's requirements plus those of ``extras`` (default: every optional extra)."""
+    groups = PROJECT.get("optional-dependencies", {})
+    names = groups if extras is None else extras
+    return [Requirement(r) for r in PROJECT["dependencies"] + [r for name in names for r in groups[name]]]
 
 
 @pytest.mark.parametrize("python", ["3.11", "3.12"])
@@ -84,6 +86,6 @@ def test_this_environment_is_the_lock():
     assert not wrong, f"installed vs locked versions differ: {wrong}"
     unlocked = sorted(set(installed) - set(locked))
     assert not unlocked, f"installed but not in uv.lock: {unlocked}"
-    for requirement in _requirements():
+    for requirement in _requirements(extras=("test",)):  # what `make` installs (`--extra test`)
         if requirement.marker is None or requirement.marker.evaluate():
             assert _name(requirement.name) in installed, f"{requirement.name} is not installed"

@@ -140,14 +140,16 @@ def _ris_reference(config, state, batch):
     scores = pi_back(d_logits)
     actor_grads = _mean_grad(scores, -mu * delta / N)
     if config.algo == "ris-off-pnac":
-        # Sherman-Morrison (Bhatnagar et al. eq. 26), one score at a time, then the damping towards I.
+        # Sherman-Morrison (Bhatnagar et al. eq. 26), one score at a time; then ONE pull towards I per
+        # update with the damping compounded over the N scores, D = 1 - (1 - damping)^N (natural_gradient).
         alpha, damping = config.fisher_lr, config.fisher_damping
         psis = np.stack([_flat(jax.tree.map(lambda s, i=i: s[i], scores)) for i in range(N)])
         g_inv = np.eye(psis.shape[1])
         for psi in psis:
             u = g_inv @ psi
             g_inv = (g_inv - alpha * np.outer(u, u) / (1 - alpha + alpha * psi @ u)) / (1 - alpha)
-            g_inv = g_inv + damping * (np.eye(len(psi)) - g_inv)
+        pull = 1 - (1 - damping) ** N
+        g_inv = g_inv + pull * (np.eye(psis.shape[1]) - g_inv)
         direction = _unflat(actor_grads, g_inv @ _flat(actor_grads))
         new_actor = jax.tree.map(lambda p, d: p - lr_a * d, actor, direction)  # SGD on G^-1 g
     else:
