@@ -35,6 +35,13 @@ REPORT_FILES = (
 )  # fmt: skip
 
 
+# Defaults that a --preset replaces; "default" is the sweep above (README, "The default sweep").
+PRESETS: dict[str, dict[str, object]] = {
+    "default": {},
+    "paper": {"behaviour": "learned", "form": "paper", "fisher_damping": 0.0, "actor_optimizer": "sgd"},
+}
+
+
 class StopRequested(KeyboardInterrupt):
     """SIGINT or SIGTERM: stop once the segment being computed is saved (a second signal: now)."""
 
@@ -114,7 +121,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default=None, help="output folder (default results/sweep_beta/<env>)")
     p.add_argument("--fresh", action="store_true", help="discard what --out holds and start over")
     p.add_argument("--no-progress", "--quiet", dest="no_progress", action="store_true", help="no progress bar")
-    return p.parse_args(argv)
+    p.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default="default",
+        help="'paper': the paper as written (learned CReLU behaviour network, eq. 4 on probabilities, no Fisher "
+        "damping, plain SGD with the Fisher rate equal to the actor's step); options given explicitly still win",
+    )
+    preset, _ = p.parse_known_args(argv)
+    p.set_defaults(**PRESETS[preset.preset])
+    args = p.parse_args(argv)
+    if preset.preset == "paper" and "--fisher-lr" not in (argv if argv is not None else sys.argv[1:]):
+        args.fisher_lr = args.actor_lr  # Algorithm 2 uses one step size for the actor and the Fisher recursion
+    return args
 
 
 def build_spec(args: argparse.Namespace):
