@@ -75,8 +75,12 @@ def image_versions(freeze: Path) -> dict[str, str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dest", type=Path, default=ROOT / ".whl", help="folder for the wheels (default .whl/)")
-    parser.add_argument("--image-freeze", type=Path, help="the GPU image's `pip freeze`: skip what it has at the locked version")
-    parser.add_argument("--extra", action="append", default=[], help="also the packages of this optional extra (e.g. test)")
+    parser.add_argument(
+        "--image-freeze", type=Path, help="the GPU image's `pip freeze`: skip what it has at the locked version"
+    )
+    parser.add_argument(
+        "--extra", action="append", default=[], help="also the packages of this optional extra (e.g. test)"
+    )
     args = parser.parse_args()
     if not UV.exists():
         sys.exit(f"error: {UV} is missing; run `make venv` first")
@@ -97,7 +101,9 @@ def main() -> None:
     subprocess.run(command + [f"{n}=={v}" for n, v in wanted.items()], check=True)
     size = sum(p.stat().st_size for p in args.dest.glob("*.whl"))
     skipped = len(pins) - len(wanted)
-    print(f"{len(wanted)} wheels ({size / 2**20:.1f} MiB) in {args.dest}; {skipped} locked packages come from the image")
+    print(
+        f"{len(wanted)} wheels ({size / 2**20:.1f} MiB) in {args.dest}; {skipped} locked packages come from the image"
+    )
 
 
 if __name__ == "__main__":

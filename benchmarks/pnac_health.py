@@ -100,19 +100,40 @@ def main(argv: list[str] | None = None) -> int:
     for chunk in range(config.num_logs):
         state, metrics = run_chunk(state)
         row = {k: np.asarray(v).tolist() for k, v in probe(state).items()}
-        row.update({k: np.asarray(metrics[k])[:, 0].tolist() for k in ("nonfinite", "weight_max", "actor_grad_norm", "eval_return")})
-        row["chunk"], row["update"], row["wall_s"] = chunk, int(np.asarray(state.update)[0]), time.perf_counter() - start
+        row.update(
+            {
+                k: np.asarray(metrics[k])[:, 0].tolist()
+                for k in ("nonfinite", "weight_max", "actor_grad_norm", "eval_return")
+            }
+        )
+        row["chunk"], row["update"], row["wall_s"] = (
+            chunk,
+            int(np.asarray(state.update)[0]),
+            time.perf_counter() - start,
+        )
         records.append(row)
         bad = [i for i, n in enumerate(row["nonfinite"]) if n > 0]
         worst = {k: float(np.nanmax(np.abs(v))) for k, v in row.items() if k.endswith(("max_abs", "max_eig"))}
-        print(f"chunk {chunk:3d} update {row['update']:6d} nonfinite runs {bad} "
-              f"min_eig {min(min(v) for k, v in row.items() if k.endswith('min_eig')):.3g} "
-              f"largest {max(worst, key=worst.get)}={max(worst.values()):.3g}", flush=True)
+        print(
+            f"chunk {chunk:3d} update {row['update']:6d} nonfinite runs {bad} "
+            f"min_eig {min(min(v) for k, v in row.items() if k.endswith('min_eig')):.3g} "
+            f"largest {max(worst, key=worst.get)}={max(worst.values()):.3g}",
+            flush=True,
+        )
         if bad:
             break
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"argv": sys.argv, "betas": betas.tolist(), "seeds": seeds.tolist(),
-                                    "config": repr(config), "records": records}))
+    args.out.write_text(
+        json.dumps(
+            {
+                "argv": sys.argv,
+                "betas": betas.tolist(),
+                "seeds": seeds.tolist(),
+                "config": repr(config),
+                "records": records,
+            }
+        )
+    )
     print("wrote", args.out)
     return 0
 

@@ -43,7 +43,6 @@ import envs  # noqa: E402
 from ris_jax.config import TrainConfig  # noqa: E402
 from ris_jax.train import make_train  # noqa: E402
 
-
 REPEATS = 1
 """Steady-state calls timed per program (``--repeats``); the fastest counts."""
 
@@ -267,16 +266,41 @@ def gpu_cartpole_part(args: argparse.Namespace) -> list[dict[str, Any]]:
     rows = []
     algos = args.algos or ["ris-off-pac", "ris-off-pnac"]
     for runs, num_envs in ((16, 64), (64, 256), (256, 256)):
-        config = TrainConfig(env="CartPole-v1", num_envs=num_envs, num_logs=2, eval_episodes=1,
-                             total_steps=args.gpu_cartpole_updates * num_envs)
+        config = TrainConfig(
+            env="CartPole-v1",
+            num_envs=num_envs,
+            num_logs=2,
+            eval_episodes=1,
+            total_steps=args.gpu_cartpole_updates * num_envs,
+        )
         batch = runs * num_envs
         limit = env_limit("CartPole-v1", batch, config.num_updates)
-        rows.append({"part": "gpu", "program": "env limit", "env": "CartPole-v1", "runs": runs, "num_envs": num_envs, "batch": batch, **limit})
+        rows.append(
+            {
+                "part": "gpu",
+                "program": "env limit",
+                "env": "CartPole-v1",
+                "runs": runs,
+                "num_envs": num_envs,
+                "batch": batch,
+                **limit,
+            }
+        )
         print(_fmt(rows[-1]), flush=True)
         for algo in algos:
             result = training(dataclasses.replace(config, algo=algo), runs)
-            rows.append({"part": "gpu", "program": algo, "env": "CartPole-v1", "runs": runs, "num_envs": num_envs, "batch": batch,
-                         **result, "fraction_of_limit": result["steps_per_s"] / limit["steps_per_s"]})
+            rows.append(
+                {
+                    "part": "gpu",
+                    "program": algo,
+                    "env": "CartPole-v1",
+                    "runs": runs,
+                    "num_envs": num_envs,
+                    "batch": batch,
+                    **result,
+                    "fraction_of_limit": result["steps_per_s"] / limit["steps_per_s"],
+                }
+            )
             print(_fmt(rows[-1]), flush=True)
     return rows
 

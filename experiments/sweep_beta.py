@@ -97,9 +97,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--fisher-damping",
         type=float,
         default=d.fisher_damping,
-        help="pull of the inverse Fisher towards I per step, in [0, 1); 0 = the paper's recursion",
+        help="pull of the inverse Fisher towards I per score, in [0, 1), applied once per update compounded over its scores; 0 = the paper's recursion",
     )
-    p.add_argument("--fisher-structure", default=d.fisher_structure, help="inverse Fisher: full, block, unit or woodbury")
+    p.add_argument(
+        "--fisher-structure", default=d.fisher_structure, help="inverse Fisher: full, block, unit or woodbury"
+    )
     p.add_argument(
         "--max-grad-norm", type=float, default=d.max_grad_norm, help="global-norm clipping of each update, 0 for none"
     )

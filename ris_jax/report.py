@@ -129,7 +129,9 @@ def beta_effect(results: dict[str, dict[str, np.ndarray]]) -> str:
         samples = [x for x in samples if x.size]
         try:
             h, p = stats.kruskal(*samples)
-            verdict = "differs across betas (p < 0.05)" if p < 0.05 else "no detectable difference across betas (p >= 0.05)"
+            verdict = (
+                "differs across betas (p < 0.05)" if p < 0.05 else "no detectable difference across betas (p >= 0.05)"
+            )
             lines.append(
                 f"- {algo}: Kruskal-Wallis over {len(samples)} betas of the final evaluation return: "
                 f"H = {h:.2f}, p = {p:.3g}: {verdict}."

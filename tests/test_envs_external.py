@@ -256,7 +256,7 @@ NO_LIMIT_POLICIES = {
 }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _jitted_step(name):
     env, params = envs.make(name, time_limit=False)
     return jax.jit(lambda state, action: env.step(jax.random.key(0), state, action, params))

@@ -75,14 +75,17 @@ def test_lock_is_current_for_pyproject():
 
 
 @pytest.mark.skipif(
-    Path(sys.prefix).resolve() != (ROOT / ".venv").resolve(), reason="only the project's .venv is installed from uv.lock"
+    Path(sys.prefix).resolve() != (ROOT / ".venv").resolve(),
+    reason="only the project's .venv is installed from uv.lock",
 )
 def test_this_environment_is_the_lock():
     """Every locked package this Python needs is installed at exactly its locked version, and nothing unlocked is."""
     python = f"{sys.version_info.major}.{sys.version_info.minor}"
     locked = _locked_versions(python)
     installed = {_name(d.metadata["Name"]): Version(d.version) for d in importlib.metadata.distributions()}
-    wrong = {name: (str(installed[name]), str(v)) for name, v in locked.items() if name in installed and installed[name] != v}
+    wrong = {
+        name: (str(installed[name]), str(v)) for name, v in locked.items() if name in installed and installed[name] != v
+    }
     assert not wrong, f"installed vs locked versions differ: {wrong}"
     unlocked = sorted(set(installed) - set(locked))
     assert not unlocked, f"installed but not in uv.lock: {unlocked}"

@@ -1,6 +1,8 @@
 """Per-seed scores of sweep_beta.py outputs, and the paired before/after comparison."""
 
-import csv, sys
+import csv
+import sys
+
 import numpy as np
 from scipy import stats
 

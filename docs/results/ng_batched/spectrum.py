@@ -1,8 +1,10 @@
-import sys
-import jax, jax.numpy as jnp, numpy as np
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import ris_jax
 from ris_jax.config import TrainConfig
 from ris_jax.train import make_train
-import ris_jax
 
 print(ris_jax.__file__)
 config = TrainConfig(algo="ris-off-pnac", total_steps=50_000, num_envs=16)
