@@ -114,13 +114,15 @@ class TrainConfig:
       beta, gap, actor_lr, critic_lr, behaviour_lr, fisher_lr: defaults of the
         traced ``HyperParams``. ``fisher_lr`` is the step of the inverse-Fisher
         recursion (alpha of Bhatnagar et al. eq. 26), used by ``ris-off-pnac``.
-        ``fisher_damping`` pulls the inverse Fisher towards I after each step
-        (``ris_jax.natural_gradient``); 0 is the paper's recursion exactly,
+        ``fisher_damping`` pulls the inverse Fisher towards I, a rate per
+        score applied once per update compounded over its N scores,
+        1 - (1 - fisher_damping)^N (``ris_jax.natural_gradient``); 0 is the paper's recursion exactly,
         which lets G^-1 grow like (1 - alpha)^-t along directions no score
         excites (the softmax shift, dead units). A value above ``fisher_lr``
         keeps it bounded.
-      fisher_structure: ``full`` (sequential Sherman-Morrison per sample, the
-        paper), ``woodbury`` (one batched update per step), ``block`` (one
+      fisher_structure: ``full`` (the paper's per-sample Sherman-Morrison
+        recursion, its N samples folded in by one exact batched update),
+        ``woodbury`` (the mean outer product, one recursion step per update), ``block`` (one
         block per parameter leaf) or ``unit`` (one block per output unit, for
         large actors such as Humanoid's: 5.8 MB per run instead of 160 MB).
       actor_optimizer: ``adam`` (the paper) or ``sgd``; receives the (natural) gradient.
