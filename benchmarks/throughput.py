@@ -101,46 +101,33 @@ def training(config: TrainConfig, runs: int) -> dict[str, float]:
     return {**t, "env_steps": steps, "steps_per_s": steps / t["run_s"]}
 
 
+def limit_and_learners(part: str, config: TrainConfig, runs: int, algos: list[str]) -> list[dict[str, Any]]:
+    """Rows for ``runs`` x ``config.num_envs`` envs: the env limit, then each learner's training, side by side."""
+    batch = runs * config.num_envs
+    common = {"part": part, "env": config.env, "runs": runs, "num_envs": config.num_envs, "batch": batch}
+    limit = env_limit(config.env, batch, config.num_updates)
+    rows = [{**common, "program": "env limit", **limit}]
+    print(_fmt(rows[-1]), flush=True)
+    for algo in algos:
+        result = training(dataclasses.replace(config, algo=algo), runs)
+        rows.append(
+            {**common, "program": algo, **result, "fraction_of_limit": result["steps_per_s"] / limit["steps_per_s"]}
+        )
+        print(_fmt(rows[-1]), flush=True)
+    return rows
+
+
 def cpu_part(args: argparse.Namespace) -> list[dict[str, Any]]:
     rows = []
     # The headline comparisons at B = 1024 first, then the scaling over runs.
     for layout in args.layouts:
         runs, num_envs = (int(part) for part in layout.split("x"))
-        base = TrainConfig(
+        config = TrainConfig(
             env="CartPole-v1", num_envs=num_envs, num_logs=2, eval_episodes=1, total_steps=args.cpu_steps_per_run
         )
-        batch = runs * base.num_envs
-        updates = base.num_updates
-        limit = env_limit("CartPole-v1", batch, updates)
-        rows.append(
-            {
-                "part": "cpu",
-                "program": "env limit",
-                "env": "CartPole-v1",
-                "runs": runs,
-                "num_envs": num_envs,
-                "batch": batch,
-                **limit,
-            }
-        )
-        print(_fmt(rows[-1]), flush=True)
-        for algo in ("ris-off-pac", "ris-off-pnac"):
-            if algo == "ris-off-pnac" and batch > 1024 and not args.all:
-                continue  # PNAC at 8192 envs takes minutes on 2 cores
-            result = training(dataclasses.replace(base, algo=algo), runs)
-            rows.append(
-                {
-                    "part": "cpu",
-                    "program": algo,
-                    "env": "CartPole-v1",
-                    "runs": runs,
-                    "num_envs": num_envs,
-                    "batch": batch,
-                    **result,
-                    "fraction_of_limit": result["steps_per_s"] / limit["steps_per_s"],
-                }
-            )
-            print(_fmt(rows[-1]), flush=True)
+        # PNAC at 8192 envs takes minutes on 2 cores.
+        algos = ["ris-off-pac"] + (["ris-off-pnac"] if runs * num_envs <= 1024 or args.all else [])
+        rows += limit_and_learners("cpu", config, runs, algos)
     return rows
 
 
@@ -228,7 +215,6 @@ def brax_ppo(num_timesteps: int) -> dict[str, Any]:
 
 def gpu_part(args: argparse.Namespace) -> list[dict[str, Any]]:
     rows = []
-    updates = args.gpu_updates
     start = time.perf_counter()
     # The sweep of the issue (16 runs), brax PPO, then the scaling; later ones are
     # skipped (and said so) once --time-budget is spent, so a lent machine's limit holds.
@@ -240,31 +226,13 @@ def gpu_part(args: argparse.Namespace) -> list[dict[str, Any]]:
             if args.brax_ppo_steps > 0:
                 rows.append(brax_ppo(args.brax_ppo_steps))
             continue
-        config = humanoid_config(total_steps=updates * 256)
-        batch = runs * config.num_envs
-        limit = env_limit("Humanoid", batch, config.num_updates)
-        rows.append({"part": "gpu", "program": "env limit", "env": "Humanoid", "runs": runs, "batch": batch, **limit})
-        print(_fmt(rows[-1]), flush=True)
-        result = training(config, runs)
-        rows.append(
-            {
-                "part": "gpu",
-                "program": "ris-off-pac",
-                "env": "Humanoid",
-                "runs": runs,
-                "batch": batch,
-                **result,
-                "fraction_of_limit": result["steps_per_s"] / limit["steps_per_s"],
-            }
-        )
-        print(_fmt(rows[-1]), flush=True)
+        rows += limit_and_learners("gpu", humanoid_config(total_steps=args.gpu_updates * 256), runs, ["ris-off-pac"])
     return rows
 
 
 def gpu_cartpole_part(args: argparse.Namespace) -> list[dict[str, Any]]:
     """CartPole-v1 sweeps on one GPU: limit vs the RIS learners, from 1k up to 64k envs in one program."""
     rows = []
-    algos = args.algos or ["ris-off-pac", "ris-off-pnac"]
     for runs, num_envs in ((16, 64), (64, 256), (256, 256)):
         config = TrainConfig(
             env="CartPole-v1",
@@ -273,35 +241,7 @@ def gpu_cartpole_part(args: argparse.Namespace) -> list[dict[str, Any]]:
             eval_episodes=1,
             total_steps=args.gpu_cartpole_updates * num_envs,
         )
-        batch = runs * num_envs
-        limit = env_limit("CartPole-v1", batch, config.num_updates)
-        rows.append(
-            {
-                "part": "gpu",
-                "program": "env limit",
-                "env": "CartPole-v1",
-                "runs": runs,
-                "num_envs": num_envs,
-                "batch": batch,
-                **limit,
-            }
-        )
-        print(_fmt(rows[-1]), flush=True)
-        for algo in algos:
-            result = training(dataclasses.replace(config, algo=algo), runs)
-            rows.append(
-                {
-                    "part": "gpu",
-                    "program": algo,
-                    "env": "CartPole-v1",
-                    "runs": runs,
-                    "num_envs": num_envs,
-                    "batch": batch,
-                    **result,
-                    "fraction_of_limit": result["steps_per_s"] / limit["steps_per_s"],
-                }
-            )
-            print(_fmt(rows[-1]), flush=True)
+        rows += limit_and_learners("gpu", config, runs, args.algos or ["ris-off-pac", "ris-off-pnac"])
     return rows
 
 
