@@ -244,3 +244,11 @@ __all__ = [
     "write_csv",
     "write_markdown",
 ]
+
+
+def add_simulation_options(p: argparse.ArgumentParser, default: int, paper: int, per: str) -> None:
+    """``--sims`` (alias ``--seeds``): simulations per ``per`` value; ``--full``: the paper's ``paper`` of them."""
+    p.add_argument(
+        "--sims", "--seeds", dest="sims", type=positive_int, default=default, help=f"simulations (seeds) per {per}"
+    )
+    p.add_argument("--full", action="store_true", help=f"the paper's {paper} simulations per {per}")

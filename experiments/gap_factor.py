@@ -182,15 +182,7 @@ def parse_args(argv=None):
         default=list(DEFAULT_GAPS),
         help="gap factors g in [0, 1] of the behaviour b = (1-g) pi + g uniform",
     )
-    p.add_argument(
-        "--sims",
-        "--seeds",
-        dest="sims",
-        type=_common.positive_int,
-        default=DEFAULT_SIMS,
-        help="simulations (seeds) per gap",
-    )
-    p.add_argument("--full", action="store_true", help=f"the paper's {PAPER_SIMS} simulations per gap")
+    _common.add_simulation_options(p, DEFAULT_SIMS, PAPER_SIMS, per="gap")
     p.add_argument(
         "--total-steps",
         type=_common.positive_int,

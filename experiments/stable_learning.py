@@ -71,15 +71,7 @@ def parse_args(argv=None):
     p.add_argument(
         "--betas", type=_common.unit_interval, nargs="+", default=list(DEFAULT_BETAS), help="beta values in [0, 1]"
     )
-    p.add_argument(
-        "--sims",
-        "--seeds",
-        dest="sims",
-        type=_common.positive_int,
-        default=DEFAULT_SIMS,
-        help="simulations (seeds) per beta",
-    )
-    p.add_argument("--full", action="store_true", help=f"the paper's {PAPER_SIMS} simulations per beta")
+    _common.add_simulation_options(p, DEFAULT_SIMS, PAPER_SIMS, per="beta")
     p.add_argument(
         "--total-steps",
         type=_common.positive_int,
