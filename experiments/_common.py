@@ -10,6 +10,7 @@ Scripts run as ``python experiments/<name>.py``, so this module imports as
 - `write_csv`, `write_markdown`, `markdown_table`, `write_config`: results.
 - `pyplot`, `save_figure`: matplotlib with the non-interactive Agg backend.
 - `progress`: a flushed progress line on stderr.
+- `ChunkProgress`: one progress bar over the logging chunks of several grids (compile time apart, ETA over all).
 - `run_grids`: run `ris_jax.grid.Grid`s in an output folder, saved and resumable.
 """
 
@@ -167,6 +168,76 @@ def progress(message: str, quiet: bool = False) -> None:
         print(message, file=sys.stderr, flush=True)
 
 
+def _clock(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return (
+        f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+        if seconds >= 3600
+        else f"{seconds // 60}:{seconds % 60:02d}"
+    )
+
+
+class ChunkProgress:
+    """One progress bar over the logging chunks of several grids, fed their ``ris_jax.grid.Progress`` events.
+
+    It ticks once per chunk; each grid's compile time is printed on a line of its
+    own, apart from the run; the postfix names the grid running, the mean eval
+    return of its last chunk over runs, and an ETA that adds, for every grid, its
+    chunks left times its mean seconds per chunk measured so far. A grid with no
+    chunk measured yet counts at the mean of those measured (the beta sweep runs
+    one chunk of every algorithm first, so that none is left unmeasured).
+    """
+
+    def __init__(self, totals: Mapping[str, int], quiet: bool = False):
+        from tqdm import tqdm
+
+        self.totals = dict(totals)
+        self.done = dict.fromkeys(self.totals, 0)
+        self.seconds: dict[str, list[float]] = {name: [] for name in self.totals}
+        self.last_eval: float | None = None
+        self.bar = tqdm(
+            total=sum(self.totals.values()),
+            unit="chunk",
+            disable=quiet,
+            file=sys.stderr,
+            bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} chunks [{elapsed}{postfix}]",
+            dynamic_ncols=True,
+        )
+
+    def eta(self) -> float | None:
+        """Seconds left, or None while no chunk has been timed."""
+        rates = {name: sum(s) / len(s) for name, s in self.seconds.items() if s}
+        if not rates:
+            return None
+        fallback = sum(rates.values()) / len(rates)
+        return sum((self.totals[n] - self.done[n]) * rates.get(n, fallback) for n in self.totals)
+
+    def __call__(self, progress: Any) -> None:
+        name = progress.name
+        if progress.event == "compiled":
+            if not self.bar.disable:
+                self.bar.write(f"{name}: compiled in {progress.seconds:.1f} s", file=sys.stderr)
+            return
+        if progress.event == "chunk":
+            self.seconds[name].append(progress.seconds)
+            if "eval_return" in progress.metrics:
+                import numpy as np
+
+                finite = np.isfinite(progress.metrics["eval_return"])
+                self.last_eval = float(np.mean(progress.metrics["eval_return"][finite])) if finite.any() else None
+        self.bar.update(progress.done - self.done[name])
+        self.done[name] = progress.done
+        eta = self.eta()
+        parts = [f"{name} {progress.done}/{progress.total}"]
+        if self.last_eval is not None:
+            parts.append(f"eval {self.last_eval:.1f}")
+        parts.append("ETA " + ("?" if eta is None else _clock(eta)))
+        self.bar.set_postfix_str(", ".join(parts))
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def run_grids(grids: Mapping[str, Any], out: Path, quiet: bool = False) -> tuple[dict[str, Any], dict[str, float]]:
     """Runs each `ris_jax.grid.Grid` of `{name: grid}` in `out` (locked, saved, resumable; `runs_<name>.npz`).
 
@@ -176,22 +247,19 @@ def run_grids(grids: Mapping[str, Any], out: Path, quiet: bool = False) -> tuple
     """
     import time
 
-    from tqdm import tqdm
-
     from ris_jax import grid as grid_lib
 
     results, timings = {}, {}
     with saving_in(out):
         for name, grid in grids.items():
-            bar = tqdm(total=grid.segments, desc=name, unit="segment", disable=quiet, file=sys.stderr)
-
-            def on_segment(done: int, total: int, bar=bar) -> None:
-                bar.update(done - bar.n)
-
             progress(f"{name}: compiling and running {grid.num_runs} runs as one program", quiet)
-            start = time.perf_counter()
-            results[name] = grid_lib.run_grid(grid, out, name, on_segment=on_segment)
-            timings[name] = round(time.perf_counter() - start, 2)
+        bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, quiet)
+        try:
+            for name, grid in grids.items():
+                start = time.perf_counter()
+                results[name] = grid_lib.run_grid(grid, out, name, on_chunk=bar)
+                timings[name] = round(time.perf_counter() - start, 2)
+        finally:
             bar.close()
     return results, timings
 
@@ -228,6 +296,7 @@ def saving_in(out: Path) -> Iterator[Path]:
 
 __all__ = [
     "ArgumentParser",
+    "ChunkProgress",
     "check",
     "fail",
     "markdown_table",

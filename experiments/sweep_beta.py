@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -30,9 +30,10 @@ from ris_jax.config import ACTOR_OPTIMIZERS, ALGORITHMS, ConfigError, TrainConfi
 DEFAULT_BETAS = tuple(round(0.1 * i, 1) for i in range(11))
 # What this script writes into --out besides the sweep's own files (ris_jax.sweep); --fresh removes them too.
 REPORT_FILES = (
-    "summary.csv", "summary.md", "nonfinite.csv", "config.json",
+    "summary.csv", "summary.md", "nonfinite.csv", "config.json", "curves.csv",
     "learning_curves.png", "return_vs_beta.png", "weight_variance_vs_beta.png",
 )  # fmt: skip
+STREAM_FOLDERS = ("tensorboard", "wandb")  # what --tensorboard and --wandb write into --out; --fresh removes them
 
 
 # Defaults that a --preset replaces; "default" is the sweep above (README, "The default sweep").
@@ -43,7 +44,7 @@ PRESETS: dict[str, dict[str, object]] = {
 
 
 class StopRequested(KeyboardInterrupt):
-    """SIGINT or SIGTERM: stop once the segment being computed is saved (a second signal: now)."""
+    """A second SIGINT or SIGTERM: stop now, keeping what is saved (the first stops once the current chunk is saved)."""
 
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
@@ -124,6 +125,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--fresh", action="store_true", help="discard what --out holds and start over")
     p.add_argument("--no-progress", "--quiet", dest="no_progress", action="store_true", help="no progress bar")
     p.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="stream every chunk's metrics to TensorBoard event files in <out>/tensorboard (the tensorboard extra)",
+    )
+    p.add_argument(
+        "--wandb",
+        action="store_true",
+        help="stream every chunk's metrics to Weights & Biases, one W&B run per run (the wandb extra)",
+    )
+    p.add_argument("--wandb-project", default="ris-jax", help="W&B project of --wandb")
+    p.add_argument(
+        "--wandb-mode",
+        choices=("offline", "online"),
+        default="offline",
+        help="offline: W&B files in <out>/wandb, no network (upload later with `wandb sync`); online: upload as it runs",
+    )
+    p.add_argument(
         "--preset",
         choices=tuple(PRESETS),
         default="default",
@@ -201,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
             raise StopRequested(signum)
         stop.append(signum)
         print(
-            f"sweep_beta.py: {signal.Signals(signum).name}: stopping once the current segment is saved "
+            f"sweep_beta.py: {signal.Signals(signum).name}: stopping once the current chunk is saved "
             "(send it again to stop now)",
             file=sys.stderr,
             flush=True,
@@ -214,8 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args, spec, out, stop)
     except StopRequested as err:
         print(
-            f"sweep_beta.py: stopped by {err}; the finished segments are saved in {out}; "
-            "run the same command to resume",
+            f"sweep_beta.py: stopped by {err}; what was saved before is kept in {out}; run the same command to resume",
             file=sys.stderr,
             flush=True,
         )
@@ -228,44 +245,62 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
-    import jax
-    from tqdm import tqdm
+    import shutil
 
-    from ris_jax import report
+    import jax
+
+    from ris_jax import grid as grid_lib
+    from ris_jax import live, report
     from ris_jax.sweep import config_to_dict, run_sweep, save_json
 
+    # Sinks are made before anything compiles, so that a missing extra fails at once.
+    curves = live.CurvesCSV(out / "curves.csv")
+    sinks: list = [curves]
+    try:
+        if args.tensorboard:
+            sinks.append(live.TensorBoard(out / "tensorboard"))
+        if args.wandb:
+            sinks.append(live.Wandb(args.wandb_project, args.wandb_mode, out / "wandb", config_to_dict(spec.config)))
+    except ConfigError as err:
+        return _error(str(err))
     if args.fresh:
         for name in REPORT_FILES:
             (out / name).unlink(missing_ok=True)
-    bar = tqdm(
-        total=len(spec.algos) * spec.segments, desc="sweep", unit="segment", disable=args.no_progress, file=sys.stderr
-    )
-    started: dict[str, float] = {}
-    shown: dict[str, int] = {}
-    wall: dict[str, float] = {}
-
-    def on_segment(algo: str, done: int, segments: int) -> None:
-        started.setdefault(algo, time.perf_counter())
-        bar.update(done - shown.get(algo, 0))
-        shown[algo] = done
-        bar.set_postfix_str(f"{algo} {done}/{segments}")
-        if done == segments:
-            wall[algo] = time.perf_counter() - started[algo]
-        elif stop:  # everything finished so far is saved: a clean place to stop
-            raise StopRequested(stop[0])
-
+        for name in STREAM_FOLDERS:
+            shutil.rmtree(out / name, ignore_errors=True)
     print(
         f"{args.env}: {len(spec.algos)} algorithms x {len(spec.betas)} betas x {spec.seeds} seeds, "
         f"{spec.config.env_steps:,} env steps per run, {spec.num_runs} runs per compiled program "
-        f"on {len(jax.devices())} {jax.devices()[0].platform} device(s)",
+        f"on {len(jax.devices())} {jax.devices()[0].platform} device(s), {spec.config.num_logs} chunks per run",
         file=sys.stderr,
+        flush=True,
     )
+    bar = _common.ChunkProgress({algo: spec.config.num_logs for algo in spec.algos}, quiet=args.no_progress)
+    wall: dict[str, float] = {}
+
+    def on_chunk(progress: grid_lib.Progress) -> None:
+        # An algorithm's wall time is its compilation and its chunks (the algorithms' chunks interleave at the start).
+        wall[progress.name] = wall.get(progress.name, 0.0) + progress.seconds
+
     try:
-        results = run_sweep(spec, out, fresh=args.fresh, on_segment=on_segment)
+        results = run_sweep(
+            spec, out, fresh=args.fresh, on_chunk=live.fan_out(on_chunk, bar, *sinks), should_stop=lambda: bool(stop)
+        )
     except ConfigError as err:  # the library names its argument fresh=True; here it is the flag
         return _error(str(err).replace("(fresh=True)", "with --fresh"))
+    except grid_lib.Stopped as err:
+        signame = signal.Signals(stop[0]).name
+        print(
+            f"sweep_beta.py: stopped by {signame} after chunk {err.done} of {err.total} of {err.name}; "
+            f"the finished chunks are saved in {out}; run the same command to resume",
+            file=sys.stderr,
+            flush=True,
+        )
+        return 128 + stop[0]
     finally:
         bar.close()
+        for sink in sinks:
+            sink.close()
 
     rows = report.summary_rows(args.env, results, spec.config.env_steps, wall)
     report.write_csv(out / "summary.csv", rows, report.SUMMARY_COLUMNS)
@@ -333,4 +368,11 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    status = main()
+    if status > 128:
+        # Stopped by a signal with everything to keep saved; a second signal leaves a chunk computing on the
+        # device, and the interpreter's teardown would wait for it (as long as a chunk takes): exit at once.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)

@@ -11,11 +11,15 @@ end). Seed ``s``'s PRNG key is the same in every group (common random numbers):
 ``PRNGKey(s)``, or key ``s`` of ``split(PRNGKey(key_seed), seeds)`` when
 ``key_seed`` is given.
 
-``run_grid(grid, out_dir, name)`` runs the program in ``grid.segments`` calls
-and, with ``out_dir``, saves the run states after each (``ris_jax.store``) and
+``run_grid(grid, out_dir, name)`` calls the compiled program once per logging
+chunk (``GridRun``): the calls are dispatched asynchronously, so the host gets
+control after every chunk without stalling the device, reports the chunk's
+metrics (``on_chunk``: progress bars, ``ris_jax.live`` streams) and can stop
+(``should_stop``). With ``out_dir`` it saves the run states at the end of
+each of ``grid.segments`` segments and when stopped (``ris_jax.store``), and
 the finished metrics as ``runs_<name>.npz``; started again, it reuses the
-finished file or resumes from the last saved segment, with results equal bit
-for bit to an uninterrupted run.
+finished file or resumes from the last save, with results equal bit for bit
+to an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -50,7 +54,7 @@ class Grid:
       axes: ``{field: values}`` (a mapping or pairs), each field of ``HyperParams``, each value once.
       seeds: seeds per group (``0 .. seeds-1``), or the seeds themselves (a tuple).
       key_seed: None for ``PRNGKey(seed)``, else seed ``s`` gets key ``s`` of ``split(PRNGKey(key_seed), seeds)``.
-      segments: calls of the compiled program (save points); must divide ``config.num_logs``.
+      segments: save points (checkpoints) per run, evenly spaced; must divide ``config.num_logs``.
       seed_name: the name of the seed column in the results (``seed``; ``sim`` for simulations).
     """
 
@@ -160,15 +164,16 @@ def run_mesh(devices: Sequence[Any] | None = None) -> Mesh:
 
 
 class GridProgram(NamedTuple):
-    """The compiled pieces of a grid, shared by every grid of the same config, segment length and devices.
+    """The compiled pieces of a grid, shared by every grid of the same config and devices.
 
-    ``init(keys, hyper) -> states``, ``run_segment(states) -> (states, metrics)``
-    (donates its input) and ``summarize(states) -> metrics``, all over the
-    leading runs axis, sharded as ``sharding``.
+    ``init(keys, hyper) -> states``, ``run_chunk(states, chunk) -> (states, metrics)``
+    (ONE logging chunk; ``chunk`` = chunks already run, an int32 scalar; donates
+    its states) and ``summarize(states) -> metrics``, all over the leading runs
+    axis, sharded as ``sharding``.
     """
 
     init: Callable[..., Any]
-    run_segment: Callable[[Any], tuple[Any, Any]]
+    run_chunk: Callable[[Any, Any], tuple[Any, Any]]
     summarize: Callable[[Any], Any]
     sharding: NamedSharding
     updates_per_chunk: int
@@ -187,19 +192,42 @@ def learner_for(config: Any) -> Any:
 
 
 @functools.lru_cache(maxsize=16)
-def _program(config: Any, chunks_per_segment: int, devices: tuple[Any, ...]) -> GridProgram:
+def _program(config: Any, devices: tuple[Any, ...]) -> GridProgram:
     learner = learner_for(config)
     sharding = NamedSharding(run_mesh(devices), PartitionSpec("runs"))
     init = jax.jit(jax.vmap(learner.init), out_shardings=sharding)
-    # ``start`` (chunks already run) is one unbatched scalar for all runs.
-    run_segment = jax.jit(
-        jax.vmap(lambda s, start: learner.run(s, chunks_per_segment, start), in_axes=(0, None)),
+    # ``chunk`` (chunks already run) is one unbatched scalar for all runs. One chunk per call gives the
+    # host control once per logging chunk; the results equal those of one call over many chunks bit for
+    # bit (tests/test_live.py), since the chunk's computation is the same.
+    run_chunk = jax.jit(
+        jax.vmap(lambda s, chunk: learner.run(s, 1, chunk), in_axes=(0, None)),
         in_shardings=(sharding, None),
         out_shardings=sharding,
         donate_argnums=0,
     )
     summarize = jax.jit(jax.vmap(learner.summary))
-    return GridProgram(init, run_segment, summarize, sharding, learner.updates_per_chunk)
+    return GridProgram(init, run_chunk, summarize, sharding, learner.updates_per_chunk)
+
+
+@functools.lru_cache(maxsize=16)
+def _chunk_executable(config: Any, devices: tuple[Any, ...], padded_runs: int) -> Any:
+    """``run_chunk`` compiled ahead of time for ``padded_runs`` runs (cached: compiled once per shape)."""
+    program = _program(config, devices)
+    keys = jax.ShapeDtypeStruct((padded_runs, 2), jnp.uint32)
+    hyper = jax.eval_shape(Grid(config, {}, padded_runs).hyper)
+    states = jax.eval_shape(program.init, keys, hyper)
+    states = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=program.sharding), states)
+    return program.run_chunk.lower(states, jax.ShapeDtypeStruct((), jnp.int32)).compile()
+
+
+@functools.lru_cache(maxsize=16)
+def chunk_metric_names(config: Any) -> tuple[str, ...]:
+    """The names of the per-chunk metrics of ``config``'s learner (a run's other results are whole-run)."""
+    learner = learner_for(config)
+    hyper = Grid(config, {}, 1).hyper()
+    one_hyper = None if hyper is None else jax.tree.map(lambda x: x[0], hyper)
+    shapes = jax.eval_shape(lambda k: learner.run(learner.init(k, one_hyper), 1, 0)[1], jax.random.PRNGKey(0))
+    return tuple(sorted(shapes))
 
 
 def _pad_runs(tree: Any, num_runs: int, multiple: int) -> Any:
@@ -213,9 +241,210 @@ def _pad_runs(tree: Any, num_runs: int, multiple: int) -> Any:
 def grid_program(grid: Grid, devices: Sequence[Any] | None = None) -> tuple[GridProgram, tuple[Any, Any]]:
     """The compiled program of ``grid`` and its inputs ``(keys, hyper)``, padded and sharded."""
     devices = tuple(jax.devices() if devices is None else devices)
-    program = _program(grid.config, grid.config.num_logs // grid.segments, devices)
+    program = _program(grid.config, devices)
     inputs = jax.device_put(_pad_runs((grid.keys(), grid.hyper()), grid.num_runs, len(devices)), program.sharding)
     return program, inputs
+
+
+@dataclasses.dataclass(frozen=True)
+class Progress:
+    """What the host learns about a grid's runs, once per logging chunk (``on_chunk`` of ``run_grid``).
+
+    Attributes:
+      name: the grid's name (``run_grid``'s ``name``; the algorithm in a sweep).
+      event: ``"ready"`` (the states are initialised or restored; ``done`` chunks
+        are already run), ``"compiled"`` (the chunk program is compiled;
+        ``seconds`` it took, with the initialisation), ``"chunk"`` (chunk
+        ``done`` finished; ``seconds`` since the previous chunk finished, or since
+        it was dispatched to an idle device) or ``"finished"`` (every chunk is
+        done, also when a finished result was reused).
+      done: chunks finished, of ``total`` (``config.num_logs``).
+      columns: ``{axis or seed name: [num_runs]}``, what tells the runs apart.
+      metrics: ``"chunk"``: that chunk's metrics ``{name: [num_runs]}``; else None.
+      history: ``"ready"`` and ``"finished"``: the per-chunk metrics known so far,
+        ``{name: [num_runs, done]}`` (None when ``done`` is 0); else None.
+    """
+
+    name: str
+    event: str
+    done: int
+    total: int
+    columns: Mapping[str, np.ndarray]
+    seconds: float = 0.0
+    metrics: Mapping[str, np.ndarray] | None = None
+    history: Mapping[str, np.ndarray] | None = None
+
+
+def run_columns(grid: Grid) -> dict[str, np.ndarray]:
+    """``{axis: [num_runs] values, seed_name: [num_runs] seeds}`` of ``grid``."""
+    columns = {axis: grid.run_values(axis) for axis, _ in grid.axes}
+    columns[grid.seed_name] = grid.run_seeds()
+    return columns
+
+
+def finished_progress(grid: Grid, name: str, result: Mapping[str, np.ndarray]) -> Progress:
+    """The ``"finished"`` event of a grid whose ``result`` was reused."""
+    per_chunk = {k: result[k] for k in chunk_metric_names(grid.config)}
+    total = grid.config.num_logs
+    return Progress(name, "finished", total, total, run_columns(grid), history=per_chunk)
+
+
+class Stopped(Exception):
+    """A grid stopped at the caller's request (``should_stop``) once its finished chunks were saved."""
+
+    def __init__(self, name: str, done: int, total: int):
+        super().__init__(f"{name}: stopped after chunk {done} of {total}")
+        self.name, self.done, self.total = name, done, total
+
+
+_POLL_S = 0.005
+
+
+def _wait(tree: Any) -> None:
+    """Block until every array of ``tree`` is computed, in short sleeps so that signal handlers run meanwhile.
+
+    (Python runs a signal handler only between bytecodes of the main thread, never
+    during one blocking wait on a result, so a stop request must not wait for it.)
+    """
+    for leaf in jax.tree.leaves(tree):
+        while not leaf.is_ready():
+            time.sleep(_POLL_S)
+
+
+class GridRun:
+    """The runs of one grid, driven chunk by chunk from the host.
+
+    Each call of the compiled chunk program is dispatched asynchronously: the
+    next chunk is queued before the previous chunk's metrics are read, so the
+    device never waits for the host (its input states are donated). The
+    states are saved (``store.Checkpoints``) at the end of every segment and
+    by ``save()``.
+
+    ``GridRun(grid, out_dir, name, on_chunk=...)`` restores the last saved
+    states (or initialises them) and compiles; ``advance(until, should_stop)``
+    runs chunks; ``result()`` is the per-run metrics once every chunk is done.
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        out_dir: Path | None = None,
+        name: str = "grid",
+        *,
+        on_chunk: Callable[[Progress], None] | None = None,
+        devices: Sequence[Any] | None = None,
+    ):
+        started = time.perf_counter()
+        self.grid, self.name, self.total = grid, name, grid.config.num_logs
+        self.on_chunk = on_chunk or (lambda progress: None)
+        self.devices = tuple(jax.devices() if devices is None else devices)
+        self.program, inputs = grid_program(grid, self.devices)
+        self.padded_runs = int(inputs[0].shape[0])
+        fingerprint = store.fingerprint_text({**grid.fingerprint(), "name": name})
+        self.checkpoints = None if out_dir is None else store.Checkpoints(Path(out_dir), name, fingerprint)
+        restored = None
+        if self.checkpoints is not None:
+            restored = self.checkpoints.load(
+                jax.eval_shape(self.program.init, *inputs),
+                padded_runs=self.padded_runs,
+                num_chunks=self.total,
+                updates_per_chunk=self.program.updates_per_chunk,
+            )
+        if restored is None:
+            self.done, self.state, history = 0, self.program.init(*inputs), {}
+        else:
+            self.done, state, history = restored
+            self.state = jax.device_put(state, self.program.sharding)
+        self.saved = self.done
+        # Per-chunk metrics [padded_runs, chunks, ...] read so far (the restored ones first).
+        self._history: list[dict[str, np.ndarray]] = [history] if history else []
+        self._pending: list[tuple[int, Any]] = []  # chunks dispatched, their metrics not read yet
+        self.columns = run_columns(grid)
+        self._report("ready", history=self._known())
+        self._executable = _chunk_executable(grid.config, self.devices, self.padded_runs)
+        jax.block_until_ready(self.state)
+        self._clock = time.perf_counter()
+        self._report("compiled", seconds=self._clock - started)
+
+    def _report(self, event: str, **fields: Any) -> None:
+        self.on_chunk(Progress(self.name, event, self.done, self.total, self.columns, **fields))
+
+    def _known(self) -> dict[str, np.ndarray] | None:
+        """The per-chunk metrics read so far, ``[num_runs, done, ...]`` (padding dropped), or None."""
+        if not self._history:
+            return None
+        return {k: v[: self.grid.num_runs] for k, v in self._metrics_so_far().items()}
+
+    @property
+    def dispatched(self) -> int:
+        """Chunks dispatched so far (finished, or queued on the device)."""
+        return self.done + len(self._pending)
+
+    def _dispatch(self) -> None:
+        chunk = self.dispatched
+        if not self._pending:
+            self._clock = time.perf_counter()  # the device was idle: time the chunk from now
+        self.state, metrics = self._executable(self.state, jnp.asarray(chunk, jnp.int32))
+        self._pending.append((chunk + 1, metrics))
+
+    def _collect(self, keep: int) -> None:
+        """Read the metrics of dispatched chunks, oldest first, until at most ``keep`` are still queued."""
+        while len(self._pending) > keep:
+            number, metrics = self._pending[0]
+            _wait(metrics)
+            metrics = jax.tree.map(np.asarray, metrics)
+            self._pending.pop(0)
+            self._history.append(metrics)
+            self.done = number
+            now = time.perf_counter()
+            seconds, self._clock = now - self._clock, now
+            self._report("chunk", seconds=seconds, metrics={k: v[: self.grid.num_runs, 0] for k, v in metrics.items()})
+
+    def _metrics_so_far(self) -> dict[str, np.ndarray]:
+        return {k: np.concatenate([h[k] for h in self._history], axis=1) for k in self._history[0]}
+
+    def save(self) -> None:
+        """Save the states after the chunks finished so far (none queued may remain: ``advance`` leaves none)."""
+        assert not self._pending, "save() with chunks still queued"
+        if self.checkpoints is not None and 0 < self.done < self.total and self.saved != self.done:
+            history = self._metrics_so_far()
+            self._history = [history]
+            self.checkpoints.save(self.done, self.state, history, self.padded_runs)
+            self.saved = self.done
+
+    def advance(self, until: int | None = None, should_stop: Callable[[], bool] | None = None) -> None:
+        """Run chunks until ``until`` (default: all) are done, keeping one queued while the host reads the last.
+
+        Saves at every segment end. When ``should_stop()`` turns true after a chunk,
+        the chunks already queued finish, the states are saved and ``Stopped`` is
+        raised (unless every chunk is then done).
+        """
+        until = self.total if until is None else min(until, self.total)
+        per_segment = self.total // self.grid.segments
+        while self.done < until:
+            if self.dispatched < until:
+                self._dispatch()
+            # Save points and the last chunk need the states themselves: read everything queued.
+            drain = self.dispatched == until or self.dispatched % per_segment == 0
+            self._collect(0 if drain else 1)
+            if self.done % per_segment == 0 and not self._pending:
+                self.save()
+            if should_stop is not None and self.done < self.total and should_stop():
+                self._collect(0)
+                self.save()
+                if self.done < self.total:
+                    raise Stopped(self.name, self.done, self.total)
+        if self.done == self.total:
+            self._report("finished", history=self._known())
+
+    def result(self) -> dict[str, np.ndarray]:
+        """Per-run metrics ``[num_runs, ...]``: per chunk, whole-run, and the axis and seed columns."""
+        assert self.done == self.total and not self._pending, "result() before every chunk is done"
+        metrics = self._metrics_so_far()
+        metrics.update(jax.tree.map(np.asarray, self.program.summarize(self.state)))
+        metrics = {k: v[: self.grid.num_runs] for k, v in metrics.items()}
+        metrics.update(self.columns)
+        return metrics
 
 
 def run_segments(
@@ -223,66 +452,22 @@ def run_segments(
     out_dir: Path | None = None,
     name: str = "grid",
     *,
-    on_segment: Callable[[int, int], None] | None = None,
+    on_chunk: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
     devices: Sequence[Any] | None = None,
-    timing: dict[str, float] | None = None,
 ) -> dict[str, np.ndarray]:
     """Run every run of ``grid``; returns per-run metrics ``[num_runs, ...]`` plus the axis and seed columns.
 
-    With ``timing`` (a dict), the segment program is compiled first and
-    ``timing["compile_s"]``, ``timing["run_s"]`` record the seconds of each.
-
     With ``out_dir``, saves the states after each segment (``store.Checkpoints``
-    named ``name``) and resumes from what is saved. ``on_segment(done, total)`` is
-    called once the state is ready (``done`` = segments already saved) and after
-    each segment (progress bars; a stop request raised from it loses no saved segment).
+    named ``name``) and resumes from what is saved. ``on_chunk(Progress)`` is
+    called once the states are ready, once compiled, after every chunk (with
+    its metrics) and when finished. ``should_stop()``, asked after every
+    chunk, stops the run by raising ``Stopped`` once the chunks finished so far
+    are saved.
     """
-    program, inputs = grid_program(grid, devices)
-    padded_runs = int(inputs[0].shape[0])
-    fingerprint = store.fingerprint_text({**grid.fingerprint(), "name": name})
-    checkpoints = None if out_dir is None else store.Checkpoints(Path(out_dir), name, fingerprint)
-    restored = None
-    if checkpoints is not None:
-        restored = checkpoints.load(
-            jax.eval_shape(program.init, *inputs),
-            padded_runs=padded_runs,
-            segments=grid.segments,
-            chunks_per_segment=grid.config.num_logs // grid.segments,
-            updates_per_chunk=program.updates_per_chunk,
-        )
-    if restored is None:
-        done, state, metrics = 0, program.init(*inputs), {}
-    else:
-        done, state, metrics = restored
-        state = jax.device_put(state, program.sharding)
-    if on_segment:
-        on_segment(done, grid.segments)
-    chunks_per_segment = grid.config.num_logs // grid.segments
-    run_segment = program.run_segment
-    if timing is not None:
-        started = time.perf_counter()
-        run_segment = run_segment.lower(state, jnp.asarray(0, jnp.int32)).compile()
-        timing["compile_s"] = time.perf_counter() - started
-        started = time.perf_counter()
-    while done < grid.segments:
-        state, segment_metrics = run_segment(state, jnp.asarray(done * chunks_per_segment, jnp.int32))
-        segment_metrics = jax.tree.map(np.asarray, segment_metrics)
-        metrics = {
-            k: np.concatenate([metrics[k], v], axis=1) if k in metrics else v for k, v in segment_metrics.items()
-        }
-        done += 1
-        if checkpoints and done < grid.segments:
-            checkpoints.save(done, state, metrics, padded_runs)
-        if on_segment:
-            on_segment(done, grid.segments)
-    metrics.update(jax.tree.map(np.asarray, program.summarize(state)))
-    if timing is not None:
-        timing["run_s"] = time.perf_counter() - started
-    metrics = {k: v[: grid.num_runs] for k, v in metrics.items()}
-    for axis, _ in grid.axes:
-        metrics[axis] = grid.run_values(axis)
-    metrics[grid.seed_name] = grid.run_seeds()
-    return metrics
+    run = GridRun(grid, out_dir, name, on_chunk=on_chunk, devices=devices)
+    run.advance(should_stop=should_stop)
+    return run.result()
 
 
 _REQUIRED = ("first_nonfinite", "recent_returns", "eval_return", "episode_return", "nonfinite")
@@ -301,12 +486,38 @@ def _result_problem(grid: Grid, data: dict[str, np.ndarray]) -> str | None:
     return None
 
 
+def _result_path_and_fingerprint(grid: Grid, out: Path, name: str) -> tuple[Path, str]:
+    return out / f"runs_{name}.npz", store.fingerprint_text({**grid.fingerprint(), "name": name})
+
+
+def finished_result(grid: Grid, out_dir: str | Path, name: str) -> dict[str, np.ndarray] | None:
+    """``<out_dir>/runs_<name>.npz`` when it is there, whole and this grid's; else None.
+
+    A damaged or foreign results file is reported (``store.discard``) and removed.
+    """
+    out = Path(out_dir)
+    path, fingerprint = _result_path_and_fingerprint(grid, out, name)
+    result = store.load_npz(path, fingerprint, name, check=functools.partial(_result_problem, grid))
+    if result is not None:
+        store.Checkpoints(out, name, "").clear()  # left when a process died between saving the result and clearing
+    return result
+
+
+def save_finished(grid: Grid, out_dir: str | Path, name: str, result: dict[str, np.ndarray]) -> None:
+    """Save a finished grid's ``result`` as ``<out_dir>/runs_<name>.npz``, then drop its checkpoints."""
+    out = Path(out_dir)
+    path, fingerprint = _result_path_and_fingerprint(grid, out, name)
+    store.save_result(path, result, fingerprint)
+    store.Checkpoints(out, name, "").clear()  # only once the result is safely on disk
+
+
 def run_grid(
     grid: Grid,
     out_dir: str | Path | None = None,
     name: str = "grid",
     *,
-    on_segment: Callable[[int, int], None] | None = None,
+    on_chunk: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
     devices: Sequence[Any] | None = None,
 ) -> dict[str, np.ndarray]:
     """``run_segments``, saved as ``<out_dir>/runs_<name>.npz`` and reused when it is there and whole.
@@ -314,18 +525,14 @@ def run_grid(
     The caller holds ``store.folder_lock(out_dir)``. A damaged or foreign results
     file is reported (``store.discard``) and recomputed.
     """
+    options = {"on_chunk": on_chunk, "should_stop": should_stop, "devices": devices}
     if out_dir is None:
-        return run_segments(grid, None, name, on_segment=on_segment, devices=devices)
-    out = Path(out_dir)
-    path = out / f"runs_{name}.npz"
-    fingerprint = store.fingerprint_text({**grid.fingerprint(), "name": name})
-    result = store.load_npz(path, fingerprint, name, check=functools.partial(_result_problem, grid))
+        return run_segments(grid, None, name, **options)
+    result = finished_result(grid, out_dir, name)
     if result is not None:
-        store.Checkpoints(out, name, "").clear()  # left when a process died between saving the result and clearing
-        if on_segment:
-            on_segment(grid.segments, grid.segments)
+        if on_chunk:
+            on_chunk(finished_progress(grid, name, result))
         return result
-    result = run_segments(grid, out, name, on_segment=on_segment, devices=devices)
-    store.save_result(path, result, fingerprint)
-    store.Checkpoints(out, name, "").clear()  # only once the result is safely on disk
+    result = run_segments(grid, Path(out_dir), name, **options)
+    save_finished(grid, out_dir, name, result)
     return result

@@ -1,6 +1,6 @@
 """The one store: everything the library saves goes through here.
 
-- **Atomic files** (``save_npz``, ``save_json``): written to a temporary file beside
+- **Atomic files** (``save_npz``, ``save_json``, ``save_text``): written to a temporary file beside
   the target, fsync-ed and renamed, so a file is either whole or absent. A process
   killed mid-write leaves a ``.<name>.*.tmp`` file, removed by ``clean_temporaries``.
 - **Folder lock** (``folder_lock``): ``flock`` on ``<folder>/.lock`` while a run
@@ -14,8 +14,8 @@
   ONE one-line message, ``ignoring <file>: <why>; recomputing <what>``, through the
   ``ris_jax.store`` logger, removed, and recomputed by the caller.
 - **Checkpoints** (``Checkpoints``): orbax checkpoints of a batch of run states
-  between segments of a run, beside an atomically written progress file that names
-  the last segment saved whole.
+  after a number of logging chunks, beside an atomically written progress file
+  that names the last checkpoint saved whole.
 
 Messages name files and fields, never command-line options.
 """
@@ -108,6 +108,11 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 def save_json(path: Path, obj: Any) -> None:
     """Write ``obj`` to ``path`` (JSON) atomically."""
     _atomic_write(Path(path), lambda f: f.write((json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()))
+
+
+def save_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically."""
+    _atomic_write(Path(path), lambda f: f.write(text.encode()))
 
 
 def read_npz(path: Path) -> dict[str, np.ndarray]:
@@ -254,14 +259,16 @@ def with_empty_leaves(abstract: Any, saved: dict[str, Any]) -> Any:
     )
 
 
-_PROGRESS_KEYS = ("segments_done", "padded_runs", FINGERPRINT_KEY)
+_PROGRESS_KEYS = ("chunks_done", "padded_runs", FINGERPRINT_KEY)
 
 
 class Checkpoints:
     """Orbax checkpoints of a batch of run states plus the metrics so far, for one named run.
 
-    Files: ``<folder>/checkpoint_<name>/segment_<k>`` (orbax) and
-    ``<folder>/progress_<name>.npz`` (atomic; names the last segment saved whole).
+    Files: ``<folder>/checkpoint_<name>/chunk_<k>`` (orbax: the states after ``k``
+    logging chunks) and ``<folder>/progress_<name>.npz`` (atomic; names the last
+    checkpoint saved whole). A run saves at the end of each of its segments and
+    when it is asked to stop, so ``k`` is any chunk count.
     """
 
     def __init__(self, folder: Path, name: str, fingerprint: str):
@@ -274,9 +281,9 @@ class Checkpoints:
         self.progress = Path(folder) / f"progress_{name}.npz"
 
     def load(
-        self, abstract_state: Any, *, padded_runs: int, segments: int, chunks_per_segment: int, updates_per_chunk: int
+        self, abstract_state: Any, *, padded_runs: int, num_chunks: int, updates_per_chunk: int
     ) -> tuple[int, Any, dict[str, np.ndarray]] | None:
-        """``(segments_done, state, metrics)`` of the last complete save, or None (nothing usable saved).
+        """``(chunks_done, state, metrics)`` of the last complete save, or None (nothing usable saved).
 
         A progress file or checkpoint that is unreadable, of another fingerprint or
         device count, or inconsistent with each other is reported (``discard``),
@@ -288,19 +295,19 @@ class Checkpoints:
             return None
         try:
             data = read_npz(self.progress)
-            problem = self._check_progress(data, padded_runs, segments, chunks_per_segment)
+            problem = self._check_progress(data, padded_runs, num_chunks)
         except UNREADABLE as err:
             problem = f"it is unreadable ({type(err).__name__}: {err})"
         if problem is None:
-            done = int(data["segments_done"])
+            done = int(data["chunks_done"])
             metrics = {k: v for k, v in data.items() if k not in _PROGRESS_KEYS}
-            path = self.dir / f"segment_{done}"
+            path = self.dir / f"chunk_{done}"
             try:
                 with self._ocp.StandardCheckpointer() as checkpointer:
                     saved = checkpointer.restore(path.absolute(), non_empty_leaves(abstract_state))
                 state = with_empty_leaves(abstract_state, saved)
                 updates = np.asarray(state.update)
-                expected = done * chunks_per_segment * updates_per_chunk
+                expected = done * updates_per_chunk
                 if not np.all(updates == expected):
                     problem = f"its checkpoint {path.name} holds runs at updates {np.unique(updates).tolist()}, not {expected}"
             # Orbax and tensorstore raise many types for a missing or damaged checkpoint; any of them means
@@ -311,34 +318,37 @@ class Checkpoints:
             discard(self.progress, problem, f"{self.name} from the start")
             self.clear()
             return None
-        _log.info("%s: resuming after segment %d of %d", self.name, done, segments)
+        _log.info("%s: resuming after chunk %d of %d", self.name, done, num_chunks)
         return done, state, metrics
 
-    def _check_progress(self, data: dict[str, np.ndarray], padded_runs: int, segments: int, chunks_per_segment: int):
+    def _check_progress(self, data: dict[str, np.ndarray], padded_runs: int, num_chunks: int):
         """Why ``data`` is no valid progress file of this run, or None."""
         if FINGERPRINT_KEY not in data or str(data[FINGERPRINT_KEY]) != self.fingerprint:
             return "it belongs to another run"
+        if "chunks_done" not in data:
+            return "it has no chunks_done (written by an older version)"
         if int(data["padded_runs"]) != padded_runs:
             return f"it was saved for {int(data['padded_runs'])} padded runs, this device count needs {padded_runs}"
-        done = int(data["segments_done"])
-        if not 1 <= done < segments:
-            return f"segments_done={done} is not between 1 and {segments - 1}"
-        shape = (padded_runs, done * chunks_per_segment)
+        done = int(data["chunks_done"])
+        if not 1 <= done < num_chunks:
+            return f"chunks_done={done} is not between 1 and {num_chunks - 1}"
+        shape = (padded_runs, done)
         for name, value in data.items():
             if name not in _PROGRESS_KEYS and value.shape[:2] != shape:
                 return f"metric {name} has shape {value.shape}, expected {shape} + ..."
         return None
 
     def save(self, done: int, state: Any, metrics: dict[str, np.ndarray], padded_runs: int) -> None:
+        """Save the states after ``done`` chunks and the metrics ``[padded_runs, done, ...]`` so far."""
         self.dir.mkdir(parents=True, exist_ok=True)
-        path = (self.dir / f"segment_{done}").absolute()
+        path = (self.dir / f"chunk_{done}").absolute()
         if path.exists():
             shutil.rmtree(path)
         with self._ocp.StandardCheckpointer() as checkpointer:
             checkpointer.save(path, non_empty_leaves(state))
             checkpointer.wait_until_finished()
-        # The progress file names the segment last saved whole; only then drop older ones.
-        progress = {"segments_done": np.asarray(done), "padded_runs": np.asarray(padded_runs)}
+        # The progress file names the checkpoint last saved whole; only then drop older ones.
+        progress = {"chunks_done": np.asarray(done), "padded_runs": np.asarray(padded_runs)}
         save_result(self.progress, {**progress, **metrics}, self.fingerprint)
         for old in self.dir.iterdir():
             if old.name != path.name:

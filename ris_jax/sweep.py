@@ -14,11 +14,12 @@ finished one. In ``out_dir``:
 
 - ``sweep_spec.json``: the spec's fingerprint. A different spec in the same
   folder is refused (``store.FolderConflict``) unless ``fresh``, which starts over.
-- ``progress_<algo>.npz`` + ``checkpoint_<algo>/segment_<k>``: the program
-  runs in ``segments`` calls (same compiled program each time); after each,
-  the run states are saved with orbax and then the metrics so far with an
-  atomic write (temporary file, fsync, rename). The progress file names the
-  last segment saved whole, so it never points at a half-written checkpoint.
+- ``progress_<algo>.npz`` + ``checkpoint_<algo>/chunk_<k>``: the program
+  runs one call per logging chunk (``grid.GridRun``); at the end of each of
+  ``segments`` segments, and when the sweep is asked to stop, the run states
+  are saved with orbax and then the metrics so far with an atomic write
+  (temporary file, fsync, rename). The progress file names the last
+  checkpoint saved whole, so it never points at a half-written one.
 - ``runs_<algo>.npz``: an algorithm's finished per-run metrics, written
   atomically; only then is its checkpoint dropped.
 - ``.lock``: held (``flock``) while a sweep runs; a second sweep in the same
@@ -29,7 +30,7 @@ Each algorithm is one ``ris_jax.grid.Grid`` (axis ``beta``), run by
 grid's fingerprint and is checked on load (readable, same grid, expected
 shapes, checkpoint at the update the progress file names); one that fails is
 reported with the store's one-line message and that part is recomputed. Started again with the same settings, a sweep
-resumes from the last saved segment and ends with the same results, bit for
+resumes from the last save and ends with the same results, bit for
 bit, as an uninterrupted one.
 """
 
@@ -72,7 +73,7 @@ class SweepSpec:
       algos: algorithm names (``ris-off-pac``, ``ris-off-pnac``), each once.
       betas: beta values, each in [0, 1] and each once.
       seeds: number of seeds per beta (seeds ``0 .. seeds-1``).
-      segments: host round trips per algorithm (checkpoints); must divide
+      segments: save points (checkpoints) per algorithm; must divide
         ``config.num_logs``.
     """
 
@@ -149,8 +150,8 @@ def _check_algo(spec: SweepSpec, algo: str) -> None:
 def sweep_program(spec: SweepSpec, algo: str, devices: Sequence[Any] | None = None):
     """The compiled program of ``algo``'s runs and its inputs ``(keys, hyper)``, padded and sharded.
 
-    Programs are cached per (config, segment length, devices): sweeps of the same
-    config with the same number of runs reuse one compiled executable.
+    Programs are cached per (config, devices): sweeps of the same config with the
+    same number of runs reuse one compiled executable.
     """
     _check_algo(spec, algo)
     return grid_lib.grid_program(spec.grid(algo), devices)
@@ -161,7 +162,7 @@ def run_algorithm(
     algo: str,
     out_dir: Path | None = None,
     *,
-    on_segment: Callable[[int, int], None] | None = None,
+    on_chunk: Callable[[grid_lib.Progress], None] | None = None,
     devices: Sequence[Any] | None = None,
 ) -> dict[str, np.ndarray]:
     """Run every (beta, seed) of one algorithm; returns per-run metrics ``[num_runs, ...]``.
@@ -170,7 +171,7 @@ def run_algorithm(
     (``grid.run_segments``).
     """
     _check_algo(spec, algo)
-    return grid_lib.run_segments(spec.grid(algo), out_dir, algo, on_segment=on_segment, devices=devices)
+    return grid_lib.run_segments(spec.grid(algo), out_dir, algo, on_chunk=on_chunk, devices=devices)
 
 
 def run_sweep(
@@ -178,7 +179,8 @@ def run_sweep(
     out_dir: str | os.PathLike | None = None,
     *,
     fresh: bool = False,
-    on_segment: Callable[[str, int, int], None] | None = None,
+    on_chunk: Callable[[grid_lib.Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
     devices: Sequence[Any] | None = None,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Run every algorithm of ``spec``; returns ``{algo: metrics}``.
@@ -189,15 +191,45 @@ def run_sweep(
     ``ConfigError`` (before anything is compiled) unless ``fresh``, which
     starts over. Damaged or foreign files are reported through the
     ``ris_jax.store`` logger and their part is recomputed.
+
+    Every algorithm still to run is first initialised (or restored) and
+    compiled, then runs ONE chunk, before any runs the rest: the time of a
+    chunk of every algorithm is then known early (a progress bar's ETA covers
+    them all), at the price of holding every algorithm's run states at once.
+    ``on_chunk`` gets each algorithm's ``grid.Progress`` (its ``name`` is the
+    algorithm). When ``should_stop()`` turns true after a chunk, every
+    unfinished algorithm's states are saved and ``grid.Stopped`` is raised.
     """
     spec.validate()
-
-    def run(algo: str, out: Path | None) -> dict[str, np.ndarray]:
-        progress = (lambda done, total: on_segment(algo, done, total)) if on_segment else None
-        return grid_lib.run_grid(spec.grid(algo), out, algo, on_segment=progress, devices=devices)
-
     if out_dir is None:
-        return {algo: run(algo, None) for algo in spec.algos}
+        return _run_algorithms(spec, None, on_chunk, should_stop, devices)
     with store.folder_lock(Path(out_dir)) as out:
         store.claim_folder(out, "sweep_spec.json", spec.fingerprint(), _SWEEP_FILES, fresh)
-        return {algo: run(algo, out) for algo in spec.algos}
+        return _run_algorithms(spec, out, on_chunk, should_stop, devices)
+
+
+def _run_algorithms(spec, out, on_chunk, should_stop, devices) -> dict[str, dict[str, np.ndarray]]:
+    results, runs = {}, {}
+    for algo in spec.algos:
+        grid = spec.grid(algo)
+        result = None if out is None else grid_lib.finished_result(grid, out, algo)
+        if result is None:
+            runs[algo] = grid_lib.GridRun(grid, out, algo, on_chunk=on_chunk, devices=devices)
+        else:
+            results[algo] = result
+            if on_chunk:
+                on_chunk(grid_lib.finished_progress(grid, algo, result))
+    try:
+        for run in runs.values():
+            run.advance(run.done + 1, should_stop)
+        for algo, run in runs.items():
+            run.advance(should_stop=should_stop)
+            results[algo] = run.result()
+            if out is not None:
+                grid_lib.save_finished(run.grid, out, algo, results[algo])
+    except grid_lib.Stopped:
+        for run in runs.values():
+            if run.done < run.total:
+                run.save()  # the others: their chunks so far, none queued (advance leaves none)
+        raise
+    return {algo: results[algo] for algo in spec.algos}

@@ -19,16 +19,15 @@ PPO = PPOConfig(
 RIS = TrainConfig(total_steps=256, num_envs=4, num_logs=4, eval_episodes=1, hidden_sizes=(8,))
 
 
-class _Stop(Exception):
-    pass
+def _run_stopped_after(grid, out, name, chunks):
+    """``run_grid`` asked to stop once ``chunks`` chunks are done (each is a segment end here: saved there)."""
+    done = [0]
 
+    def on_chunk(progress):
+        done[0] = progress.done
 
-def _stop_after(done_wanted):
-    def on_segment(done, total):
-        if done == done_wanted:
-            raise _Stop
-
-    return on_segment
+    with pytest.raises(grid_lib.Stopped, match=f"{name}: stopped after chunk {chunks} of"):
+        grid_lib.run_grid(grid, out, name, on_chunk=on_chunk, should_stop=lambda: done[0] >= chunks)
 
 
 def _same(a, b):
@@ -44,12 +43,11 @@ def ppo_reference():
 
 def test_a_baseline_resumes_mid_run_bit_for_bit(ppo_reference, tmp_path, caplog):
     grid = grid_lib.Grid(PPO, {}, (0, 3), segments=4)
-    with pytest.raises(_Stop):
-        grid_lib.run_grid(grid, tmp_path, "ppo", on_segment=_stop_after(2))
+    _run_stopped_after(grid, tmp_path, "ppo", 2)
     assert (tmp_path / "progress_ppo.npz").exists() and not (tmp_path / "runs_ppo.npz").exists()
     with caplog.at_level(logging.INFO, logger="ris_jax"):
         resumed = grid_lib.run_grid(grid, tmp_path, "ppo")
-    assert "ppo: resuming after segment 2 of 4" in caplog.text
+    assert "ppo: resuming after chunk 2 of 4" in caplog.text
     _same(resumed, ppo_reference)
     assert not (tmp_path / "checkpoint_ppo").exists()
 
@@ -63,8 +61,7 @@ def test_a_baseline_grid_equals_train_alone(ppo_reference):
 
 def test_a_damaged_baseline_checkpoint_gives_one_message_and_a_recompute(ppo_reference, tmp_path, caplog):
     grid = grid_lib.Grid(PPO, {}, (0, 3), segments=4)
-    with pytest.raises(_Stop):
-        grid_lib.run_grid(grid, tmp_path, "ppo", on_segment=_stop_after(1))
+    _run_stopped_after(grid, tmp_path, "ppo", 1)
     progress = tmp_path / "progress_ppo.npz"
     progress.write_bytes(progress.read_bytes()[:50])
     caplog.clear()

@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 
 import sweep_beta  # noqa: E402
 
+from ris_jax import grid as grid_lib  # noqa: E402
 from ris_jax import sweep  # noqa: E402
 from ris_jax.config import ConfigError  # noqa: E402
 from ris_jax.train import make_train  # noqa: E402
@@ -122,15 +123,16 @@ class _Stop(Exception):
     pass
 
 
-def _stopped_after(out: Path, segments_done: int, spec: sweep.SweepSpec | None = None) -> None:
-    """Run the reference sweep in-process until ``segments_done`` segments are saved, then stop it."""
+def _stopped_after(out: Path, chunks_done: int, spec: sweep.SweepSpec | None = None) -> None:
+    """Run the reference sweep in-process until ``chunks_done`` chunks are done, then stop it (saved there:
+    every chunk of the reference is a segment end, so none is queued behind it)."""
+    done = [0]
 
-    def on_segment(algo, done, total):
-        if done == segments_done:
-            raise _Stop
+    def on_chunk(progress):
+        done[0] = progress.done
 
-    with pytest.raises(_Stop):
-        sweep.run_sweep(spec or _spec(), out, on_segment=on_segment)
+    with pytest.raises(grid_lib.Stopped):
+        sweep.run_sweep(spec or _spec(), out, on_chunk=on_chunk, should_stop=lambda: done[0] >= chunks_done)
     assert (out / PROGRESS_FILE).exists() and not (out / RUNS_FILE).exists()
 
 
@@ -141,14 +143,14 @@ def _resumed(out: Path, caplog) -> tuple[dict[str, np.ndarray], str]:
     return results, caplog.text
 
 
-def test_resume_from_a_saved_segment_equals_the_uninterrupted_run(reference, tmp_path, caplog):
+def test_resume_from_a_saved_chunk_equals_the_uninterrupted_run(reference, tmp_path, caplog):
     _stopped_after(tmp_path, 3)
     # A checkpoint directory that orbax was still writing when the process died, and a temporary file of an
     # interrupted atomic write: neither may be taken for saved work.
-    (tmp_path / f"checkpoint_{ALGO}" / "segment_4.orbax-checkpoint-tmp-1").mkdir()
+    (tmp_path / f"checkpoint_{ALGO}" / "chunk_4.orbax-checkpoint-tmp-1").mkdir()
     (tmp_path / f".{RUNS_FILE}.999.abcd.tmp").write_bytes(b"half a zip")
     results, log = _resumed(tmp_path, caplog)
-    assert "resuming after segment 3 of 8" in log
+    assert "resuming after chunk 3 of 8" in log
     _assert_same_arrays(results, _results_without_fingerprint(reference / RUNS_FILE))
     assert not list(tmp_path.glob(".*.tmp")) and not (tmp_path / f"checkpoint_{ALGO}").exists()
     _assert_same_arrays(_load(tmp_path / RUNS_FILE), _load(reference / RUNS_FILE))
@@ -186,7 +188,7 @@ def test_runs_file_of_another_spec_is_not_taken(reference, tmp_path, caplog):
 @pytest.mark.parametrize("damage", ["progress truncated", "checkpoint missing", "checkpoint damaged"])
 def test_damaged_progress_or_checkpoint_starts_the_algorithm_over(reference, tmp_path, caplog, damage):
     _stopped_after(tmp_path, 2)
-    checkpoint = tmp_path / f"checkpoint_{ALGO}" / "segment_2"
+    checkpoint = tmp_path / f"checkpoint_{ALGO}" / "chunk_2"
     if damage == "progress truncated":
         progress = tmp_path / PROGRESS_FILE
         progress.write_bytes(progress.read_bytes()[:-100])
@@ -203,14 +205,14 @@ def test_damaged_progress_or_checkpoint_starts_the_algorithm_over(reference, tmp
 
 
 def test_progress_file_and_checkpoint_must_agree(reference, tmp_path, caplog):
-    """A progress file naming segment 2 beside the checkpoint of segment 1 (e.g. put back from a backup)."""
+    """A progress file naming chunk 2 beside the checkpoint of chunk 1 (e.g. put back from a backup)."""
     _stopped_after(tmp_path, 1)
     saved = tmp_path / "saved"
-    shutil.copytree(tmp_path / f"checkpoint_{ALGO}" / "segment_1", saved)
+    shutil.copytree(tmp_path / f"checkpoint_{ALGO}" / "chunk_1", saved)
     shutil.rmtree(tmp_path / f"checkpoint_{ALGO}")
     _stopped_after(tmp_path, 2)
-    shutil.rmtree(tmp_path / f"checkpoint_{ALGO}" / "segment_2")
-    saved.rename(tmp_path / f"checkpoint_{ALGO}" / "segment_2")
+    shutil.rmtree(tmp_path / f"checkpoint_{ALGO}" / "chunk_2")
+    saved.rename(tmp_path / f"checkpoint_{ALGO}" / "chunk_2")
     results, log = _resumed(tmp_path, caplog)
     assert "holds runs at updates [32], not 64" in log
     _assert_same_arrays(results, _results_without_fingerprint(reference / RUNS_FILE))
@@ -235,7 +237,7 @@ def test_a_different_spec_in_the_same_folder_is_refused_unless_fresh(reference, 
         raise _Stop
 
     with pytest.raises(_Stop):
-        sweep.run_sweep(_spec(betas=(0.0, 0.5, 0.75)), tmp_path, fresh=True, on_segment=stop)
+        sweep.run_sweep(_spec(betas=(0.0, 0.5, 0.75)), tmp_path, fresh=True, on_chunk=stop)
     assert json.loads((tmp_path / "sweep_spec.json").read_text())["betas"] == [0.0, 0.5, 0.75]
     assert not (tmp_path / RUNS_FILE).exists()
 
@@ -274,18 +276,18 @@ def test_a_second_sweep_in_a_busy_folder_is_refused(tmp_path):
 def _segments_saved(out: Path) -> int:
     try:
         with np.load(out / PROGRESS_FILE) as data:
-            return int(data["segments_done"])
+            return int(data["chunks_done"])
     except (OSError, KeyError, ValueError):
         return 0
 
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
-def test_sigint_or_sigterm_stops_after_the_current_segment_and_the_same_command_resumes(
+def test_sigint_or_sigterm_stops_after_the_current_chunk_and_the_same_command_resumes(
     reference, tmp_path, capsys, sig, status
 ):
-    """Ctrl-C or a scheduler's SIGTERM, sent to the command's process once a segment is saved.
+    """Ctrl-C or a scheduler's SIGTERM, sent to the command's process once a chunk is saved.
 
-    The command's own handler stops the sweep once the segment being computed
+    The command's own handler stops the sweep once the chunk being computed
     is saved (exit status 128 + signal, one message, no traceback); the same
     command then resumes. Sent to this very process (``main`` in-process, so the
     compiled program is shared), with a harmless handler of our own around it so
@@ -294,13 +296,13 @@ def test_sigint_or_sigterm_stops_after_the_current_segment_and_the_same_command_
     late = []
     previous = signal.signal(sig, lambda signum, frame: late.append(signum))
 
-    def signal_once_a_segment_is_saved():
+    def signal_once_a_chunk_is_saved():
         deadline = time.monotonic() + 300
         while _segments_saved(tmp_path) < 1 and time.monotonic() < deadline:
             time.sleep(0.005)
         os.kill(os.getpid(), sig)
 
-    thread = threading.Thread(target=signal_once_a_segment_is_saved, daemon=True)
+    thread = threading.Thread(target=signal_once_a_chunk_is_saved, daemon=True)
     thread.start()
     try:
         returned = sweep_beta.main([*REFERENCE, "--out", str(tmp_path)])
@@ -309,12 +311,12 @@ def test_sigint_or_sigterm_stops_after_the_current_segment_and_the_same_command_
         signal.signal(sig, previous)
     err = capsys.readouterr().err
     assert returned == status and not late, err
-    assert f"{sig.name}: stopping once the current segment is saved" in err and f"stopped by {sig.name}" in err
+    assert f"{sig.name}: stopping once the current chunk is saved" in err and f"stopped by {sig.name}" in err
     assert "run the same command to resume" in err and "Traceback" not in err
     saved = _segments_saved(tmp_path)
     assert 1 <= saved < SEGMENTS and not (tmp_path / RUNS_FILE).exists()
     assert sweep_beta.main([*REFERENCE, "--out", str(tmp_path)]) == 0
-    assert f"resuming after segment {saved} of {SEGMENTS}" in capsys.readouterr().err
+    assert f"resuming after chunk {saved} of {SEGMENTS}" in capsys.readouterr().err
     _assert_same_arrays(_load(tmp_path / RUNS_FILE), _load(reference / RUNS_FILE))
     assert _summary_without_wall(tmp_path / "summary.csv") == _summary_without_wall(reference / "summary.csv")
 
@@ -346,7 +348,7 @@ def test_sigkilled_command_restarted_equals_the_uninterrupted_run(reference, tmp
 
     restart = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
     assert restart.returncode == 0 and "Traceback" not in restart.stderr, restart.stderr
-    assert f"resuming after segment {saved} of {SEGMENTS}" in restart.stderr, restart.stderr
+    assert f"resuming after chunk {saved} of {SEGMENTS}" in restart.stderr, restart.stderr
     _assert_same_arrays(_load(out / RUNS_FILE), _load(reference / RUNS_FILE))
     assert _summary_without_wall(out / "summary.csv") == _summary_without_wall(reference / "summary.csv")
     assert not (out / PROGRESS_FILE).exists() and not (out / f"checkpoint_{ALGO}").exists()
@@ -360,23 +362,21 @@ from pathlib import Path
 import jax, numpy as np
 sys.path[:0] = [{root!r}, {experiments!r}]
 import sweep_beta
-from ris_jax import sweep
+from ris_jax import grid, sweep
 spec = sweep_beta.build_spec(sweep_beta.parse_args({argv!r}))
 results = sweep.run_sweep(spec)["{algo}"]
 np.savez({npz!r}, **results)
-class Stop(Exception):
-  pass
-def stop_after_two(algo, done, total):
-  if done == 2:
-    raise Stop
-try:
-  sweep.run_sweep(spec, {saved!r}, on_segment=stop_after_two)  # leaves a 4-device checkpoint behind
-except Stop:
+done = [0]
+def count(progress):
+  done[0] = progress.done
+try:  # leaves a 4-device checkpoint behind
+  sweep.run_sweep(spec, {saved!r}, on_chunk=count, should_stop=lambda: done[0] >= 2)
+except grid.Stopped:
   pass
 # The same cached program run_sweep used: where do its states and metrics live?
 program, inputs = sweep.sweep_program(spec, "{algo}")
 state = program.init(*inputs)
-state, metrics = program.run_segment(state, jax.numpy.asarray(0, jax.numpy.int32))
+state, metrics = program.run_chunk(state, jax.numpy.asarray(0, jax.numpy.int32))
 def where(tree):
   leaves = jax.tree.leaves(tree)
   return {{
