@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import sweep_beta  # noqa: E402
 
 from ris_jax import grid as grid_lib  # noqa: E402
-from ris_jax import live, loop, sweep  # noqa: E402
+from ris_jax import live, sweep  # noqa: E402
 
 ALGO = "ris-off-pac"
 COMMAND = [
@@ -83,10 +83,13 @@ def test_streaming_on_and_off_and_one_whole_program_give_bit_equal_metrics(strea
     assert sorted(quiet) == sorted(streamed_results)
     for name, value in streamed_results.items():
         np.testing.assert_array_equal(quiet[name], value, err_msg=name)
-    # The same runs as ONE compiled call over all chunks, as before the host took control per chunk.
+    # The same runs as ONE compiled call over all chunks from the same initial states: what a grid of one
+    # segment ran before the host took control per chunk.
     grid = _spec().grid(ALGO)
-    train = jax.jit(jax.vmap(loop.train_of(grid_lib.learner_for(grid.config))))
-    _, whole = train(grid.keys(), grid.hyper())
+    program, inputs = grid_lib.grid_program(grid)
+    learner = grid_lib.learner_for(grid.config)
+    state, whole = jax.jit(jax.vmap(lambda s: learner.run(s, CHUNKS, 0)))(program.init(*inputs))
+    whole = {**whole, **program.summarize(state)}
     for name, value in whole.items():
         np.testing.assert_array_equal(np.asarray(value), streamed_results[name], err_msg=name)
 
