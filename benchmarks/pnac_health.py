@@ -63,7 +63,7 @@ def health(rs) -> dict[str, jax.Array]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="Humanoid")
     p.add_argument("--fisher-structure", default="unit")
@@ -73,9 +73,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=256)
     p.add_argument("--num-logs", type=int, default=80)
     p.add_argument("--out", type=Path, default=Path("results/pnac_health.json"))
-    args = p.parse_args(argv)
+    p.add_argument(
+        "--dump-before-loss",
+        type=Path,
+        default=None,
+        help="npz: the state, before the chunk, of the first run whose inverse Fisher left "
+        "positive-definiteness in it (for benchmarks/pnac_replay.py); then stop",
+    )
+    return p
+
+
+def make_config(args: argparse.Namespace) -> TrainConfig:
     continuous = args.env in ("Humanoid", "Pendulum-v1")
-    config = TrainConfig(
+    return TrainConfig(
         algo="ris-off-pnac",
         env=args.env,
         form="exact" if continuous else "paper",
@@ -88,6 +98,16 @@ def main(argv: list[str] | None = None) -> int:
         critic_lr=1e-3,
         fisher_structure=args.fisher_structure,
     )
+
+
+def damping_floor(config: TrainConfig) -> float:
+    """The smallest eigenvalue an inverse-Fisher block can have after one update: 1 - (1 - d)^N."""
+    return 1.0 - (1.0 - config.fisher_damping) ** config.num_envs
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    config = make_config(args)
     learner = make_learner(config)
     betas = np.repeat(np.asarray(args.betas, np.float32), args.seeds)
     seeds = np.tile(np.arange(args.seeds), len(args.betas))
@@ -97,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     probe = jax.jit(jax.vmap(health))
     records = []
     start = time.perf_counter()
+    floor = damping_floor(config)
     for chunk in range(config.num_logs):
+        previous = state
         state, metrics = run_chunk(state)
         row = {k: np.asarray(v).tolist() for k, v in probe(state).items()}
         row.update(
@@ -120,6 +142,26 @@ def main(argv: list[str] | None = None) -> int:
             f"largest {max(worst, key=worst.get)}={max(worst.values()):.3g}",
             flush=True,
         )
+        lost = [
+            i for i in range(len(betas)) if min(v[i] for k, v in row.items() if k.endswith("min_eig")) < 0.5 * floor
+        ]
+        if lost and args.dump_before_loss is not None:
+            run = lost[0]
+            leaves = jax.tree.leaves(jax.tree.map(lambda x: np.asarray(x[run]), previous))
+            args.dump_before_loss.parent.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(
+                args.dump_before_loss,
+                *leaves,
+                argv=np.asarray(json.dumps(list(argv if argv is not None else sys.argv[1:]))),
+                run=run,
+                beta=betas[run],
+                seed=seeds[run],
+                chunk=chunk,
+            )
+            print(
+                f"run {run} (beta {betas[run]}, seed {seeds[run]}) lost PD in chunk {chunk}: wrote {args.dump_before_loss}"
+            )
+            break
         if bad:
             break
     args.out.parent.mkdir(parents=True, exist_ok=True)

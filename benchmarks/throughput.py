@@ -148,8 +148,8 @@ def humanoid_config(**overrides: Any) -> TrainConfig:
     return TrainConfig(**values)
 
 
-def brax_ppo(num_timesteps: int) -> dict[str, Any]:
-    """brax's PPO trainer on the same humanoid (brax's published humanoid settings)."""
+def brax_ppo(num_timesteps: int, num_evals: int = 5) -> dict[str, Any]:
+    """brax's PPO trainer on the same humanoid (brax's published humanoid settings), ``num_evals`` progress calls."""
     import functools
 
     from brax import envs as brax_envs
@@ -179,7 +179,7 @@ def brax_ppo(num_timesteps: int) -> dict[str, Any]:
     train = functools.partial(
         ppo.train,
         num_timesteps=num_timesteps,
-        num_evals=5,
+        num_evals=num_evals,
         reward_scaling=0.1,
         episode_length=1000,
         normalize_observations=True,
@@ -196,10 +196,11 @@ def brax_ppo(num_timesteps: int) -> dict[str, Any]:
     )
     train(environment=env, progress_fn=progress)
     total = time.perf_counter() - start
-    # Progress calls come after each training epoch plus an evaluation; the interval
-    # up to the second one also holds the compilation of the training step, so the
-    # steady state is measured from the second call on (evaluations included).
-    steady = (curve[-1]["env_steps"] - curve[1]["env_steps"]) / (curve[-1]["wall_s"] - curve[1]["wall_s"])
+    # Progress calls come after each training epoch plus an evaluation. The first is
+    # made before training; the interval up to the second holds the compilation of
+    # the training step, and the next one still some (BENCHMARKS.md, 2026-12-16), so
+    # the steady state is measured from the third call on (evaluations included).
+    steady = (curve[-1]["env_steps"] - curve[2]["env_steps"]) / (curve[-1]["wall_s"] - curve[2]["wall_s"])
     return {
         "part": "gpu",
         "program": "brax ppo",
