@@ -4,8 +4,8 @@ For the default beta sweep's runs (CartPole-v1, 11 betas x 5 seeds, 16 envs per 
 chunk of 10,000 env steps per run; ``--chunks`` of them), each algorithm is timed two ways, compiled
 ahead and compilation excluded:
 
-- ``one_call``: the chunks as ONE compiled call (``jit(vmap(run(state, chunks)))``), what a segment
-  was before the host took control per chunk; the metrics read once at the end;
+- ``one_call``: the chunks as ONE compiled call (``jit(vmap(run(state, chunks)))``, states donated), what
+  a segment was before the host took control per chunk; the metrics read once at the end;
 - ``per_chunk``: ``ris_jax.grid.GridRun.advance``, one asynchronously dispatched call per chunk, the
   next queued before the previous chunk's metrics are read and handed to ``on_chunk``, here a
   streamed ``curves.csv`` (``ris_jax.live.CurvesCSV``), as ``sweep_beta.py`` does.
@@ -41,7 +41,13 @@ def one_call(grid: grid_lib.Grid, chunks: int):
     """``(compile seconds, run)``: ``run()`` times the ``chunks`` chunks as one compiled call on fresh states."""
     program, inputs = grid_lib.grid_program(grid)
     learner = grid_lib.learner_for(grid.config)
-    whole = jax.jit(jax.vmap(lambda s: learner.run(s, chunks, 0)))
+    # As the segment program was: states donated, sharded as the grid's.
+    whole = jax.jit(
+        jax.vmap(lambda s: learner.run(s, chunks, 0)),
+        in_shardings=program.sharding,
+        out_shardings=program.sharding,
+        donate_argnums=0,
+    )
     started = time.perf_counter()
     compiled = whole.lower(program.init(*inputs)).compile()
     compile_s = time.perf_counter() - started
