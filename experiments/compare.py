@@ -91,6 +91,33 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="ALGO.FIELD=VALUE[@TASK]",
         help="change a config field of an algorithm ('ris' = every RIS learner), optionally on one task only",
     )
+    p.add_argument(
+        "--no-time-limit",
+        dest="time_limit",
+        action="store_false",
+        help="episodes without a time limit (step cap: episodes x 1,000 steps; PG and Pendulum cannot run so)",
+    )
+    p.add_argument(
+        "--tune",
+        choices=("on", "off"),
+        default=None,
+        help="tuning grid: every learner's step-size multipliers on the tuning seeds, the best one reported "
+        "(default: on with --preset paper, off with fast)",
+    )
+    p.add_argument(
+        "--tune-scales",
+        nargs="+",
+        type=float,
+        default=list(compare.Tuning.step_scales),
+        metavar="MULTIPLIER",
+        help="multipliers of each learner's default actor and critic step sizes",
+    )
+    p.add_argument(
+        "--tune-seeds",
+        type=_common.positive_int,
+        default=len(compare.Tuning.seeds),
+        help=f"tuning seeds ({compare.Tuning.seeds[0]}.. on; disjoint from the reported seeds)",
+    )
     p.add_argument("--num-logs", type=_common.positive_int, default=20, help="learning-curve points per run (at most)")
     p.add_argument("--eval-episodes", type=_common.positive_int, default=10, help="evaluation episodes of pi per point")
     p.add_argument("--bootstrap-reps", type=_common.positive_int, default=2000, help="bootstrap replicates of the CIs")
@@ -160,6 +187,10 @@ def build_spec(args: argparse.Namespace) -> compare.ComparisonSpec:
     if args.preset == "fast":  # before the user's --set, which wins
         overrides = compare.FAST_OVERRIDES + overrides
     _common.check(args.seed_offset >= 0, f"--seed-offset must be >= 0, got {args.seed_offset}")
+    tuning = None
+    if (args.tune or ("on" if args.preset == "paper" else "off")) == "on":
+        first = compare.Tuning.seeds[0]
+        tuning = compare.Tuning(tuple(args.tune_scales), tuple(range(first, first + args.tune_seeds)))
     return compare.ComparisonSpec(
         tasks=tuple(dict.fromkeys(args.envs)),
         algos=None if args.algos is None else tuple(dict.fromkeys(args.algos)),
@@ -170,7 +201,24 @@ def build_spec(args: argparse.Namespace) -> compare.ComparisonSpec:
         num_logs=args.num_logs,
         eval_episodes=args.eval_episodes,
         overrides=overrides,
+        time_limit=args.time_limit,
+        tuning=tuning,
     )
+
+
+def _git_commit() -> str:
+    """The checkout's commit (with ``-dirty`` when files differ from it), or ``unknown`` outside git."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -191,27 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     for task, algo, why in spec.skipped():
         say(f"  skipped {algo} on {task}: {why}")
-    results: dict[str, dict[str, compare.Result]] = {}
-    reused = 0
     with _common.saving_in(out):
-        for i, run in enumerate(runs, 1):
-            path = out / f"runs_{run.task}_{run.algo}.npz"
-            if args.fresh:
-                path.unlink(missing_ok=True)
-            loaded = compare.load_result(path, run, spec.seeds)
-            if loaded is None:
-                say(
-                    f"[{i}/{len(runs)}] {run.task} {run.algo} on {run.env}: {run.planned_env_steps:,} steps x "
-                    f"{len(spec.seeds)} seeds ..."
-                )
-                metrics, timing = compare.run_entry(run, spec.seeds)
-                compare.save_result(path, run, spec.seeds, metrics, timing)
-                say(f"        compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.1f} s")
-            else:
-                metrics, timing = loaded
-                reused += 1
-                say(f"[{i}/{len(runs)}] {run.task} {run.algo}: reusing {path.name}")
-            results.setdefault(run.task, {})[run.algo] = compare.Result(run, metrics, timing)
+        results, tuning_rows, reused = compare.run_comparison(spec, runs, out, args.fresh, say)
+    programs = len(runs) * (1 if spec.tuning is None else 2)
 
     reps = args.bootstrap_reps
     table1 = compare.table1_rows(results)
@@ -229,7 +259,13 @@ def main(argv: list[str] | None = None) -> int:
         if poi
         else "No pairs.\n",
     }
-    for name, rows in (("table1", table1), ("table2", table2), ("iqm", iqm), ("probability_of_improvement", poi)):
+    settings = compare.settings_rows(results)
+    sections["settings"] = compare.settings_markdown(settings)
+    if spec.tuning is not None:
+        sections["tuning"] = compare.tuning_markdown(tuning_rows, spec.tuning)
+    tables = [("table1", table1), ("table2", table2), ("iqm", iqm), ("probability_of_improvement", poi)]
+    tables += [("settings", settings), ("tuning", tuning_rows)]
+    for name, rows in tables:
         if rows:
             _common.write_csv(out / f"{name}.csv", rows)
     for name, text in sections.items():
@@ -253,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     header = (
         f"# Comparison: RIS-off-PAC / RIS-off-PNAC against the baselines\n\n"
         f"Seeds {list(spec.seeds)}; every algorithm's seeds ran as one compiled program on {jax.devices()[0].platform}. "
-        f"Wall time of this invocation {wall:.0f} s ({reused} of {len(runs)} programs reused from earlier runs in this "
+        f"Wall time of this invocation {wall:.0f} s ({reused} of {programs} programs reused from earlier runs in this "
         f"folder); the programs took {compile_s:.0f} s to compile and {run_s:.0f} s to run when they ran (per program "
         "in table1.csv).\n\n"
         f"Betas:\n{beta_lines}\nWhat the comparison changed in the algorithms' defaults:\n{notes}\n"
@@ -273,7 +309,14 @@ def main(argv: list[str] | None = None) -> int:
             "eval_episodes": spec.eval_episodes,
             "bootstrap_reps": reps,
             "overrides": [dataclasses.asdict(o) for o in spec.overrides],
-            "budget_rule": "step budget = episodes x time limit (an upper bound on the steps of that many episodes)",
+            "time_limit": spec.time_limit,
+            "budget_rule": "step budget = episodes x time limit (an upper bound on the steps of that many episodes)"
+            if spec.time_limit
+            else "step cap = episodes x unlimited_episode_steps; max_steps_in_episode raised to the cap",
+            "tuning": None
+            if spec.tuning is None
+            else {**dataclasses.asdict(spec.tuning), "score": compare.TUNING_SCORE},
+            "git_commit": _git_commit(),
             "skipped": [list(s) for s in spec.skipped()],
             "runs": [
                 {
@@ -284,6 +327,8 @@ def main(argv: list[str] | None = None) -> int:
                     "planned_env_steps": r.planned_env_steps,
                     "notes": list(r.notes),
                     "timing": dict(results[r.task][r.algo].timing),
+                    "step_scale": results[r.task][r.algo].run.step_scale,
+                    "step_sizes": results[r.task][r.algo].run.step_sizes(),
                 }
                 for r in runs
             ],

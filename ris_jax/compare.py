@@ -17,6 +17,24 @@ algorithms whose episodes end early finish more than E episodes within it.
 Each algorithm's real step count (the budget rounded down to whole updates
 and logging chunks) and the episodes it finished are recorded with the results.
 
+Without a time limit (``ComparisonSpec.time_limit=False``; the paper's
+CartPole 1386.66 and MountainCar -66613 are impossible under Gymnasium's
+limits) the step cap is ``E * Task.unlimited_episode_steps``, and the
+environment's ``max_steps_in_episode`` is raised to that cap: no training
+episode can reach it (each of a run's parallel environments takes fewer
+steps), so training is exactly as without a limit, and evaluation episodes,
+which run until they end, are bounded by it. (The envs' ``time_limit=False``
+is the same in training, but an evaluation of a policy that never fails would
+never end.)
+
+Fairness (``Tuning``): every learner gets the same grid of step-size
+multipliers of its defaults (the actor's and critic's step sizes), all
+multipliers x tuning seeds as ONE ``jax.vmap``-ed program; the multiplier with
+the best ``tuning score`` over the tuning seeds, which are disjoint from the
+reported seeds, is then run on the reported seeds. ``ris-off-pac-64x64`` is
+RIS-off-PAC with the baselines' (64, 64) tanh networks (the matched-capacity
+row next to the paper's 24-unit network).
+
 What is measured (and what the paper lacks):
 
 - ``last100``: per seed, the mean return of its last 100 finished behaviour
@@ -76,6 +94,10 @@ from ris_jax.comparison_tasks import (  # noqa: F401  (the comparison's data, re
     env_info,
 )
 from ris_jax.config import TrainConfig
+from ris_jax.errors import ConfigError
+
+TESTED_ALGOS = tuple(a for a in ALGORITHMS if ALGORITHMS[a].uses_beta)
+"""The RIS learners Table 2 tests against every other algorithm (the paper's two and the matched-capacity row)."""
 
 # Fields the comparison itself sets; ``--set`` may not change them.
 _RESERVED_FIELDS = (
@@ -89,6 +111,11 @@ _RESERVED_FIELDS = (
     "weight",
     "beta",
 )
+
+TUNING_SCORE = (
+    "mean over the tuning seeds of each seed's mean evaluation return of pi over the last quarter of its logging chunks"
+)
+"""How ``pick_step_scale`` scores a setting (a seed with any non-finite value scores -inf: that setting is not picked)."""
 
 
 def _choice(what: str, value: str, allowed: Sequence[str]) -> None:
@@ -166,6 +193,36 @@ def parse_override(text: str) -> Override:
 
 
 @dataclasses.dataclass(frozen=True)
+class Tuning:
+    """The tuning grid every learner gets: step-size multipliers x tuning seeds, one program per learner and task.
+
+    Attributes:
+      step_scales: multipliers of each learner's default actor and critic step
+        sizes (PPO, A2C and PG: of their one optimizer's; SAC: not of the temperature's).
+      seeds: the tuning seeds, disjoint from the reported ones.
+    """
+
+    step_scales: tuple[float, ...] = (0.3, 1.0, 3.0)
+    seeds: tuple[int, ...] = (100, 101, 102, 103, 104)
+
+    def validate(self, reported_seeds: Sequence[int]) -> Tuning:
+        scales = self.step_scales
+        if not scales or any(not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0) for x in scales):
+            raise ConfigError(f"step_scales={list(scales)!r}: give positive finite multipliers")
+        if len({float(np.float32(x)) for x in scales}) != len(scales):
+            raise ConfigError(f"step_scales={list(scales)!r}: each multiplier once")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
+            raise ConfigError(f"tuning seeds={list(self.seeds)!r}: give distinct non-negative seeds")
+        shared = sorted(set(self.seeds) & set(reported_seeds))
+        if shared:
+            raise ConfigError(
+                f"tuning seeds {shared} are also reported seeds: a setting picked on the seeds it is reported "
+                "on is biased upwards; give disjoint tuning seeds"
+            )
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
 class ComparisonSpec:
     """What one comparison runs.
 
@@ -179,6 +236,8 @@ class ComparisonSpec:
       num_logs: logging chunks (learning-curve points) per run, at most.
       eval_episodes: evaluation episodes of pi per chunk.
       overrides: ``--set`` overrides.
+      time_limit: False: episodes without a time limit (see the module docstring).
+      tuning: the step-size grid picked on tuning seeds, or None (every default).
     """
 
     tasks: tuple[str, ...]
@@ -190,6 +249,8 @@ class ComparisonSpec:
     num_logs: int = 20
     eval_episodes: int = 10
     overrides: tuple[Override, ...] = ()
+    time_limit: bool = True
+    tuning: Tuning | None = None
 
     def validate(self) -> ComparisonSpec:
         if not self.tasks:
@@ -214,20 +275,38 @@ class ComparisonSpec:
         for algo, beta in self.betas:
             if not (isinstance(beta, (int, float)) and math.isfinite(beta) and 0.0 <= beta <= 1.0):
                 raise ValueError(f"beta of {algo} is {beta!r}; it must lie in [0, 1]")
+        if not isinstance(self.time_limit, bool):
+            raise ConfigError(f"time_limit={self.time_limit!r}: it must be True or False")
+        if not self.time_limit:
+            for task in self.tasks:
+                if TASKS[task].unlimited_episode_steps is None:
+                    raise ConfigError(
+                        f"task {task} cannot run without a time limit: it has no terminal state, so no episode would end"
+                    )
+        if self.tuning is not None:
+            self.tuning.validate(self.seeds)
         return self
+
+    def _why_not(self, task: str, algo: str) -> str | None:
+        if TASKS[task].env_for(algo) is None:
+            return f"{ALGORITHMS[algo].label} needs continuous actions; {task} has none"
+        if not self.time_limit and ALGORITHMS[algo].needs_time_limit:
+            return f"{ALGORITHMS[algo].label} needs a time limit (whole episodes inside one fixed-length rollout)"
+        return None
 
     def algos_for(self, task: str) -> tuple[str, ...]:
         """The algorithms that run on ``task``: those asked for that can run there."""
         chosen = TASKS[task].paper_algos if self.algos is None else self.algos
-        return tuple(a for a in chosen if TASKS[task].env_for(a) is not None)
+        return tuple(a for a in chosen if self._why_not(task, a) is None)
 
     def skipped(self) -> list[tuple[str, str, str]]:
-        """``(task, algo, why)`` for every asked-for algorithm that cannot run on a task."""
+        """``(task, algo, why)`` for every asked-for algorithm (or paper-set one) that cannot run on a task."""
         out = []
         for task in self.tasks:
-            for algo in self.algos or ():
-                if TASKS[task].env_for(algo) is None:
-                    out.append((task, algo, f"{ALGORITHMS[algo].label} needs continuous actions; {task} has none"))
+            for algo in TASKS[task].paper_algos if self.algos is None else self.algos:
+                why = self._why_not(task, algo)
+                if why is not None and not (self.algos is None and TASKS[task].env_for(algo) is None):
+                    out.append((task, algo, why))
         return out
 
 
@@ -240,10 +319,13 @@ class Run:
       env: the ``envs`` name it runs on.
       config: ``TrainConfig`` or a baseline config, fully resolved.
       beta: the RIS beta (None where not used).
-      episodes: the budget in episodes; ``step_budget = episodes * time_limit``.
-      time_limit: the environment's time limit.
+      episodes: the budget in episodes; ``step_budget = episodes * episode_steps``.
+      time_limit: the environment's time limit (Gymnasium's).
       planned_env_steps: steps the program takes (the budget rounded down to whole updates and chunks).
       notes: what the comparison changed in the algorithm's defaults, and why.
+      time_limited: False: run without a time limit (its cap raised to the step budget).
+      episode_steps: steps per budgeted episode: ``time_limit``, or ``Task.unlimited_episode_steps``.
+      step_scale: the multiplier of the default step sizes (``Tuning``); None: the defaults, untraced.
     """
 
     task: str
@@ -255,14 +337,20 @@ class Run:
     time_limit: int
     planned_env_steps: int
     notes: tuple[str, ...] = ()
+    time_limited: bool = True
+    episode_steps: int | None = None
+    step_scale: float | None = None
 
     @property
     def step_budget(self) -> int:
-        return self.episodes * self.time_limit
+        return self.episodes * (self.time_limit if self.episode_steps is None else self.episode_steps)
 
-    def fingerprint(self, seeds: Sequence[int]) -> dict[str, Any]:
-        """Everything that determines the results of this run (compared before reusing saved ones)."""
-        return {
+    def fingerprint(self, seeds: Sequence[int], step_scales: Sequence[float] | None = None) -> dict[str, Any]:
+        """Everything that determines the results of this run (compared before reusing saved ones).
+
+        ``step_scales``: the multipliers of a tuning program (one per group of ``seeds``).
+        """
+        out = {
             "task": self.task,
             "algo": self.algo,
             "env": self.env,
@@ -271,6 +359,17 @@ class Run:
             "config": _jsonable(dataclasses.asdict(self.config)),
             "seeds": [int(s) for s in seeds],
         }
+        if self.step_scale is not None:
+            out["step_scale"] = float(self.step_scale)
+        if step_scales is not None:
+            out["step_scales"] = [float(x) for x in step_scales]
+        return out
+
+    def step_sizes(self) -> dict[str, float]:
+        """The actor's and critic's step sizes of this run (the defaults times ``step_scale``)."""
+        scale = 1.0 if self.step_scale is None else self.step_scale
+        fields = ("learning_rate",) if hasattr(self.config, "learning_rate") else ("actor_lr", "critic_lr")
+        return {f: getattr(self.config, f) * scale for f in fields}
 
 
 def _jsonable(obj: Any) -> Any:
@@ -345,14 +444,20 @@ def plan_runs(spec: ComparisonSpec) -> list[Run]:
     for task_name in spec.tasks:
         task = TASKS[task_name]
         time_limit = task.time_limit
+        episode_steps = time_limit if spec.time_limit else task.unlimited_episode_steps
         algos = spec.algos_for(task_name)
         if not algos:
             raise ValueError(f"none of the algorithms {list(spec.algos or ())} can run on {task_name}")
         for algo in algos:
             env = task.env_for(algo)
             cls = _config_class(algo)
-            step_budget = episodes[task_name] * time_limit
+            step_budget = episodes[task_name] * episode_steps
             values, notes = _defaults_for(algo, task, env, step_budget, cls)
+            values.update(ALGORITHMS[algo].settings)
+            notes += [f"{field}={value!r} (this row)" for field, value in ALGORITHMS[algo].settings]
+            if not spec.time_limit:
+                values["env_overrides"] = (("max_steps_in_episode", step_budget),)
+                notes.append(f"no time limit: max_steps_in_episode raised to the step cap {step_budget:,}")
             for override in spec.overrides:
                 if override.applies(algo, task_name):
                     values[override.field] = override.value
@@ -382,7 +487,21 @@ def plan_runs(spec: ComparisonSpec) -> list[Run]:
                 raise ValueError(f"{algo} on {task_name}: {err}") from None
             per_update = _steps_per_update(algo, config)
             planned = (step_budget // per_update // num_logs) * num_logs * per_update
-            runs.append(Run(task_name, algo, env, config, beta, episodes[task_name], time_limit, planned, tuple(notes)))
+            runs.append(
+                Run(
+                    task_name,
+                    algo,
+                    env,
+                    config,
+                    beta,
+                    episodes[task_name],
+                    time_limit,
+                    planned,
+                    tuple(notes),
+                    time_limited=spec.time_limit,
+                    episode_steps=episode_steps,
+                )
+            )
     return runs
 
 
@@ -432,15 +551,41 @@ def betas_from_sweep(path: str | Path, algos: Sequence[str], env: str | None = N
 # --------------------------------------------------------------------------- running
 
 
-def run_entry(run: Run, seeds: Sequence[int]) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+def _hyper(run: Run, step_scales: np.ndarray) -> Any:
+    """The traced hyperparameters of ``run``'s runs, ``[R]`` leaves: its defaults, step sizes times ``step_scales [R]``.
+
+    None (the untraced defaults, as the comparison ran before tuning) where
+    ``run`` has no ``step_scale`` and no tuning program is asked for.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from ris_jax import loop
+
+    scales = jnp.asarray(step_scales, jnp.float32)
+    if ALGORITHMS[run.algo].family != "ris":
+        return loop.StepScale(step_scale=scales)
+    base = run.config.hyperparams()
+    hyper = jax.tree.map(lambda leaf: jnp.full(scales.shape, leaf), base)
+    return hyper.replace(actor_lr=scales * base.actor_lr, critic_lr=scales * base.critic_lr)
+
+
+def run_entry(
+    run: Run, seeds: Sequence[int], step_scales: Sequence[float] | None = None
+) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """Runs every seed of ``run`` as ONE compiled program (``jax.jit(jax.vmap(train))``).
+
+    With ``step_scales`` (a tuning program) the runs are every multiplier x
+    every seed, multiplier slowest: run ``r`` has ``step_scales[r // len(seeds)]``
+    and ``seeds[r % len(seeds)]``; otherwise every seed at ``run.step_scale``
+    (None: the defaults, untraced).
 
     The whole run is one program here, not a ``ris_jax.grid`` of segments: the
     stored comparison results were made this way, and splitting the program
     changes XLA's rounding of the diagnostics (and of SAC's returns).
 
     Returns:
-      ``(metrics, timing)``: the learner's metrics with a leading ``[seeds]``
+      ``(metrics, timing)``: the learner's metrics with a leading ``[runs]``
       axis, as NumPy arrays; ``timing`` with ``compile_s`` and ``run_s``.
     """
     import jax
@@ -448,32 +593,139 @@ def run_entry(run: Run, seeds: Sequence[int]) -> tuple[dict[str, np.ndarray], di
 
     from ris_jax import grid, loop
 
-    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, jnp.uint32))
+    if step_scales is None:
+        run_seeds = np.asarray(seeds)
+        scales = None if run.step_scale is None else np.full(len(seeds), run.step_scale)
+    else:
+        run_seeds = np.tile(np.asarray(seeds), len(step_scales))
+        scales = np.repeat(np.asarray(step_scales, np.float64), len(seeds))
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(run_seeds, jnp.uint32))
     train = loop.train_of(grid.learner_for(run.config))
-    hyper = run.config.hyperparams() if ALGORITHMS[run.algo].family == "ris" else None
-    program = jax.jit(jax.vmap(lambda key: train(key, hyper)[1]))  # metrics only: the state is not copied out
+    if scales is None:
+        hyper = run.config.hyperparams() if ALGORITHMS[run.algo].family == "ris" else None
+        program = jax.jit(jax.vmap(lambda key: train(key, hyper)[1]))  # metrics only: the state is not copied out
+        args = (keys,)
+    else:
+        program = jax.jit(jax.vmap(lambda key, hyper: train(key, hyper)[1]))
+        args = (keys, _hyper(run, scales))
     start = time.perf_counter()
-    compiled = program.lower(keys).compile()
+    compiled = program.lower(*args).compile()
     compiled_at = time.perf_counter()
-    metrics = jax.tree.map(np.asarray, jax.block_until_ready(compiled(keys)))
+    metrics = jax.tree.map(np.asarray, jax.block_until_ready(compiled(*args)))
     done = time.perf_counter()
     return dict(metrics), {"compile_s": compiled_at - start, "run_s": done - compiled_at}
 
 
+def tuning_scores(metrics: Mapping[str, np.ndarray], num_scales: int) -> np.ndarray:
+    """``[num_scales, seeds]`` score of every run of a tuning program (``TUNING_SCORE``; -inf where it diverged).
+
+    Per run: the mean evaluation return of pi over the last quarter of its
+    logging chunks (at least one), a less noisy number than the last chunk's alone.
+    """
+    evals = np.asarray(metrics["eval_return"], np.float64)
+    tail = max(1, evals.shape[1] // 4)
+    scores = evals[:, -tail:].mean(axis=1)
+    scores = np.where(diverged_seeds(metrics) | ~np.isfinite(scores), -np.inf, scores)
+    return scores.reshape(num_scales, -1)
+
+
+def pick_step_scale(scores: np.ndarray, step_scales: Sequence[float]) -> float:
+    """The multiplier whose mean tuning score is highest (the first on a tie); ``scores [num_scales, seeds]``."""
+    if scores.shape[0] != len(step_scales):
+        raise ValueError(f"scores of {scores.shape[0]} multipliers for {len(step_scales)} step_scales")
+    return float(step_scales[int(np.argmax(scores.mean(axis=1)))])
+
+
+def run_or_load(
+    path: Path, run: Run, seeds: Sequence[int], step_scales: Sequence[float] | None = None, fresh: bool = False
+) -> tuple[dict[str, np.ndarray], dict[str, float], bool]:
+    """``(metrics, timing, reused)``: the results saved at ``path`` for this program, else runs and saves them.
+
+    A finished program is saved at once, so a killed comparison loses at most
+    the program it was running (``run_entry`` for the arguments).
+    """
+    if fresh:
+        path.unlink(missing_ok=True)
+    loaded = load_result(path, run, seeds, step_scales)
+    if loaded is not None:
+        return loaded[0], loaded[1], True
+    metrics, timing = run_entry(run, seeds, step_scales)
+    save_result(path, run, seeds, metrics, timing, step_scales)
+    return metrics, timing, False
+
+
+TUNING_COLUMNS = ("task", "algo", "label", "step_scale", "step_sizes", "score_mean", "score_min", "n_seeds", "picked")
+
+
+def tuning_rows(run: Run, scores: np.ndarray, step_scales: Sequence[float], picked: float) -> list[dict[str, Any]]:
+    """One row per multiplier of ``run``'s tuning program (columns ``TUNING_COLUMNS``)."""
+    rows = []
+    for scale, row in zip(step_scales, scores):
+        sizes = dataclasses.replace(run, step_scale=float(scale)).step_sizes()
+        rows.append(
+            {
+                "task": run.task,
+                "algo": run.algo,
+                "label": ALGORITHMS[run.algo].label,
+                "step_scale": float(scale),
+                "step_sizes": " ".join(f"{k}={v:.3g}" for k, v in sizes.items()),
+                "score_mean": float(row.mean()),
+                "score_min": float(row.min()),
+                "n_seeds": int(row.size),
+                "picked": float(scale) == picked,
+            }
+        )
+    return rows
+
+
+def tuning_markdown(rows: Sequence[Mapping[str, Any]], tuning: Tuning) -> str:
+    """The tuning grid's scores per (task, algorithm, multiplier), the picked one in bold."""
+    body = [
+        [
+            r["task"],
+            r["label"],
+            f"{r['step_scale']:g}",
+            r["step_sizes"],
+            ("**" if r["picked"] else "") + _fmt(r["score_mean"], 4) + ("**" if r["picked"] else ""),
+            _fmt(r["score_min"], 4),
+        ]
+        for r in rows
+    ]
+    caption = (
+        f"**Tuning.** Every learner ran the same step-size multipliers {list(tuning.step_scales)} of its default "
+        f"actor and critic step sizes on tuning seeds {list(tuning.seeds)} (disjoint from the reported seeds), all "
+        f"multipliers x seeds as one compiled program per learner and task. Score: {TUNING_SCORE}. The picked "
+        "multiplier (bold) is the one every reported run of that learner uses.\n"
+    )
+    return caption + "\n" + _markdown(["Task", "Algorithm", "multiplier", "step sizes", "score", "worst seed"], body)
+
+
 def save_result(
-    path: Path, run: Run, seeds: Sequence[int], metrics: Mapping[str, np.ndarray], timing: Mapping[str, float]
+    path: Path,
+    run: Run,
+    seeds: Sequence[int],
+    metrics: Mapping[str, np.ndarray],
+    timing: Mapping[str, float],
+    step_scales: Sequence[float] | None = None,
 ) -> None:
-    """Atomically writes a run's per-seed arrays, its seeds, fingerprint and timing to ``path`` (``ris_jax.store``)."""
+    """Atomically writes a run's per-seed arrays, its seeds, fingerprint and timing to ``path`` (``ris_jax.store``).
+
+    A tuning program (``step_scales``) also gets its per-run ``step_scale`` column.
+    """
     from ris_jax import store
 
     arrays = {k: np.asarray(v) for k, v in metrics.items()}
-    arrays["seed"] = np.asarray(seeds, np.int64)
+    if step_scales is None:
+        arrays["seed"] = np.asarray(seeds, np.int64)
+    else:
+        arrays["seed"] = np.tile(np.asarray(seeds, np.int64), len(step_scales))
+        arrays["step_scale"] = np.repeat(np.asarray(step_scales, np.float64), len(seeds))
     for name, value in timing.items():
         arrays[f"timing_{name}"] = np.asarray(value, np.float64)
-    store.save_result(path, arrays, store.fingerprint_text(run.fingerprint(seeds)))
+    store.save_result(path, arrays, store.fingerprint_text(run.fingerprint(seeds, step_scales)))
 
 
-def load_result(path: Path, run: Run, seeds: Sequence[int]):
+def load_result(path: Path, run: Run, seeds: Sequence[int], step_scales: Sequence[float] | None = None):
     """``(metrics, timing)`` saved by ``save_result`` for ``run`` and ``seeds``, or None.
 
     None when nothing is saved, and (with the store's one-line message, file
@@ -481,13 +733,58 @@ def load_result(path: Path, run: Run, seeds: Sequence[int]):
     """
     from ris_jax import store
 
-    fingerprint = store.fingerprint_text(json.loads(json.dumps(run.fingerprint(seeds))))
+    fingerprint = store.fingerprint_text(json.loads(json.dumps(run.fingerprint(seeds, step_scales))))
     arrays = store.load_npz(path, fingerprint, f"{run.task} {run.algo}")
     if arrays is None:
         return None
     timing = {k[len("timing_") :]: float(arrays.pop(k)) for k in list(arrays) if k.startswith("timing_")}
     arrays.pop("seed", None)
+    arrays.pop("step_scale", None)
     return arrays, timing
+
+
+def run_comparison(
+    spec: ComparisonSpec, runs: Sequence[Run], out: Path, fresh: bool = False, say=lambda message: None
+) -> tuple[dict[str, dict[str, Result]], list[dict[str, Any]], int]:
+    """Runs (or reuses from ``out``) every program of ``runs``; returns ``(results, tuning rows, programs reused)``.
+
+    With ``spec.tuning``, each (task, algorithm) first runs its tuning program
+    (``tune_<task>_<algo>.npz``), then its reported seeds at the picked
+    multiplier (``runs_<task>_<algo>.npz``); without, the reported seeds at the
+    defaults. The caller holds ``store.folder_lock(out)``.
+    """
+    results: dict[str, dict[str, Result]] = {}
+    rows: list[dict[str, Any]] = []
+    reused = 0
+    tuning = spec.tuning
+    for i, run in enumerate(runs, 1):
+        head = f"[{i}/{len(runs)}] {run.task} {run.algo} on {run.env}"
+        if tuning is not None:
+            n = len(tuning.step_scales) * len(tuning.seeds)
+            say(f"{head}: tuning, {run.planned_env_steps:,} steps x {n} runs ...")
+            metrics, timing, was_reused = run_or_load(
+                out / f"tune_{run.task}_{run.algo}.npz", run, tuning.seeds, tuning.step_scales, fresh
+            )
+            reused += was_reused
+            say(_timing_line(timing, was_reused))
+            scores = tuning_scores(metrics, len(tuning.step_scales))
+            picked = pick_step_scale(scores, tuning.step_scales)
+            rows += tuning_rows(run, scores, tuning.step_scales, picked)
+            run = dataclasses.replace(
+                run, step_scale=picked, notes=(*run.notes, f"step-size multiplier {picked:g} (tuned)")
+            )
+        say(f"{head}: {run.planned_env_steps:,} steps x {len(spec.seeds)} seeds ...")
+        metrics, timing, was_reused = run_or_load(out / f"runs_{run.task}_{run.algo}.npz", run, spec.seeds, fresh=fresh)
+        reused += was_reused
+        say(_timing_line(timing, was_reused))
+        results.setdefault(run.task, {})[run.algo] = Result(run, metrics, timing)
+    return results, rows, reused
+
+
+def _timing_line(timing: Mapping[str, float], reused: bool) -> str:
+    if reused:
+        return "        reusing the saved results"
+    return f"        compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.1f} s"
 
 
 # --------------------------------------------------------------------------- statistics
@@ -619,11 +916,11 @@ def table2_rows(results: Results) -> list[dict[str, Any]]:
     """
     rows = []
     for task, by_algo in results.items():
-        for ris_algo in (a for a in RIS_ALGOS if a in by_algo):
+        for ris_algo in (a for a in TESTED_ALGOS if a in by_algo):
             ris = by_algo[ris_algo]
             ris_pooled = np.concatenate(ris.episodes()) if ris.episodes() else np.zeros(0)
             for other, res in by_algo.items():
-                if other in RIS_ALGOS:
+                if other in TESTED_ALGOS:
                     continue
                 pooled = np.concatenate(res.episodes()) if res.episodes() else np.zeros(0)
                 h_ep, p_ep = _kruskal(ris_pooled, pooled)
@@ -718,9 +1015,9 @@ def probability_of_improvement_rows(results: Results, reps: int = 2000, seed: in
     """P(RIS learner > other) over seeds, per task and averaged over the tasks where both ran (``task="all"``)."""
     rows = []
     others = sorted(
-        {a for by_algo in results.values() for a in by_algo if a not in RIS_ALGOS}, key=list(ALGORITHMS).index
+        {a for by_algo in results.values() for a in by_algo if a not in TESTED_ALGOS}, key=list(ALGORITHMS).index
     )
-    for ris_algo in RIS_ALGOS:
+    for ris_algo in TESTED_ALGOS:
         for other in others:
             for score in SCORES:
                 pairs = [
@@ -796,13 +1093,86 @@ def budget_caption(results: Results) -> str:
         steps = sorted({int(np.asarray(r.metrics["env_steps"])[0, -1]) for r in by_algo.values()})
         steps_text = f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,} to {steps[-1]:,}"
         betas = ", ".join(f"{ALGORITHMS[r.algo].label} beta={r.beta:g}" for r in runs if r.beta is not None)
+        if run.time_limited:
+            limit_text = f"time limit {run.time_limit} steps"
+            per_episode = f"{run.episodes} x {run.time_limit}"
+        else:
+            limit_text = (
+                f"NO time limit (Gymnasium's {run.time_limit} removed; max_steps_in_episode raised to the step cap, "
+                "which no training episode can reach; evaluation episodes end at it)"
+            )
+            per_episode = f"a step cap of {run.episodes} x {run.episode_steps}"
         lines.append(
-            f"- **{task}** (the paper's {TASKS[task].paper_name}): {env_text}, time limit {run.time_limit} steps; "
+            f"- **{task}** (the paper's {TASKS[task].paper_name}): {env_text}, {limit_text}; "
             f"budget {run.episodes} episodes "
-            f"= {run.step_budget:,} environment steps ({run.episodes} x {run.time_limit}), of which each algorithm "
+            f"= {run.step_budget:,} environment steps ({per_episode}), of which each algorithm "
             f"ran {steps_text} (whole updates and logging chunks)" + (f"; {betas}" if betas else "") + "."
         )
     return "\n".join(lines)
+
+
+SETTINGS_COLUMNS = (
+    "task", "algo", "label", "env", "time_limited", "step_budget", "step_scale", "step_sizes", "hidden_sizes",
+    "activation", "num_envs", "normalize_observations", "evaluation", "beta",
+)  # fmt: skip
+
+
+def evaluation_protocol(algo: str) -> str:
+    """How ``algo``'s policy acts in the evaluation episodes (Table 1b)."""
+    if algo == "sac":
+        return "deterministic: the squashed mean action"
+    return "stochastic: actions sampled from pi"
+
+
+def settings_rows(results: Results) -> list[dict[str, Any]]:
+    """Per (task, algorithm) the settings a reader compares between rows (columns ``SETTINGS_COLUMNS``);
+    ``config.json`` holds every field of every resolved config."""
+    rows = []
+    for task, by_algo in results.items():
+        for algo, res in by_algo.items():
+            run, config = res.run, res.run.config
+            rows.append(
+                {
+                    "task": task,
+                    "algo": algo,
+                    "label": ALGORITHMS[algo].label,
+                    "env": run.env,
+                    "time_limited": run.time_limited,
+                    "step_budget": run.step_budget,
+                    "step_scale": "default" if run.step_scale is None else run.step_scale,
+                    "step_sizes": " ".join(f"{k}={v:.3g}" for k, v in run.step_sizes().items()),
+                    "hidden_sizes": "x".join(str(h) for h in config.hidden_sizes),
+                    "activation": config.activation,
+                    "num_envs": config.num_envs,
+                    "normalize_observations": getattr(config, "normalize_observations", "no option"),
+                    "evaluation": evaluation_protocol(algo),
+                    "beta": "" if run.beta is None else run.beta,
+                }
+            )
+    return rows
+
+
+def settings_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The settings of every row, with what still differs between learners said in the caption."""
+    columns = [c for c in SETTINGS_COLUMNS if c not in ("algo", "env")]
+    body = [[str(r[c]) for c in columns] for r in rows]
+    normalised = {r["normalize_observations"] for r in rows}
+    caption = (
+        "**Settings of every row.** Step sizes are the learner's defaults times the multiplier (`step_scale`, picked "
+        "on the tuning seeds where a tuning grid ran; 'default': no tuning); every other field of every config is in "
+        "config.json. Observation normalisation: "
+        + (
+            "the same for every row (" + ", ".join(str(x) for x in sorted(normalised, key=str)) + ")"
+            if len(normalised) == 1
+            else "differs between rows, see the column"
+        )
+        + ". Evaluation (Table 1b): every learner samples from its policy except SAC, which acts with its "
+        "deterministic mean action (its usual protocol; SAC runs only on Pendulum-v1 here, continuous actions, "
+        "where no other learner is). Networks differ: the RIS learners' 24-unit ReLU layer is the paper's, the "
+        "baselines' (64, 64) tanh their implementations' defaults; the matched-capacity row gives RIS-off-PAC the "
+        "baselines' networks.\n"
+    )
+    return caption + "\n" + _markdown(columns, body)
 
 
 def table1_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
@@ -846,8 +1216,8 @@ def table1_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
         "last-100 mean, with a Student-t 95% CI over the seeds; second: mean of the pooled last-100 episodes of all "
         "seeds with a Student-t 95% CI over those episodes (what the paper's narrow intervals look like; episodes of a "
         "run are not independent, so this interval is too narrow). Returns are undiscounted sums of the environment's "
-        "reward per episode, so no CartPole-v0 return can exceed its time limit of 200 and a Pendulum return is a sum "
-        "over 200 steps (the paper's 1386.66 on CartPole-v0 and -3.78 on Pendulum cannot be returns of these "
+        "reward per episode, so under the time limit no CartPole-v0 return can exceed 200 and a Pendulum return is a "
+        "sum over 200 steps (the paper's 1386.66 on CartPole-v0 and -3.78 on Pendulum cannot be returns of these "
         "environments). A diverged seed (any non-finite value) is left out and listed in table1.csv.\n"
     )
     return caption + "\n" + budget_caption(results) + "\n\n" + _markdown(headers, body)

@@ -34,6 +34,9 @@ class Task:
       paper_episodes: the paper's budget in episodes.
       fast_episodes: the budget of the fast CPU preset.
       paper_algos: the algorithms the paper's tables report on this task.
+      unlimited_episode_steps: without a time limit, the steps per budgeted episode of
+        the step cap (``episodes x unlimited_episode_steps``); None where the task
+        cannot run without one (Pendulum has no terminal state: no episode would end).
     """
 
     name: str
@@ -43,6 +46,7 @@ class Task:
     paper_episodes: int
     fast_episodes: int
     paper_algos: tuple[str, ...]
+    unlimited_episode_steps: int | None = None
 
     def env_for(self, algo: str) -> str | None:
         """The environment ``algo`` runs on for this task, None when it cannot run here."""
@@ -79,6 +83,9 @@ class Algorithm:
       learner: for ``ris``, ``TrainConfig.algo``; for ``baseline``, the key of ``BASELINES``.
       weight: for ``ris``, ``TrainConfig.weight``.
       continuous_only: runs only on continuous actions (SAC).
+      needs_time_limit: cannot run without a time limit (REINFORCE here needs whole
+        episodes inside one rollout of a fixed length).
+      settings: ``((field, value), ...)`` of its config that make this row (e.g. another network).
       uses_beta: the RIS smoothing parameter matters (``weight="ris"``).
     """
 
@@ -88,6 +95,8 @@ class Algorithm:
     learner: str
     weight: str | None = None
     continuous_only: bool = False
+    needs_time_limit: bool = False
+    settings: tuple[tuple[str, object], ...] = ()
 
     @property
     def uses_beta(self) -> bool:
@@ -99,22 +108,43 @@ ALGORITHMS: dict[str, Algorithm] = {
     for a in (
         Algorithm("ris-off-pac", "RIS-off-PAC", "ris", "ris-off-pac", weight="ris"),
         Algorithm("ris-off-pnac", "RIS-off-PNAC", "ris", "ris-off-pnac", weight="ris"),
+        # The matched-capacity row: RIS-off-PAC with the baselines' actor and critic networks.
+        Algorithm(
+            "ris-off-pac-64x64",
+            "RIS-off-PAC, (64, 64) tanh",
+            "ris",
+            "ris-off-pac",
+            weight="ris",
+            settings=(("hidden_sizes", (64, 64)), ("activation", "tanh")),
+        ),
         Algorithm("off-pac-is", "Off-PAC (IS)", "ris", "ris-off-pac", weight="is"),
         Algorithm("off-pac-truncated-is", "Off-PAC (truncated IS)", "ris", "ris-off-pac", weight="truncated-is"),
         Algorithm("a3c", "A3C (as A2C)", "baseline", "a3c"),
         Algorithm("ppo", "PPO", "baseline", "ppo"),
-        Algorithm("pg", "PG (REINFORCE)", "baseline", "pg"),
+        Algorithm("pg", "PG (REINFORCE)", "baseline", "pg", needs_time_limit=True),
         Algorithm("sac", "SAC", "baseline", "sac", continuous_only=True),
     )
 }
 PAPER_BASELINES = ("a3c", "ppo", "pg", "sac")
 
-_SOFTMAX_SET = ("ris-off-pac", "ris-off-pnac", "a3c", "ppo", "pg")
+_SOFTMAX_SET = ("ris-off-pac", "ris-off-pnac", "ris-off-pac-64x64", "a3c", "ppo", "pg")
+# Without a time limit the step cap allows 1,000 steps per budgeted episode: five
+# times Gymnasium's limit of 200, and room for the paper's CartPole mean of 1386.66
+# (episodes may be longer than 1,000; the cap bounds their total).
 TASKS: dict[str, Task] = {
     t.name: t
     for t in (
-        Task("CartPole-v0", "CartPole-v0", "CartPole-v0", None, 300, 300, _SOFTMAX_SET),
-        Task("MountainCar-v0", "MountainCar-v0", "MountainCar-v0", None, 100, 100, _SOFTMAX_SET),
+        Task("CartPole-v0", "CartPole-v0", "CartPole-v0", None, 300, 300, _SOFTMAX_SET, unlimited_episode_steps=1000),
+        Task(
+            "MountainCar-v0",
+            "MountainCar-v0",
+            "MountainCar-v0",
+            None,
+            100,
+            100,
+            _SOFTMAX_SET,
+            unlimited_episode_steps=1000,
+        ),
         Task("Pendulum-v1", "Pendulum-v0", "PendulumDiscrete-v1", "Pendulum-v1", 1000, 100, _SOFTMAX_SET + ("sac",)),
         Task(
             "Humanoid", "Humanoid-v2", None, "Humanoid", 5000, 50, ("ris-off-pac", "ris-off-pnac", "a3c", "ppo", "sac")

@@ -3,8 +3,10 @@
 Every learner of the library is a ``Learner``:
 
 - ``init(key, hyper) -> state``: a fresh run (``hyper``: the traced
-  hyperparameters, ``ris_jax.config.HyperParams`` for the RIS learners, None
-  for the baselines, whose hyperparameters are all static);
+  hyperparameters, ``ris_jax.config.HyperParams`` for the RIS learners;
+  for the baselines, whose other hyperparameters are static, None or a
+  ``StepScale``, a traced multiplier of their step sizes, so that a tuning
+  grid over step sizes is one ``jax.vmap``-ed program);
 - ``run(state, num_chunks, start) -> (state, metrics)``: ``num_chunks`` logging
   chunks, each closed by an evaluation of the policy; ``start`` is the number
   of chunks already run, an unbatched int32 even under ``jax.vmap`` over runs;
@@ -32,10 +34,58 @@ import chex
 import flax.struct
 import jax
 import jax.numpy as jnp
+import optax
 
 from ris_jax.episodes import EpisodeTally, RecentReturns
+from ris_jax.errors import ConfigError
 
 Metrics = dict[str, jax.Array]
+
+
+@flax.struct.dataclass
+class StepScale:
+    """The traced hyperparameter of a baseline: ``step_scale`` multiplies its actor's and critic's step sizes."""
+
+    step_scale: Any
+
+
+class StepScaledState(NamedTuple):
+    """State of ``step_scaled``: the wrapped optimizer's state and the multiplier (float32 scalar)."""
+
+    inner: Any
+    step_scale: jax.Array
+
+
+def step_scaled(optimizer: optax.GradientTransformation) -> optax.GradientTransformation:
+    """``optimizer`` with its updates multiplied by a traced ``step_scale`` held in its state (1 at ``init``).
+
+    For Adam, RMSprop and SGD (after gradient clipping) the update is linear in
+    the learning rate, so a multiplier ``s`` is the step size ``s * lr``
+    exactly; holding it in the state lets one compiled program run several step
+    sizes (``with_step_scale``). At 1 the updates are unchanged bit for bit
+    (``u * 1 = u`` in floating point).
+    """
+
+    def init(params):
+        return StepScaledState(optimizer.init(params), jnp.ones((), jnp.float32))
+
+    def update(updates, state, params=None):
+        updates, inner = optimizer.update(updates, state.inner, params)
+        return jax.tree.map(lambda u: u * state.step_scale, updates), StepScaledState(inner, state.step_scale)
+
+    return optax.GradientTransformation(init, update)
+
+
+def with_step_scale(tree: Any, step_scale: Any) -> Any:
+    """``tree`` with every ``StepScaledState`` in it set to ``step_scale``; ConfigError if it holds none."""
+    is_scaled = lambda node: isinstance(node, StepScaledState)  # noqa: E731
+    found = [node for node in jax.tree.leaves(tree, is_leaf=is_scaled) if is_scaled(node)]
+    if not found:
+        raise ConfigError("step_scale given, but this learner has no step-scaled optimizer")
+    value = jnp.asarray(step_scale, jnp.float32)
+    return jax.tree.map(
+        lambda node: node._replace(step_scale=value) if is_scaled(node) else node, tree, is_leaf=is_scaled
+    )
 
 
 class Learner(NamedTuple):
@@ -140,9 +190,10 @@ def chunked(
     """
     num_logs, updates_per_chunk = config.num_logs, config.updates_per_chunk
 
-    def init(key: chex.PRNGKey, hyper: Any = None) -> LoopState:
-        del hyper  # the baselines' hyperparameters are static fields of their config
+    def init(key: chex.PRNGKey, hyper: StepScale | None = None) -> LoopState:
         learner, loop_key = init_state(key)
+        if hyper is not None:  # None: the optimizers' own step sizes (multiplier 1)
+            learner = with_step_scale(learner, hyper.step_scale)
         return LoopState(
             learner=learner,
             recent=RecentReturns.create(config.recent_episodes),

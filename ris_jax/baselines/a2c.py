@@ -175,7 +175,7 @@ def make_agent(config: A2CConfig) -> common.Agent:
     else:
         base = optax.adam(config.learning_rate, eps=config.optimizer_eps)
     clip = [optax.clip_by_global_norm(config.max_grad_norm)] if config.max_grad_norm > 0 else []
-    optimizer = optax.chain(*clip, base)
+    optimizer = loop.step_scaled(optax.chain(*clip, base))
 
     def loss_fn(params, batch):
         log_prob, entropy = model.log_prob_and_entropy(params, batch["obs"], batch["action"])

@@ -176,7 +176,7 @@ def make_agent(config: PGConfig) -> common.Agent:
     spec = common.make_environment(config.env, config.env_overrides)
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     clip = [optax.clip_by_global_norm(config.max_grad_norm)] if config.max_grad_norm > 0 else []
-    optimizer = optax.chain(*clip, optax.adam(config.learning_rate))
+    optimizer = loop.step_scaled(optax.chain(*clip, optax.adam(config.learning_rate)))
     last_usable_start = config.rollout_length - spec.max_steps
 
     def loss_fn(params, batch):

@@ -187,7 +187,7 @@ def make_agent(config: PPOConfig) -> common.Agent:
         return config.learning_rate * (1.0 - (count // steps_per_update) / config.num_updates)
 
     clip = [optax.clip_by_global_norm(config.max_grad_norm)] if config.max_grad_norm > 0 else []
-    optimizer = optax.chain(*clip, optax.adam(learning_rate, eps=config.adam_eps))
+    optimizer = loop.step_scaled(optax.chain(*clip, optax.adam(learning_rate, eps=config.adam_eps)))
 
     def loss_fn(params, batch):
         log_prob, entropy = model.log_prob_and_entropy(params, batch["obs"], batch["action"])

@@ -299,8 +299,9 @@ def make_agent(config: SACConfig) -> common.Agent:
     target_entropy = -float(action_dim) if config.target_entropy is None else float(config.target_entropy)
     actor = SquashedGaussianActor(action_dim, config.hidden_sizes, config.activation)
     critic = TwinQ(config.hidden_sizes, config.activation)
-    actor_tx = optax.adam(config.actor_lr)
-    critic_tx = optax.adam(config.critic_lr)
+    # A tuning grid's step-size multiplier (``loop.StepScale``) scales the actor's and critic's steps, not alpha's.
+    actor_tx = loop.step_scaled(optax.adam(config.actor_lr))
+    critic_tx = loop.step_scaled(optax.adam(config.critic_lr))
     alpha_tx = optax.adam(config.alpha_lr)
     n = config.num_envs
     random_iterations = -(-config.learning_starts // n)  # ceil: iterations acting uniformly at random
