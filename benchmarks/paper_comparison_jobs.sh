@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# The paper-budget comparison (experiments/compare.py --preset paper: tuning grid on seeds 100..104, reported
+# seeds 0..4) split into one process per (time-limit mode, task, algorithm), run PARALLEL at a time, each
+# writing into its own folder under ROOT/<mode>/<task>_<algo>. A finished program is saved at once, so
+# running this again resumes where a kill stopped it. Afterwards, collect every folder's runs_*.npz and
+# tune_*.npz into one folder and run the same compare.py command there: every program is reused and the
+# tables cover all tasks.
+#
+#   bash benchmarks/paper_comparison_jobs.sh ROOT [PARALLEL [PATTERN]]
+#
+# PATTERN (a grep -E pattern over "MODE TASK ALGO") picks some of the jobs, e.g. "^limit MountainCar".
+#
+# SAC (Pendulum-v1 only) runs on the accelerator when one is visible, everything else on the CPU
+# (JAX_PLATFORMS=cpu): small networks, one environment step at a time.
+set -uo pipefail
+root=${1:?usage: paper_comparison_jobs.sh ROOT [PARALLEL]}
+parallel=${2:-8}
+pattern=${3:-.}
+here=$(cd "$(dirname "$0")/.." && pwd)
+mkdir -p "$root"
+
+jobs=()
+for task in Pendulum-v1 CartPole-v0 MountainCar-v0; do  # the longest (Pendulum, 200k steps) first
+  algos="ris-off-pac ris-off-pnac ris-off-pac-64x64 a3c ppo pg"
+  [ "$task" = Pendulum-v1 ] && algos="sac $algos"
+  for algo in $algos; do jobs+=("limit $task $algo"); done
+done
+for task in CartPole-v0 MountainCar-v0; do  # PG needs a time limit; Pendulum has no terminal state
+  for algo in ris-off-pac ris-off-pnac ris-off-pac-64x64 a3c ppo; do jobs+=("nolimit $task $algo"); done
+done
+
+run_one() {
+  mode=$1 task=$2 algo=$3
+  out="$root/$mode/${task}_${algo}"
+  flags=()
+  [ "$mode" = nolimit ] && flags+=(--no-time-limit)
+  platform=cpu
+  [ "$algo" = sac ] && platform=""
+  mkdir -p "$out"
+  start=$(date +%s)
+  JAX_PLATFORMS=$platform XLA_PYTHON_CLIENT_PREALLOCATE=false ${PYTHON:-python3} "$here/experiments/compare.py" \
+    --preset paper --envs "$task" --algos "$algo" "${flags[@]}" --out "$out" --quiet >"$out/log.txt" 2>&1
+  echo "$mode $task $algo rc=$? wall_s=$(($(date +%s) - start))" >>"$root/done.txt"
+}
+export -f run_one
+export root here
+printf '%s\n' "${jobs[@]}" | grep -E "$pattern" | xargs -P "$parallel" -I{} bash -c 'run_one {}'
