@@ -14,10 +14,14 @@ runs again; ``--fresh`` recomputes.
 
 Budgets are episodes, as in the paper, and become ``episodes x time limit``
 environment steps (an upper bound on what that many episodes take; see
-``ris_jax.compare``).
+``ris_jax.compare``). With ``--tune on`` (the default of ``--preset paper``)
+every learner first runs the same step-size multipliers on tuning seeds
+100.. (``tune_<task>_<algo>.npz``, ``tuning.csv/md``) and the reported seeds
+then run at the best one; ``settings.csv/md`` lists every row's settings.
 
     python experiments/compare.py                                  # fast CPU preset (3 classic tasks)
-    python experiments/compare.py --preset paper                   # the paper's budgets (300/100/1000)
+    python experiments/compare.py --preset paper                   # the paper's budgets (300/100/1000), tuned
+    python experiments/compare.py --preset paper --no-time-limit   # ... episodes without a time limit
     python experiments/compare.py --envs Humanoid --preset paper   # Humanoid, 5000 episodes (GPU)
     python experiments/compare.py --beta-from results/sweep_beta/CartPole-v1/summary.csv
 """
