@@ -18,7 +18,7 @@ environment). N steps of the recursion in that order give exactly
 
 (the weights sum to A), so `batched_sherman_morrison` folds all N in at once
 by one weighted Woodbury update (`weighted_woodbury_update`): an N x N
-capacitance solve, or a P x P solve when N >= P. It reads G^-1 once per
+capacitance solve, or a P x P square-root (Cholesky and QR) form when N >= P. It reads G^-1 once per
 update, where the N rank-one steps (`sequential_sherman_morrison`, kept as the
 reference) pass over it 2N times; the two agree to rounding when damping = 0.
 
@@ -126,6 +126,7 @@ import jax
 import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
+from jax.scipy.linalg import solve_triangular
 
 STRUCTURES: tuple[str, ...] = ("full", "block", "woodbury", "unit")
 """Layouts of the inverse Fisher that `scale_by_natural_gradient` accepts."""
@@ -244,7 +245,7 @@ def sequential_sherman_morrison(
     return jax.lax.scan(step, g_inv, psis)[0]
 
 
-_FORMS = ("auto", "capacitance", "direct")
+_FORMS = ("auto", "capacitance", "direct", "square-root")
 
 
 _BASE_BLOCK = 8
@@ -320,12 +321,30 @@ def weighted_woodbury_update(
       U); I + S U^T U is similar to I + S^1/2 U^T U S^1/2 >= I, so the P x P
       solve needs no guard and G_inv is never inverted; about N P^2 + 7 P^3
       / 3 multiply-adds.
+    * "square-root": with S = L L^T (Cholesky) and W = U L, keep G + U^T U =
+      L^-T (I + W^T W) L^-1, and I + W^T W = R^T R from the QR factorisation
+      of the stacked [I; W]; the result is X^T X with X = R^-T L^T. U^T U is
+      never formed and the result is a Gram matrix, positive semi-definite
+      by construction; about 2 N P^2 + 8 P^3 / 3 multiply-adds.
 
     "auto" picks, from the static shapes, "capacitance" when N < P, else
-    "direct" (the counts cross near N = 0.85 P). Both read G_inv once. The
-    result is symmetrised, then G_inv <- (1 - damping) G_inv + damping I.
-    keep = 1 with all weights 0 returns `g_inv` unchanged (bit for bit when
-    damping = 0).
+    "square-root". Both read G_inv once. The result is symmetrised, then
+    G_inv <- (1 - damping) G_inv + damping I. keep = 1 with all weights 0
+    returns `g_inv` unchanged (bit for bit when damping = 0, for
+    "capacitance" and "direct").
+
+    Why not "direct" when N >= P: forming U^T U squares the conditioning of
+    the scores. On MJX Humanoid the scores of a hidden unit's 245 inputs span
+    195 directions only (constant observation entries), and the Fisher's
+    condition number reaches 5e7, beyond float32's 1 / epsilon = 1.7e7: the
+    float32 LU solve of "direct" then returns an indefinite matrix (smallest
+    eigenvalue -0.89 on a GPU and -0.013 on the CPU where float64 gives the
+    floor 0.9943), the natural direction blows up and the run goes
+    non-finite (docs/ARCHITECTURE.md, "The non-finite Humanoid runs").
+    "square-root" stays at the floor and within 6e-6 of float64 on the same
+    inputs (tests/test_natural_gradient.py). It needs S numerically
+    positive-definite for its Cholesky factor, which damping > 0 guarantees
+    (G_inv >= D I after every update).
 
     keep must not underflow: the inverse's unexcited directions scale by
     1 / keep, and below float32's smallest normal (keep = (1 - a)^N with N
@@ -337,7 +356,7 @@ def weighted_woodbury_update(
       keep: factor in (0, 1] of the old Fisher G; may be traced.
       sample_weights: [N] weights w_i >= 0 of the scores' outer products.
       damping: pull towards I in [0, 1), applied once; may be traced.
-      form: "auto", "capacitance" or "direct" (static).
+      form: "auto", "capacitance", "direct" or "square-root" (static).
 
     Returns:
       [P, P] updated inverse, in g_inv's dtype.
@@ -350,7 +369,7 @@ def weighted_woodbury_update(
     if form not in _FORMS:
         raise ValueError(f"form must be one of {_FORMS}; got form={form!r}")
     if form == "auto":
-        form = "capacitance" if num_samples < num_params else "direct"
+        form = "capacitance" if num_samples < num_params else "square-root"
     dtype = g_inv.dtype
     keep = jnp.asarray(keep, dtype)
     roots = jnp.sqrt(sample_weights.astype(dtype))[:, None] * psis.astype(dtype)
@@ -362,11 +381,17 @@ def weighted_woodbury_update(
         capacitance = jnp.eye(num_samples, dtype=dtype) + jnp.matmul(roots, v, precision=_HIGHEST) / keep
         weighted = jnp.matmul(v, _inverse_of_spd_above_identity(_symmetrise(capacitance)) / keep, precision=_HIGHEST)
         updated = (g_inv - jnp.matmul(weighted, v.T, precision=_HIGHEST)) / keep
-    else:
+    elif form == "direct":
         scaled = g_inv / keep
         outer = jnp.matmul(roots.T, roots, precision=_HIGHEST)
         system = jnp.eye(num_params, dtype=dtype) + jnp.matmul(scaled, outer, precision=_HIGHEST)
         updated = jnp.linalg.solve(system, scaled)
+    else:
+        lower = jnp.linalg.cholesky(_symmetrise(g_inv / keep))
+        stacked = jnp.concatenate([jnp.eye(num_params, dtype=dtype), jnp.matmul(roots, lower, precision=_HIGHEST)])
+        upper = jnp.linalg.qr(stacked, mode="r")
+        factor = solve_triangular(upper.T, lower.T, lower=True)
+        updated = jnp.matmul(factor.T, factor, precision=_HIGHEST)
     return _damp(_symmetrise(updated), damping)
 
 

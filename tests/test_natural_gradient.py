@@ -2,6 +2,7 @@
 and the batched update against the per-score reference recursion."""
 
 import functools
+from pathlib import Path
 
 import hypothesis
 import hypothesis.strategies as st
@@ -661,62 +662,68 @@ def test_fisher_memory_bytes_is_the_state_size():
         fisher_memory_bytes(POLICY_PARAMS, "diag")
 
 
-def mean_head_scores(seed, num_updates, num_samples, fan_in=24, sigma=0.25):
-    """[updates, N, fan_in + 1] scores of one Gaussian mean-head unit, Humanoid-sized.
+@pytest.mark.parametrize("shape", [(3, 6), (6, 6), (9, 4)])
+@pytest.mark.parametrize("form", ["capacitance", "direct", "square-root"])
+def test_every_form_is_the_exact_weighted_update_in_float64(form, shape):
+    num_samples, num_params = shape
+    rng = np.random.default_rng(num_samples * 10 + num_params)
+    root = rng.normal(size=(num_params, num_params))
+    g_inv = np.linalg.inv(root @ root.T + 0.5 * np.eye(num_params))
+    g_inv = 0.5 * (g_inv + g_inv.T)
+    psis = rng.normal(size=(num_samples, num_params)) * 3.0
+    weights = rng.uniform(0.0, 0.2, size=num_samples)
+    keep, damping = 0.7, 0.1
+    fisher = keep * np.linalg.inv(g_inv) + (psis.T * weights) @ psis
+    want = (1.0 - damping) * np.linalg.inv(fisher) + damping * np.eye(num_params)
+    with jax.enable_x64(True):
+        got = weighted_woodbury_update(
+            jnp.asarray(g_inv), jnp.asarray(psis), keep, jnp.asarray(weights), damping=damping, form=form
+        )
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-9, atol=1e-11)
 
-    psi = (a - mu) / sigma^2 * [h, 1]: h ReLU activations with per-unit scales
-    up to 50 (three units dead), actions uniform in [-1, 1] against a drifting
-    mean, sigma = 0.25; |psi| reaches about 5e3.
-    """
-    rng = np.random.default_rng(seed)
-    scale = rng.uniform(2.0, 50.0, size=fan_in)
-    scale[:3] = 0.0
-    mean, batches = 0.0, []
-    for _ in range(num_updates):
-        mean = 0.98 * mean + 0.1 * rng.normal()
-        hidden = np.maximum(0.0, (rng.normal(size=(num_samples, fan_in)) + 0.5) * scale)
-        z = (rng.uniform(-1.0, 1.0, size=num_samples) - mean) / sigma
-        batches.append((z / sigma)[:, None] * np.concatenate([hidden, np.ones((num_samples, 1))], axis=1))
-    return np.stack(batches)
+
+CAPTURED_UPDATE = Path(__file__).parent / "data" / "fisher" / "humanoid_hidden_unit_update.npz"
 
 
-@pytest.mark.parametrize("log_condition", [0, 2, 4])
-def test_direct_form_stays_above_the_damping_floor_at_humanoid_score_magnitudes(log_condition):
-    # The mean head's unit blocks of the 2026-12-16 GPU Humanoid runs (25 x
-    # 25, N = 256 >= 25: the "direct" form, a = 0.01, damping 0.02) left
-    # positive-definiteness there. This does NOT reproduce that on CPU: in
-    # float32 the LU solve of the direct form stays at or above the floor D
-    # at every one of 40 updates from G_inv of condition 1, 1e2 and 1e4, and
-    # ends 4.4e-8 from the float64 recursion. It guards against symmetric
-    # rewrites that are worse: L (I + W^T W)^-1 L^T (S = L L^T, W = U L) fell
-    # to 0.9907 < D = 0.9943 from condition 1e2 (forming W^T W squares the
-    # conditioning).
-    alpha, damping, num_updates, num_samples, size = 0.01, 0.02, 40, 256, 25
-    psis = mean_head_scores(37, num_updates, num_samples).astype(np.float32)
-    assert np.abs(psis).max() > 3e3
-    rng = np.random.default_rng(38)
-    basis = np.linalg.qr(rng.normal(size=(size, size)))[0]
-    start = (basis * np.logspace(-log_condition / 2, log_condition / 2, size)) @ basis.T
-    start = 0.5 * (start + start.T)
-
-    @jax.jit
-    def run(g_inv, batches):
-        def step(matrix, batch):
-            matrix = batched_sherman_morrison(matrix, batch, alpha, damping=damping)
-            return matrix, jnp.linalg.eigvalsh(matrix)[0]
-
-        return jax.lax.scan(step, g_inv, batches)
-
-    got, smallest = run(jnp.asarray(start, jnp.float32), jnp.asarray(psis))
-    got = np.asarray(got, np.float64)
+def test_square_root_form_stays_at_the_damping_floor_where_the_direct_form_loses_definiteness():
+    # One update of one hidden unit's 245 x 245 inverse-Fisher block, captured on
+    # an H100 from a MJX Humanoid RIS-off-PNAC run (beta 1, unit Fisher, 256
+    # envs; benchmarks/pnac_replay.py --capture, 2026-12-16): the update after
+    # which the run's block left positive-definiteness there (GPU result: smallest
+    # eigenvalue -0.89). Its 256 scores span 195 of 245 directions and the
+    # Fisher's condition number is about 5e7, past float32's 1 / epsilon, so the
+    # float32 "direct" form (which forms U^T U) loses definiteness on this CPU
+    # too; the "square-root" form that "auto" now picks for N >= P does not.
+    data = np.load(CAPTURED_UPDATE)
+    g_inv, psis = data["before"][0], data["psis"][:, 0]
+    alpha, damping = float(data["alpha"]), float(data["damping"])
+    num_samples, size = psis.shape
+    assert (num_samples, size) == (256, 245)
+    assert np.linalg.matrix_rank(psis.astype(np.float64)) < size
     weights = alpha * (1.0 - alpha) ** np.arange(num_samples - 1, -1, -1)
-    pull = 1.0 - (1.0 - damping) ** num_samples
-    want = start
-    for batch in psis.astype(np.float64):
-        fisher = (1.0 - alpha) ** num_samples * np.linalg.inv(want) + (batch.T * weights) @ batch
-        want = (1.0 - pull) * np.linalg.inv(fisher) + pull * np.eye(size)
-        want = 0.5 * (want + want.T)
-    assert np.isfinite(got).all()
-    np.testing.assert_array_equal(got, got.T)
-    assert np.asarray(smallest).min() >= pull * (1 - 1e-5)
-    assert relative_error(got, want) < 1e-4
+    floor = 1.0 - (1.0 - damping) ** num_samples
+    fisher = (1.0 - alpha) ** num_samples * np.linalg.inv(g_inv.astype(np.float64))
+    fisher += (psis.T.astype(np.float64) * weights) @ psis.astype(np.float64)
+    assert np.linalg.cond(fisher) > 1.0 / np.finfo(np.float32).eps
+    want = (1.0 - floor) * np.linalg.inv(fisher) + floor * np.eye(size)
+    want = 0.5 * (want + want.T)
+
+    def smallest_eigenvalue(matrix):
+        return np.linalg.eigvalsh(np.asarray(matrix, np.float64))[0]
+
+    def update(form):
+        fold = jax.jit(functools.partial(weighted_woodbury_update, form=form))
+        return fold(
+            jnp.asarray(g_inv),
+            jnp.asarray(psis),
+            (1.0 - alpha) ** num_samples,
+            jnp.asarray(weights, jnp.float32),
+            damping=floor,
+        )
+
+    assert smallest_eigenvalue(want) >= floor * (1 - 1e-9)
+    assert smallest_eigenvalue(update("direct")) < 0.9 * floor
+    square_root = update("square-root")
+    np.testing.assert_array_equal(square_root, update("auto"))
+    assert smallest_eigenvalue(square_root) >= floor * (1 - 1e-6)
+    assert relative_error(square_root, want) < 1e-4
