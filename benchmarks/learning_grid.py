@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
                     str(args.total_steps),
                     "--out",
                     str(out),
-                    "--no-progress",
+                    "--quiet",
                     *extra,
                 ]
             )

@@ -96,7 +96,7 @@ def training(config: TrainConfig, runs: int) -> dict[str, float]:
     train = jax.vmap(make_train(config))
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(runs))
     betas = jnp.linspace(0.0, 1.0, runs)
-    t = timed(lambda k, b: train(k, b)[1]["eval_return"], keys, betas)
+    t = timed(lambda k, b: train(k, config.hyperparams(beta=b))[1]["eval_return"], keys, betas)
     steps = runs * config.env_steps
     return {**t, "env_steps": steps, "steps_per_s": steps / t["run_s"]}
 

@@ -1,8 +1,9 @@
 """Helpers shared by the experiment scripts: argument checks, output files, figures.
 
 Scripts run as ``python experiments/<name>.py``, so this module imports as
-``import _common`` (its folder is first on ``sys.path``); from elsewhere use
-``from experiments import _common`` with the repository root on the path.
+``import _common`` (Python puts the script's folder first on ``sys.path``;
+the tests name the folder in pytest's ``pythonpath``). ``ris_jax`` and
+``envs`` come from the installed project (``make venv`` installs it editable).
 
 - `fail`, `check`, `positive_int`, `unit_interval`, `nonnegative_float`:
   validate options; a bad one exits with status 2 and ONE readable line.
@@ -228,6 +229,7 @@ def saving_in(out: Path) -> Iterator[Path]:
 
 __all__ = [
     "ArgumentParser",
+    "add_quiet_option",
     "check",
     "fail",
     "markdown_table",
@@ -246,9 +248,6 @@ __all__ = [
 ]
 
 
-def add_simulation_options(p: argparse.ArgumentParser, default: int, paper: int, per: str) -> None:
-    """``--sims`` (alias ``--seeds``): simulations per ``per`` value; ``--full``: the paper's ``paper`` of them."""
-    p.add_argument(
-        "--sims", "--seeds", dest="sims", type=positive_int, default=default, help=f"simulations (seeds) per {per}"
-    )
-    p.add_argument("--full", action="store_true", help=f"the paper's {paper} simulations per {per}")
+def add_quiet_option(p: argparse.ArgumentParser) -> None:
+    """``--quiet``: no progress output (the same flag in every script)."""
+    p.add_argument("--quiet", action="store_true", help="no progress output")

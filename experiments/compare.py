@@ -28,14 +28,10 @@ import argparse
 import dataclasses
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+import _common
 
-import _common  # noqa: E402
-
-from ris_jax import compare  # noqa: E402
+from ris_jax import compare
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -32,11 +32,8 @@ import dataclasses
 import functools
 import sys
 import time
-from pathlib import Path
 
-sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
-
-import _common  # noqa: E402
+import _common
 
 PAPER = {"mdps": 100, "states": 100, "episodes": 1000}
 BEHAVIOURS = {"uniform": 0.5, "different": 0.2}  # probability of the first action
@@ -93,8 +90,8 @@ def parse_args(argv=None):
         help="episode time limit (truncation is counted and reported)",
     )
     p.add_argument("--chunk", type=_common.positive_int, default=100, help="episodes per compiled call (progress)")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed (MDPs, starts, episodes)")
-    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress lines")
+    p.add_argument("--key-seed", type=int, default=0, help="PRNG seed (MDPs, starts, episodes)")
+    _common.add_quiet_option(p)
     args = p.parse_args(argv)
     if args.full:
         args.mdps, args.states, args.episodes = PAPER["mdps"], PAPER["states"], PAPER["episodes"]
@@ -225,7 +222,7 @@ def run(args, behaviour: str):
     pi = _policy(args.states, args.target)
     b = _policy(args.states, BEHAVIOURS[behaviour])
     setup = _compiled_setup(args.mdps, args.states, args.episodes, args.termination_prob)
-    mdps, q_true, keys = setup(args.seed, pi, args.gamma)
+    mdps, q_true, keys = setup(args.key_seed, pi, args.gamma)
     keys = np.asarray(keys)  # sliced on the host: no compile per slice
     tables = _initial_tables(plan, args.mdps)
     chunk = _compiled_chunk(plan)
@@ -361,7 +358,7 @@ def main(argv=None) -> int:
     wall_start = time.time()
     _common.progress(
         f"q_estimators: {args.mdps} MDPs x {args.states} states x {args.episodes} episodes, "
-        f"alpha {args.alpha}, gamma {args.gamma}, seed {args.seed}",
+        f"alpha {args.alpha}, gamma {args.gamma}, seed {args.key_seed}",
         args.quiet,
     )
     curve_rows, final_rows, md_sections, truncation = [], [], [], {}
@@ -436,14 +433,14 @@ def main(argv=None) -> int:
         f"states; Q = 0 initially; offline every-visit updates. MSE over all non-terminal (s, a) against exact Q^pi, "
         f"averaged over MDPs; final MSE = mean of the last {min(WINDOW, args.episodes)} episodes, 95% CI over MDPs. "
         f"Q^RIS: betas {args.betas}, forms {args.forms}, modes {args.ris_modes} (definitions in "
-        f"ris_jax/q_estimators.py). Seed {args.seed}. Wall time {elapsed:.1f} s.\n\n"
+        f"ris_jax/q_estimators.py). Seed {args.key_seed}. Wall time {elapsed:.1f} s.\n\n"
     )
     _common.write_markdown(out / "summary.md", header + "\n".join(md_sections))
     _common.write_config(
         out / "config.json",
         {
             "experiment": "q_estimators",
-            "seed": args.seed,
+            "seed": args.key_seed,
             "mdps": args.mdps,
             "states": args.states,
             "episodes": args.episodes,

@@ -5,7 +5,7 @@ total reward and its variance across simulations for each beta.
 The paper runs both algorithms on Pendulum, 500 simulations per beta, and
 claims that "total reward (i.e. learning) is stable while over all variance
 is decreasing when beta is increasing". Its appendix with the settings is not
-public. Here: `PendulumDiscrete-v1` (the Pendulum-v1 dynamics, --num-torques
+public. Here: `PendulumDiscrete-v1` (the Pendulum-v1 dynamics, `--env-overrides num_torques=N`
 evenly spaced torques in [-2, 2], 200-step episodes, so a total reward lies
 in about [-1900, 0]), the `mixture` behaviour b = (1 - g) pi + g uniform with
 gap --gap, the paper's RIS weight (eq. 4). Per beta, over the simulations:
@@ -21,7 +21,7 @@ gap --gap, the paper's RIS weight (eq. 4). Per beta, over the simulations:
 "Stable" is tested with Kruskal-Wallis across the beta groups, "decreasing"
 with Mann-Kendall trend tests against beta. Every beta x simulation of an
 algorithm is ONE compiled program, called once per segment; simulation i uses
-the same PRNG key at every beta (key i of `split(PRNGKey(--seed), --sims)`).
+the same PRNG key at every beta (key i of `split(PRNGKey(--key-seed), --seeds)`).
 
 RIS-off-PNAC's inverse Fisher defaults to the `unit` structure (one block
 per output unit, Ollivier 2015): the paper's `full` matrix gives the same
@@ -36,21 +36,17 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
-
-import _common  # noqa: E402
-from gap_factor import (  # noqa: E402
+import _common
+from gap_factor import (
     ALGOS,
     TREND_ALPHA,
-    add_run_options,
-    check_run_options,
     claim_verdict,
     finish,
     group_stats,
     nonfinite_lines,
+    parse_simulation_args,
     per_run_scores,
     simulation_grids,
     spread_test,
@@ -58,10 +54,24 @@ from gap_factor import (  # noqa: E402
     trend,
 )
 
+from ris_jax.config import TrainConfig
+
 PAPER_SIMS = 500
 DEFAULT_SIMS = 20
 # The paper singles out beta = 0.1 and 0.8; both ends included.
 DEFAULT_BETAS = (0.0, 0.1, 0.3, 0.5, 0.8, 1.0)
+
+
+# The learner of this experiment: discrete-torque Pendulum, mixture behaviour with gap 0.3, eq. 4.
+BASE = TrainConfig(
+    env="PendulumDiscrete-v1",
+    env_overrides=(("num_torques", 5),),
+    total_steps=100_000,
+    gamma=0.95,
+    fisher_structure="unit",
+    num_logs=10,
+    eval_episodes=5,
+)
 
 
 def parse_args(argv=None):
@@ -71,59 +81,10 @@ def parse_args(argv=None):
     p.add_argument(
         "--betas", type=_common.unit_interval, nargs="+", default=list(DEFAULT_BETAS), help="beta values in [0, 1]"
     )
-    _common.add_simulation_options(p, DEFAULT_SIMS, PAPER_SIMS, per="beta")
-    p.add_argument(
-        "--total-steps",
-        type=_common.positive_int,
-        default=100_000,
-        help="environment steps per run, over its parallel envs",
-    )
-    p.add_argument("--num-envs", type=_common.positive_int, default=16, help="parallel environments per run")
-    p.add_argument("--num-torques", type=_common.positive_int, default=5, help="discrete torque levels (>= 2)")
-    p.add_argument(
-        "--gap", type=_common.unit_interval, default=0.3, help="gap g of the behaviour b = (1-g) pi + g uniform"
-    )
-    p.add_argument(
-        "--form", choices=("paper", "exact"), default="paper", help="RIS weight: paper (eq. 4) or exact (Yamada et al.)"
-    )
-    p.add_argument("--gamma", type=_common.unit_interval, default=0.95, help="discount")
-    add_run_options(p, fisher_default="unit", fisher_help="unit, block, woodbury or full (the paper's, slowest)")
-    args = p.parse_args(argv)
-    if args.full:
-        args.sims = PAPER_SIMS
-    _common.check(args.sims >= 2, f"--sims must be >= 2 for a variance across simulations; got {args.sims}")
-    _common.check(args.num_torques >= 2, f"--num-torques must be >= 2; got {args.num_torques}")
+    args = parse_simulation_args(p, argv, BASE, "beta", DEFAULT_SIMS, PAPER_SIMS)
     _common.check(len(set(args.betas)) == len(args.betas), f"--betas has duplicates: {args.betas}")
-    check_run_options(args)
     args.betas = sorted(args.betas)
     return args
-
-
-def build_config(args, algo: str):
-    """The TrainConfig of `algo`, validated before anything compiles (status 2 on a bad value)."""
-    from ris_jax.config import ConfigError, TrainConfig
-
-    config = TrainConfig(
-        algo=algo,
-        env="PendulumDiscrete-v1",
-        env_overrides=(("num_torques", args.num_torques),),
-        total_steps=args.total_steps,
-        num_envs=args.num_envs,
-        gamma=args.gamma,
-        behaviour="mixture",
-        gap=args.gap,
-        weight="ris",
-        form=args.form,
-        actor_lr=args.actor_lr,
-        critic_lr=args.critic_lr,
-        fisher_structure=args.fisher_structure,
-        num_logs=args.num_logs,
-        eval_episodes=args.eval_episodes,
-    )
-    try:
-        return config.validate()
-    except ConfigError as err:
-        _common.fail(str(err))
 
 
 def grouped(metrics, num_groups: int, sims: int) -> dict[str, Any]:
@@ -289,23 +250,23 @@ def plot(algo: str, rows, g, steps, path):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    configs = {algo: build_config(args, algo) for algo in args.algos}
+    grids = simulation_grids(args, "beta", args.betas)
     out = _common.prepare_out(args.out)
 
     start = time.perf_counter()
-    betas = args.betas
-    config0 = configs[args.algos[0]]
+    betas, config0 = args.betas, args.config
+    env_text = f"{config0.env} ({', '.join(f'{k} {v}' for k, v in config0.env_overrides)})"
     _common.progress(
-        f"stable_learning: PendulumDiscrete-v1 ({args.num_torques} torques), {len(args.algos)} algorithms x "
-        f"{len(betas)} betas x {args.sims} simulations, {config0.env_steps:,} env steps per run, "
-        f"seed {args.seed}",
+        f"stable_learning: {env_text}, {len(args.algos)} algorithms x "
+        f"{len(betas)} betas x {args.seeds} simulations, {config0.env_steps:,} env steps per run, "
+        f"key seed {args.key_seed}",
         args.quiet,
     )
-    results, timings = _common.run_grids(simulation_grids(configs, "beta", betas, args), out, args.quiet)
+    results, timings = _common.run_grids(grids, out, args.quiet)
     all_rows, verdicts, texts = [], {}, []
     for algo, metrics in results.items():
         _common.progress(f"{algo}: writing", args.quiet)
-        g = grouped(metrics, len(betas), args.sims)
+        g = grouped(metrics, len(betas), args.seeds)
         rows = summarise(algo, betas, g)
         all_rows += rows
         verdicts[algo], text = findings(algo, rows, g)
@@ -344,12 +305,12 @@ def main(argv=None) -> int:
         ],
     )
     text = (
-        f"# Stable learning versus variance (PendulumDiscrete-v1, {args.num_torques} torques)\n\n"
-        f"Behaviour b = (1 - g) pi + g uniform with g = {args.gap}; RIS weight form `{args.form}`; "
-        f"{args.sims} simulations per beta, {config0.env_steps:,} environment steps per run ({args.num_envs} parallel envs), "
-        f"gamma {args.gamma}, actor lr {args.actor_lr:g}, critic lr {args.critic_lr:g}, RIS-off-PNAC inverse Fisher "
-        f"`{args.fisher_structure}`; pi evaluated on {args.eval_episodes} episodes at the end of each of {args.num_logs} "
-        f"chunks; seed {args.seed}. Total reward = return of a 200-step episode (uniformly random torques get about -1230, measured on Gymnasium's Pendulum-v1; "
+        f"# Stable learning versus variance ({env_text})\n\n"
+        f"Behaviour b = (1 - g) pi + g uniform with g = {config0.gap}; RIS weight form `{config0.form}`; "
+        f"{args.seeds} simulations per beta, {config0.env_steps:,} environment steps per run "
+        f"({config0.num_envs} parallel envs), gamma {config0.gamma}, actor lr {config0.actor_lr:g}, "
+        f"critic lr {config0.critic_lr:g}, RIS-off-PNAC inverse Fisher `{config0.fisher_structure}`; pi evaluated on "
+        f"{config0.eval_episodes} episodes at the end of each of {config0.num_logs} chunks; key seed {args.key_seed}. Total reward = return of a 200-step episode (uniformly random torques get about -1230, measured on Gymnasium's Pendulum-v1; "
         "a good swing-up policy about -150 to -200). Variances are sample variances (ddof = 1); "
         f"trends are Mann-Kendall tests (Kendall's tau against beta), significant at p < {TREND_ALPHA}. "
         f"Wall time {elapsed:.0f} s ({timing_text(timings)}).\n\n"
@@ -360,7 +321,7 @@ def main(argv=None) -> int:
     )
     _common.write_markdown(out / "summary.md", text)
     files = "stable_learning.csv, stable_learning_*.png"
-    finish(out, "stable_learning", "beta", betas, args, configs, timings, elapsed, verdicts, files)
+    finish(out, "stable_learning", "beta", betas, args, grids, timings, elapsed, verdicts, files)
     return 0
 
 

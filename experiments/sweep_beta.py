@@ -13,6 +13,7 @@ again with the same command, it resumes from what it saved; ``--fresh`` starts o
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import signal
 import sys
@@ -20,24 +21,29 @@ import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import _common
 
-import _common  # noqa: E402
+from ris_jax import cli
+from ris_jax.config import ConfigError, TrainConfig
+from ris_jax.sweep import SweepSpec
 
-from ris_jax.config import ACTOR_OPTIMIZERS, ALGORITHMS, ConfigError, TrainConfig  # noqa: E402
-
-DEFAULT_BETAS = tuple(round(0.1 * i, 1) for i in range(11))
 # What this script writes into --out besides the sweep's own files (ris_jax.sweep); --fresh removes them too.
 REPORT_FILES = (
     "summary.csv", "summary.md", "nonfinite.csv", "config.json",
     "learning_curves.png", "return_vs_beta.png", "weight_variance_vs_beta.png",
 )  # fmt: skip
 
+# The default sweep (README, "The default sweep"): the library's defaults with the exact weight form
+# (with the default mixture behaviour eq. 4 keeps every weight within about 20% of 1, so beta barely
+# acts) and 200k env steps per run (the best beta solves CartPole-v1; the sweep fits 5 minutes on 2 cores).
+DEFAULT_CONFIG = TrainConfig(form="exact", total_steps=200_000)
+DEFAULT_SPEC = SweepSpec(DEFAULT_CONFIG, segments=4)
 
-# Defaults that a --preset replaces; "default" is the sweep above (README, "The default sweep").
+# Fields that a --preset replaces; options given explicitly still win.
 PRESETS: dict[str, dict[str, object]] = {
     "default": {},
+    # The paper as written: learned CReLU behaviour network, eq. 4 on probabilities, no Fisher damping,
+    # plain SGD with the Fisher rate equal to the actor's step (Algorithm 2 uses one step size for both).
     "paper": {"behaviour": "learned", "form": "paper", "fisher_damping": 0.0, "actor_optimizer": "sgd"},
 }
 
@@ -51,78 +57,8 @@ class StopRequested(KeyboardInterrupt):
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    d = TrainConfig()
+    """The options: every field of ``TrainConfig`` but ``algo`` and ``beta``, and of ``SweepSpec``."""
     p = _common.ArgumentParser(prog="sweep_beta.py", description=__doc__.split("\n\n")[0])
-    p.add_argument("--env", default="CartPole-v1", help="environment name (envs.registered() lists them)")
-    p.add_argument("--algos", nargs="+", default=list(ALGORITHMS), help=f"algorithms to sweep, from {list(ALGORITHMS)}")
-    p.add_argument("--betas", nargs="+", type=float, default=list(DEFAULT_BETAS), help="beta values in [0, 1]")
-    p.add_argument("--seeds", type=int, default=5, help="number of seeds per beta (seeds 0..N-1)")
-    p.add_argument(
-        "--total-steps",
-        type=int,
-        default=200_000,
-        help="environment steps per run, over all its parallel envs (the default: the best beta solves CartPole-v1 "
-        "and the whole default sweep fits 5 minutes on 2 CPU cores; README)",
-    )
-    p.add_argument(
-        "--num-envs",
-        type=int,
-        default=d.num_envs,
-        help="parallel environments per run (1 = the paper's online updates)",
-    )
-    p.add_argument("--behaviour", default=d.behaviour, help="behaviour policy: mixture, learned or fixed")
-    p.add_argument(
-        "--gap", type=float, default=d.gap, help="gap factor g of the mixture behaviour b = (1-g) pi + g uniform"
-    )
-    p.add_argument(
-        "--form",
-        default="exact",
-        help="RIS weight form: exact (Yamada et al.'s relative ratio, the sweep's default: with the default mixture "
-        "behaviour eq. 4 keeps every weight within about 20%% of 1, so beta barely acts) or paper (eq. 4)",
-    )
-    p.add_argument("--weight", default=d.weight, help="importance weight: ris, is, truncated-is or none")
-    p.add_argument("--max-weight", type=float, default=d.max_weight, help="truncation level of --weight truncated-is")
-    p.add_argument(
-        "--actor-optimizer", default=d.actor_optimizer, help=f"optimizer of the actor, from {list(ACTOR_OPTIMIZERS)}"
-    )
-    p.add_argument("--actor-lr", type=float, default=d.actor_lr, help="step of the actor's optimizer")
-    p.add_argument("--critic-lr", type=float, default=d.critic_lr, help="Adam step of the critic")
-    p.add_argument(
-        "--behaviour-lr", type=float, default=d.behaviour_lr, help="Adam step of a learned behaviour network"
-    )
-    p.add_argument(
-        "--fisher-lr", type=float, default=d.fisher_lr, help="step of the inverse-Fisher recursion (RIS-off-PNAC)"
-    )
-    p.add_argument(
-        "--fisher-damping",
-        type=float,
-        default=d.fisher_damping,
-        help="pull of the inverse Fisher towards I per score, in [0, 1), applied once per update compounded over its scores; 0 = the paper's recursion",
-    )
-    p.add_argument(
-        "--fisher-structure", default=d.fisher_structure, help="inverse Fisher: full, block, unit or woodbury"
-    )
-    p.add_argument(
-        "--max-grad-norm", type=float, default=d.max_grad_norm, help="global-norm clipping of each update, 0 for none"
-    )
-    p.add_argument("--gamma", type=float, default=d.gamma, help="discount")
-    p.add_argument(
-        "--hidden", type=int, nargs="+", default=list(d.hidden_sizes), help="hidden layer widths of actor and critic"
-    )
-    p.add_argument("--normalize-observations", action="store_true", help="running mean/std observation normalisation")
-    p.add_argument(
-        "--num-logs",
-        type=int,
-        default=d.num_logs,
-        help="logging chunks per run (one evaluation of pi at the end of each)",
-    )
-    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="evaluation episodes of pi per chunk")
-    p.add_argument(
-        "--segments", type=int, default=4, help="saves per algorithm (resume points); must divide --num-logs"
-    )
-    p.add_argument("--out", default=None, help="output folder (default results/sweep_beta/<env>)")
-    p.add_argument("--fresh", action="store_true", help="discard what --out holds and start over")
-    p.add_argument("--no-progress", "--quiet", dest="no_progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--preset",
         choices=tuple(PRESETS),
@@ -130,43 +66,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="'paper': the paper as written (learned CReLU behaviour network, eq. 4 on probabilities, no Fisher "
         "damping, plain SGD with the Fisher rate equal to the actor's step); options given explicitly still win",
     )
-    preset, _ = p.parse_known_args(argv)
-    p.set_defaults(**PRESETS[preset.preset])
-    args = p.parse_args(argv)
-    if preset.preset == "paper" and "--fisher-lr" not in (argv if argv is not None else sys.argv[1:]):
-        args.fisher_lr = args.actor_lr  # Algorithm 2 uses one step size for the actor and the Fisher recursion
-    return args
+    p.add_argument("--out", default=None, help="output folder (default results/sweep_beta/<env>)")
+    p.add_argument("--fresh", action="store_true", help="discard what --out holds and start over")
+    _common.add_quiet_option(p)
+    cli.add_options(p, DEFAULT_SPEC, exclude=("config",), title="the sweep")
+    cli.add_options(p, DEFAULT_CONFIG, exclude=("algo", "beta"), title="the learner (ris_jax.config.TrainConfig)")
+    return p.parse_args(argv)
 
 
-def build_spec(args: argparse.Namespace):
-    """The validated ``SweepSpec`` of the options; raises ``ConfigError`` (nothing compiled yet)."""
-    from ris_jax.sweep import SweepSpec
-
-    form = args.form
-    config = TrainConfig(
-        env=args.env,
-        total_steps=args.total_steps,
-        num_envs=args.num_envs,
-        gamma=args.gamma,
-        weight=args.weight,
-        form=form,
-        max_weight=args.max_weight,
-        behaviour=args.behaviour,
-        gap=args.gap,
-        actor_lr=args.actor_lr,
-        critic_lr=args.critic_lr,
-        behaviour_lr=args.behaviour_lr,
-        fisher_lr=args.fisher_lr,
-        fisher_damping=args.fisher_damping,
-        fisher_structure=args.fisher_structure,
-        actor_optimizer=args.actor_optimizer,
-        max_grad_norm=args.max_grad_norm,
-        hidden_sizes=tuple(args.hidden),
-        normalize_observations=args.normalize_observations,
-        num_logs=args.num_logs,
-        eval_episodes=args.eval_episodes,
-    )
-    return SweepSpec(config, tuple(args.algos), tuple(args.betas), args.seeds, args.segments).validate()
+def build_spec(args: argparse.Namespace) -> SweepSpec:
+    """The ``SweepSpec`` of the options, the preset applied; raises ``ConfigError`` (nothing compiled yet)."""
+    options = cli.given(args, TrainConfig)
+    preset = PRESETS[args.preset]
+    if args.preset == "paper" and "fisher_lr" not in options:
+        preset = {**preset, "fisher_lr": options.get("actor_lr", DEFAULT_CONFIG.actor_lr)}
+    config = dataclasses.replace(DEFAULT_CONFIG, **{**preset, **options})
+    return dataclasses.replace(DEFAULT_SPEC, config=config, **cli.given(args, SweepSpec))
 
 
 def _error(message: str) -> int:
@@ -182,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         spec = build_spec(args)
     except ConfigError as err:
         return _error(str(err))
-    out = Path(args.out or f"results/sweep_beta/{args.env}")
+    out = Path(args.out or f"results/sweep_beta/{spec.config.env}")
     if out.exists() and not out.is_dir():
         return _error(f"--out {str(out)!r} exists and is not a folder")
 
@@ -237,9 +152,7 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
     if args.fresh:
         for name in REPORT_FILES:
             (out / name).unlink(missing_ok=True)
-    bar = tqdm(
-        total=len(spec.algos) * spec.segments, desc="sweep", unit="segment", disable=args.no_progress, file=sys.stderr
-    )
+    bar = tqdm(total=len(spec.algos) * spec.segments, desc="sweep", unit="segment", disable=args.quiet, file=sys.stderr)
     started: dict[str, float] = {}
     shown: dict[str, int] = {}
     wall: dict[str, float] = {}
@@ -255,7 +168,7 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
             raise StopRequested(stop[0])
 
     print(
-        f"{args.env}: {len(spec.algos)} algorithms x {len(spec.betas)} betas x {spec.seeds} seeds, "
+        f"{spec.config.env}: {len(spec.algos)} algorithms x {len(spec.betas)} betas x {spec.seeds} seeds, "
         f"{spec.config.env_steps:,} env steps per run, {spec.num_runs} runs per compiled program "
         f"on {len(jax.devices())} {jax.devices()[0].platform} device(s)",
         file=sys.stderr,
@@ -267,7 +180,7 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
     finally:
         bar.close()
 
-    rows = report.summary_rows(args.env, results, spec.config.env_steps, wall)
+    rows = report.summary_rows(spec.config.env, results, spec.config.env_steps, wall)
     report.write_csv(out / "summary.csv", rows, report.SUMMARY_COLUMNS)
     bad = report.nonfinite_runs(results)
     report.write_csv(out / "nonfinite.csv", bad, report.NONFINITE_COLUMNS)
@@ -281,7 +194,7 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
         },
     )
     header = (
-        f"# Beta sweep on {args.env}\n\n{spec.config.env_steps:,} environment steps per run, "
+        f"# Beta sweep on {spec.config.env}\n\n{spec.config.env_steps:,} environment steps per run, "
         f"{spec.config.num_envs} parallel envs, behaviour `{spec.config.behaviour}` (gap {spec.config.gap}), "
         f"weight `{spec.config.weight}` form `{spec.config.form}`, {spec.seeds} seeds; means with Student-t 95% CI over seeds.\n"
         f"`return_last100`: mean return of the last 100 behaviour episodes of a run; `eval_return`: mean return of "
@@ -305,7 +218,7 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
     (out / "summary.md").write_text(
         header + report.markdown_table(rows, table_columns) + "\n" + report.beta_effect(results)
     )
-    figures = report.plot_sweep(out, args.env, results)
+    figures = report.plot_sweep(out, spec.config.env, results)
     for row in rows:
         print(
             f"{row['algo']:>13} beta={row['beta']:.2f}  eval {row['eval_return_mean']:8.1f} +- {row['eval_return_ci95']:6.1f}   "

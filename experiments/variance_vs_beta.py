@@ -28,11 +28,8 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
-sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
-
-import _common  # noqa: E402
+import _common
 
 NUM_ACTIONS = 5
 PAPER_SIMS = 1000
@@ -43,9 +40,7 @@ ESTIMATORS = ("ris-paper", "ris-exact", "is")
 def parse_args(argv=None):
     p = _common.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="results/variance_vs_beta", help="output folder")
-    p.add_argument(
-        "--sims", "--seeds", dest="sims", type=_common.positive_int, default=PAPER_SIMS, help="simulations per beta"
-    )
+    p.add_argument("--seeds", type=_common.positive_int, default=PAPER_SIMS, help="simulations (seeds) per beta")
     p.add_argument(
         "--samples", type=_common.positive_int, default=1000, help="actions A ~ b drawn in each simulation (>= 2)"
     )
@@ -59,16 +54,16 @@ def parse_args(argv=None):
         default=1.0,
         help="standard deviation of the random policy logits",
     )
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed")
+    p.add_argument("--key-seed", type=int, default=0, help="PRNG seed of the simulations")
     p.add_argument(
         "--full",
         action="store_true",
         help=f"the paper's counts ({PAPER_SIMS} simulations per beta; the default already uses them)",
     )
-    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress lines")
+    _common.add_quiet_option(p)
     args = p.parse_args(argv)
     if args.full:
-        args.sims = PAPER_SIMS
+        args.seeds = PAPER_SIMS
     _common.check(args.samples >= 2, f"--samples must be >= 2 for a sample variance; got {args.samples}")
     _common.check(len(set(args.betas)) == len(args.betas), f"--betas has duplicates: {args.betas}")
     args.betas = sorted(args.betas)
@@ -258,11 +253,13 @@ def main(argv=None) -> int:
 
     start = time.time()
     _common.progress(
-        f"variance_vs_beta: {args.sims} simulations x {len(args.betas)} betas x "
-        f"{args.samples} samples, seed {args.seed}",
+        f"variance_vs_beta: {args.seeds} simulations x {len(args.betas)} betas x "
+        f"{args.samples} samples, seed {args.key_seed}",
         args.quiet,
     )
-    results = simulate(jax.random.PRNGKey(args.seed), args.betas, args.sims, args.samples, args.gamma, args.logit_scale)
+    results = simulate(
+        jax.random.PRNGKey(args.key_seed), args.betas, args.seeds, args.samples, args.gamma, args.logit_scale
+    )
     _common.progress(f"simulated in {time.time() - start:.1f} s", args.quiet)
     rows = summarise(results, args.betas)
     _common.write_csv(out / "variance_vs_beta.csv", rows)
@@ -285,8 +282,8 @@ def main(argv=None) -> int:
     )
     text = (
         '# Variance versus beta (paper section "Variance versus Beta", Theorem 2)\n\n'
-        f"{args.sims} simulations per beta, {NUM_ACTIONS} actions, {args.samples} actions A ~ b per simulation, "
-        f"gamma = {args.gamma}, policy logits ~ N(0, {args.logit_scale}^2), R(a) ~ U[0, 1], seed {args.seed}. "
+        f"{args.seeds} simulations per beta, {NUM_ACTIONS} actions, {args.samples} actions A ~ b per simulation, "
+        f"gamma = {args.gamma}, policy logits ~ N(0, {args.logit_scale}^2), R(a) ~ U[0, 1], seed {args.key_seed}. "
         "Variances are per simulation (over its samples), then averaged over simulations. "
         "'estimate var' is the variance of the one-sample estimate mu_beta(A) R(A) of E_pi[R]. "
         f"Wall time {elapsed:.1f} s.\n\n"
@@ -300,8 +297,8 @@ def main(argv=None) -> int:
         out / "config.json",
         {
             "experiment": "variance_vs_beta",
-            "seed": args.seed,
-            "sims": args.sims,
+            "seed": args.key_seed,
+            "sims": args.seeds,
             "samples": args.samples,
             "betas": args.betas,
             "gamma": args.gamma,

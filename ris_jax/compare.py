@@ -375,7 +375,7 @@ def plan_runs(spec: ComparisonSpec) -> list[Run]:
                 num_logs = logging_chunks(max_logs, spec.num_logs)
                 if num_logs < spec.num_logs:
                     notes.append(f"{num_logs} logging chunks ({max_logs} updates fit the budget)")
-                config = cls(**{**common, "num_logs": num_logs}, **values).validate()
+                config = cls(**{**common, "num_logs": num_logs}, **values)
             except TypeError as err:
                 raise ValueError(f"{algo} on {task_name}: {err}") from None
             except ValueError as err:

@@ -1,19 +1,24 @@
-"""Configuration of the RIS learners, and its validation.
+"""Configuration of the RIS learners: one frozen dataclass, each field marked static or traced.
 
-``TrainConfig`` holds what fixes the compiled program's shape (static: env,
-widths, step counts, modes). ``HyperParams`` holds what a sweep varies
-(beta, gap, learning rates): traced leaves, so ``jax.vmap`` over them needs no
-recompilation.
+``TrainConfig`` is the whole configuration of a RIS-off-PAC / RIS-off-PNAC
+run. Its ``static`` fields fix the compiled program (env, widths, step
+counts, modes); its ``traced`` fields (beta, gap, learning rates, the Fisher
+rate and damping) enter the program as float32 values, gathered in
+``HyperParams``, so ``jax.vmap`` over any of them needs no recompilation
+(``ris_jax.grid``). Each traced field is declared once, here: ``HyperParams``
+is built from them, and its values are the config's unless a grid axis
+replaces them.
 
-Every check raises ``ConfigError`` (a ``ValueError``) naming the field, the
+A ``TrainConfig`` is validated once, at construction (``__post_init__``):
+every check raises ``ConfigError`` (a ``ValueError``) naming the field, the
 bad value and what is allowed, before anything is compiled.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
-import math
 from typing import Any
 
 import flax.struct
@@ -21,59 +26,48 @@ import jax.numpy as jnp
 
 from ris_jax.behaviour import BEHAVIOUR_MODES
 from ris_jax.errors import ConfigError
+from ris_jax.fields import (
+    check_fields,
+    check_flag,
+    check_non_negative,
+    check_pairs,
+    check_positive,
+    check_positive_int,
+    check_sizes,
+    check_unit_interval,
+    check_unit_interval_open_right,
+    check_value,
+    static,
+    traced,
+    traced_names,
+)
 from ris_jax.natural_gradient import STRUCTURES as FISHER_STRUCTURES
 from ris_jax.networks import ACTIVATIONS
 from ris_jax.weights import WEIGHT_FORMS, WEIGHT_KINDS
 
-__all__ = ["ConfigError", "HyperParams", "TrainConfig", "check_traced", "config_to_dict", "validate_beta"]
+__all__ = ["ConfigError", "HyperParams", "TRACED_FIELDS", "TrainConfig", "check_traced", "config_to_dict"]
 
 ALGORITHMS = ("ris-off-pac", "ris-off-pnac")
 ACTOR_OPTIMIZERS = ("adam", "sgd")
 
 
-def _choice(field: str, value: Any, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ConfigError(f"{field}={value!r} is not allowed; choose one of {list(allowed)}")
+def _check_env(field: str, value: Any) -> None:
+    import envs  # local: envs imports nothing of ris_jax, keep the dependency one-way
+
+    if value not in envs.registered():
+        raise ConfigError(f"{field}={value!r} is not known; choose one of {list(envs.registered())}")
 
 
-def _positive(field: str, value: Any, *, integer: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
-    if integer:
-        ok = ok and isinstance(value, int)
-    if not ok:
-        kind = "a positive integer" if integer else "a positive finite number"
-        raise ConfigError(f"{field}={value!r} is not allowed; it must be {kind}")
+@functools.lru_cache(maxsize=64)
+def _env_problem(env: str, overrides: tuple[tuple[str, Any], ...]) -> str | None:
+    """Why ``envs.make(env, **overrides)`` fails, or None; cached, as building Humanoid takes seconds."""
+    import envs
 
-
-def _in_unit_interval(field: str, value: Any, *, open_right: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and 0.0 <= value and (value < 1.0 if open_right else value <= 1.0)
-    if not ok:
-        interval = "[0, 1)" if open_right else "[0, 1]"
-        raise ConfigError(f"{field}={value!r} is not allowed; it must lie in {interval}")
-
-
-def validate_beta(beta: Any, field: str = "beta") -> float:
-    """Check one beta value (a Python number in [0, 1], not NaN) and return it as float."""
-    _in_unit_interval(field, beta)
-    return float(beta)
-
-
-# The allowed range of every traced field of HyperParams: one place for TrainConfig and the grid's axes.
-_TRACED_CHECKS = {
-    "beta": _in_unit_interval,
-    "gap": _in_unit_interval,
-    "actor_lr": _positive,
-    "critic_lr": _positive,
-    "behaviour_lr": _positive,
-    "fisher_lr": lambda field, value: _in_unit_interval(field, value, open_right=True),
-    "fisher_damping": lambda field, value: _in_unit_interval(field, value, open_right=True),
-}
-
-
-def check_traced(name: str, value: Any, field: str | None = None) -> None:
-    """Raise ``ConfigError`` unless ``value`` is allowed for the traced field ``name`` (reported as ``field``)."""
-    _TRACED_CHECKS[name](field or name, value)
+    try:
+        envs.make(env, **dict(overrides))
+    except (TypeError, ValueError) as err:
+        return str(err)
+    return None
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
@@ -81,88 +75,100 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
-@flax.struct.dataclass
-class HyperParams:
-    """The traced knobs of one run: a sweep vmaps over any of them."""
-
-    beta: Any
-    gap: Any
-    actor_lr: Any
-    critic_lr: Any
-    behaviour_lr: Any
-    fisher_lr: Any
-    fisher_damping: Any
-
-
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Static configuration of one RIS-off-PAC / RIS-off-PNAC run.
+    """Configuration of one RIS-off-PAC / RIS-off-PNAC run (each field's ``help`` says what it is).
 
-    Attributes:
-      algo: ``ris-off-pac`` (Algorithm 1) or ``ris-off-pnac`` (Algorithm 2).
-      env: an ``envs`` name, e.g. ``CartPole-v1``.
-      env_overrides: ``((field, value), ...)`` replacing fields of the env params.
-      total_steps: environment steps per run, summed over the parallel envs.
-      num_envs: parallel environments per run; each update uses one transition
-        from each (``num_envs = 1`` is the paper exactly).
-      gamma: discount.
-      weight: ``ris`` (the paper), ``is`` (ordinary ratio), ``truncated-is`` or
-        ``none`` (no correction).
-      form: RIS weight form, ``paper`` (eq. 4) or ``exact`` (Yamada et al.).
-      max_weight: truncation level of ``truncated-is``.
-      behaviour: ``mixture``, ``learned`` or ``fixed`` (see ``ris_jax.behaviour``).
-      beta, gap, actor_lr, critic_lr, behaviour_lr, fisher_lr: defaults of the
-        traced ``HyperParams``. ``fisher_lr`` is the step of the inverse-Fisher
-        recursion (alpha of Bhatnagar et al. eq. 26), used by ``ris-off-pnac``.
-        ``fisher_damping`` pulls the inverse Fisher towards I, a rate per
-        score applied once per update compounded over its N scores,
-        1 - (1 - fisher_damping)^N (``ris_jax.natural_gradient``); 0 is the paper's recursion exactly,
-        which lets G^-1 grow like (1 - alpha)^-t along directions no score
-        excites (the softmax shift, dead units). A value above ``fisher_lr``
-        keeps it bounded.
-      fisher_structure: ``full`` (the paper's per-sample Sherman-Morrison
-        recursion, its N samples folded in by one exact batched update),
-        ``woodbury`` (the mean outer product, one recursion step per update), ``block`` (one
-        block per parameter leaf) or ``unit`` (one block per output unit, for
-        large actors such as Humanoid's: 5.8 MB per run instead of 160 MB).
-      actor_optimizer: ``adam`` (the paper) or ``sgd``; receives the (natural) gradient.
-      max_grad_norm: global-norm clipping of each update, 0 for none.
-      hidden_sizes / activation: actor and critic; behaviour_hidden_sizes /
-        behaviour_activation: the behaviour network (paper: 24 CReLU units).
-      normalize_observations: running mean/std normalisation of observations.
-      num_logs: logging chunks per run (one evaluation at the end of each).
-      eval_episodes: evaluation episodes of pi per chunk.
-      recent_episodes: size of the buffer of recent behaviour-episode returns.
+    ``fisher_damping`` pulls the inverse Fisher towards I, a rate per score
+    applied once per update compounded over its N scores, 1 - (1 -
+    fisher_damping)^N (``ris_jax.natural_gradient``); 0 is the paper's
+    recursion exactly, which lets G^-1 grow like (1 - alpha)^-t along
+    directions no score excites (the softmax shift, dead units). A value
+    above ``fisher_lr`` keeps it bounded.
     """
 
-    algo: str = "ris-off-pac"
-    env: str = "CartPole-v1"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    total_steps: int = 200_000
-    num_envs: int = 16
-    gamma: float = 0.99
-    weight: str = "ris"
-    form: str = "paper"
-    max_weight: float = 1.0
-    behaviour: str = "mixture"
-    beta: float = 0.5
-    gap: float = 0.3
-    actor_lr: float = 1e-3
-    critic_lr: float = 5e-3
-    behaviour_lr: float = 1e-3
-    fisher_lr: float = 0.01
-    fisher_damping: float = 0.02
-    fisher_structure: str = "full"
-    actor_optimizer: str = "adam"
-    max_grad_norm: float = 0.0
-    hidden_sizes: tuple[int, ...] = (24,)
-    activation: str = "relu"
-    behaviour_hidden_sizes: tuple[int, ...] = (24,)
-    behaviour_activation: str = "crelu"
-    normalize_observations: bool = False
-    num_logs: int = 20
-    eval_episodes: int = 10
-    recent_episodes: int = 100
+    algo: str = static("ris-off-pac", "ris-off-pac (Algorithm 1) or ris-off-pnac (Algorithm 2)", choices=ALGORITHMS)
+    env: str = static("CartPole-v1", "environment name (envs.registered() lists them)", check=_check_env)
+    env_overrides: tuple[tuple[str, Any], ...] = static(
+        (), "FIELD=VALUE pairs replacing fields of the environment's params", check=check_pairs
+    )
+    total_steps: int = static(
+        200_000, "environment steps per run, summed over its parallel envs", check=check_positive_int
+    )
+    num_envs: int = static(
+        16,
+        "parallel environments per run; each update uses one transition from each (1 = the paper's online updates)",
+        check=check_positive_int,
+    )
+    gamma: float = static(0.99, "discount", check=check_unit_interval)
+    weight: str = static(
+        "ris", "importance weight: ris (the paper), is, truncated-is or none (no correction)", choices=WEIGHT_KINDS
+    )
+    form: str = static(
+        "paper",
+        "RIS weight form: paper (eq. 4) or exact (Yamada et al.'s relative density ratio)",
+        choices=WEIGHT_FORMS,
+    )
+    max_weight: float = static(1.0, "truncation level of weight truncated-is", check=check_positive)
+    behaviour: str = static(
+        "mixture", "behaviour policy: mixture, learned or fixed (ris_jax.behaviour)", choices=BEHAVIOUR_MODES
+    )
+    beta: float = traced(0.5, "RIS smoothing parameter beta in [0, 1]", check=check_unit_interval)
+    gap: float = traced(
+        0.3, "gap factor g of the mixture behaviour b = (1-g) pi + g uniform", check=check_unit_interval
+    )
+    actor_lr: float = traced(1e-3, "step of the actor's optimizer", check=check_positive)
+    critic_lr: float = traced(5e-3, "Adam step of the critic", check=check_positive)
+    behaviour_lr: float = traced(1e-3, "Adam step of a learned behaviour network", check=check_positive)
+    fisher_lr: float = traced(
+        0.01,
+        "step alpha of the inverse-Fisher recursion (Bhatnagar et al. eq. 26), in [0, 1); ris-off-pnac",
+        check=check_unit_interval_open_right,
+    )
+    fisher_damping: float = traced(
+        0.02,
+        "pull of the inverse Fisher towards I per score, in [0, 1), applied once per update compounded over "
+        "its scores; 0 = the paper's recursion",
+        check=check_unit_interval_open_right,
+    )
+    fisher_structure: str = static(
+        "full",
+        "inverse Fisher: full (the paper's per-sample recursion, a batch folded in by one exact update), "
+        "woodbury (the batch mean, one recursion step per update), block (one block per parameter leaf) or "
+        "unit (one block per output unit, for large actors such as Humanoid's)",
+        choices=FISHER_STRUCTURES,
+    )
+    actor_optimizer: str = static(
+        "adam",
+        "optimizer of the actor, adam (the paper) or sgd; it receives the (natural) gradient",
+        choices=ACTOR_OPTIMIZERS,
+    )
+    max_grad_norm: float = static(0.0, "global-norm clipping of each update, 0 for none", check=check_non_negative)
+    hidden_sizes: tuple[int, ...] = static((24,), "hidden layer widths of actor and critic", check=check_sizes)
+    activation: str = static("relu", "activation of actor and critic", choices=tuple(ACTIVATIONS))
+    behaviour_hidden_sizes: tuple[int, ...] = static(
+        (24,), "hidden layer widths of a learned or fixed behaviour network (paper: 24 CReLU units)", check=check_sizes
+    )
+    behaviour_activation: str = static("crelu", "activation of the behaviour network", choices=tuple(ACTIVATIONS))
+    normalize_observations: bool = static(False, "running mean/std normalisation of observations", check=check_flag)
+    num_logs: int = static(
+        20, "logging chunks per run (one evaluation of pi at the end of each)", check=check_positive_int
+    )
+    eval_episodes: int = static(10, "evaluation episodes of pi per chunk", check=check_positive_int)
+    recent_episodes: int = static(
+        100, "size of the buffer of recent behaviour-episode returns", check=check_positive_int
+    )
+
+    def __post_init__(self):
+        check_fields(self)
+        if self.updates_per_log < 1:
+            raise ConfigError(
+                f"total_steps={self.total_steps} is too small for num_envs={self.num_envs} and "
+                f"num_logs={self.num_logs}; it must be at least num_envs * num_logs = {self.num_envs * self.num_logs}"
+            )
+        problem = _env_problem(self.env, self.env_overrides)
+        if problem is not None:
+            raise ConfigError(f"env_overrides={self.env_overrides!r} is not allowed for env={self.env!r}: {problem}")
 
     @property
     def num_updates(self) -> int:
@@ -179,52 +185,32 @@ class TrainConfig:
         return self.updates_per_log * self.num_logs * self.num_envs
 
     def hyperparams(self, **overrides: Any) -> HyperParams:
-        """The default traced knobs, with ``overrides`` (e.g. ``beta=0.3``)."""
-        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(HyperParams)}
+        """The traced fields as float32 ``HyperParams``, with ``overrides`` (e.g. ``beta=0.3``)."""
+        values = {name: getattr(self, name) for name in TRACED_FIELDS}
         values.update(overrides)
         return HyperParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 
-    def validate(self) -> TrainConfig:
-        """Raise ``ConfigError`` on the first bad field; return ``self`` when all are good."""
-        import envs  # local: envs imports nothing of ris_jax, keep the dependency one-way
 
-        _choice("algo", self.algo, ALGORITHMS)
-        if self.env not in envs.registered():
-            raise ConfigError(f"env={self.env!r} is not known; choose one of {list(envs.registered())}")
-        for field in ("total_steps", "num_envs", "num_logs", "eval_episodes", "recent_episodes"):
-            _positive(field, getattr(self, field), integer=True)
-        for field in _TRACED_CHECKS:
-            check_traced(field, getattr(self, field))
-        _positive("max_weight", self.max_weight)
-        _in_unit_interval("gamma", self.gamma)
-        _choice("weight", self.weight, WEIGHT_KINDS)
-        _choice("form", self.form, WEIGHT_FORMS)
-        _choice("behaviour", self.behaviour, BEHAVIOUR_MODES)
-        _choice("fisher_structure", self.fisher_structure, FISHER_STRUCTURES)
-        _choice("actor_optimizer", self.actor_optimizer, ACTOR_OPTIMIZERS)
-        _choice("activation", self.activation, tuple(ACTIVATIONS))
-        _choice("behaviour_activation", self.behaviour_activation, tuple(ACTIVATIONS))
-        if not (
-            isinstance(self.max_grad_norm, (int, float))
-            and math.isfinite(self.max_grad_norm)
-            and self.max_grad_norm >= 0
-        ):
-            raise ConfigError(f"max_grad_norm={self.max_grad_norm!r} is not allowed; it must be >= 0 (0 = no clipping)")
-        for field in ("hidden_sizes", "behaviour_hidden_sizes"):
-            sizes = getattr(self, field)
-            if not (isinstance(sizes, tuple) and sizes and all(isinstance(s, int) and s > 0 for s in sizes)):
-                raise ConfigError(
-                    f"{field}={sizes!r} is not allowed; it must be a non-empty tuple of positive integers"
-                )
-        if self.updates_per_log < 1:
-            raise ConfigError(
-                f"total_steps={self.total_steps} is too small for num_envs={self.num_envs} and "
-                f"num_logs={self.num_logs}; it must be at least num_envs * num_logs = {self.num_envs * self.num_logs}"
-            )
-        try:
-            envs.make(self.env, **dict(self.env_overrides))
-        except (TypeError, ValueError) as err:
-            raise ConfigError(
-                f"env_overrides={self.env_overrides!r} is not allowed for env={self.env!r}: {err}"
-            ) from None
-        return self
+TRACED_FIELDS = traced_names(TrainConfig)
+
+
+def check_traced(name: str, value: Any, field: str | None = None) -> None:
+    """Raise ``ConfigError`` unless ``value`` is allowed for the traced field ``name`` (reported as ``field``)."""
+    check_value(TrainConfig, name, value, field)
+
+
+# The traced values of one run (or, with a leading axis, of many): a pytree with one leaf per traced
+# field of TrainConfig, built from those fields so that each is declared once.
+HyperParams = flax.struct.dataclass(
+    type(
+        "HyperParams",
+        (),
+        {
+            "__module__": __name__,
+            "__doc__": "The traced values of a run, one leaf per traced field of ``TrainConfig``: "
+            + ", ".join(TRACED_FIELDS)
+            + ".",
+            "__annotations__": dict.fromkeys(TRACED_FIELDS, "Any"),
+        },
+    )
+)

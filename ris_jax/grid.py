@@ -35,7 +35,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ris_jax import store
-from ris_jax.config import ConfigError, HyperParams, TrainConfig, check_traced, config_to_dict
+from ris_jax.config import TRACED_FIELDS, ConfigError, HyperParams, TrainConfig, check_traced, config_to_dict
+from ris_jax.fields import static
 from ris_jax.train import make_learner
 
 RESULT_FORMAT_VERSION = 3
@@ -56,15 +57,18 @@ class Grid:
 
     config: TrainConfig
     axes: Any
-    seeds: int
-    key_seed: int | None = None
-    segments: int = 1
-    seed_name: str = "seed"
+    seeds: int = static(1, "seeds per grid point (seeds 0 .. N-1, the same keys at every point)")
+    key_seed: int | None = static(
+        None, "when given, seed s runs with key s of split(PRNGKey(key_seed), seeds) instead of PRNGKey(s)"
+    )
+    segments: int = static(
+        1, "calls of the compiled program, each followed by a save (resume points); must divide num_logs"
+    )
+    seed_name: str = static("seed", "the name of the seed column in the results")
 
     def __post_init__(self):
         pairs = tuple(self.axes.items()) if isinstance(self.axes, Mapping) else tuple(self.axes)
-        self.config.validate()
-        fields = [f.name for f in dataclasses.fields(HyperParams)] if isinstance(self.config, TrainConfig) else []
+        fields = list(TRACED_FIELDS) if isinstance(self.config, TrainConfig) else []
         for name, values in pairs:
             if name not in fields:
                 raise ConfigError(f"axes: {name!r} is not a traced field; choose from {fields}")
@@ -81,7 +85,7 @@ class Grid:
             for i, key in enumerate(keys):
                 if key in keys[:i]:
                     raise ConfigError(
-                        f"{name}s={list(values)!r} is not allowed; {values[i]!r} appears more than once "
+                        f"{name}s={values!r} is not allowed; {values[i]!r} appears more than once "
                         "(each value once; seeds give the repeats)"
                     )
         if isinstance(self.seeds, (tuple, list)):

@@ -36,7 +36,6 @@ bit, as an uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
-import numbers
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -46,7 +45,8 @@ import numpy as np
 
 from ris_jax import grid as grid_lib
 from ris_jax import store
-from ris_jax.config import ALGORITHMS, ConfigError, TrainConfig, config_to_dict, validate_beta
+from ris_jax.config import ALGORITHMS, ConfigError, TrainConfig, config_to_dict
+from ris_jax.fields import static
 from ris_jax.store import FINGERPRINT_KEY, save_json, save_npz
 
 __all__ = [
@@ -63,57 +63,46 @@ __all__ = [
 RESULT_FORMAT_VERSION = 2
 
 
+DEFAULT_BETAS = tuple(round(0.1 * i, 1) for i in range(11))
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
-    """What a sweep runs.
+    """What a sweep runs; validated at construction (``ConfigError`` naming the first bad field).
 
-    Attributes:
-      config: the base configuration; ``algo`` and ``beta`` are set per run.
-      algos: algorithm names (``ris-off-pac``, ``ris-off-pnac``), each once.
-      betas: beta values, each in [0, 1] and each once.
-      seeds: number of seeds per beta (seeds ``0 .. seeds-1``).
-      segments: host round trips per algorithm (checkpoints); must divide
-        ``config.num_logs``.
+    ``config`` is the base configuration: ``algo`` is set per algorithm and
+    ``beta`` by the axis; ``betas`` are checked by ``ris_jax.grid.Grid`` against
+    the ``beta`` field of the config. The other fields' ``help`` says what they are.
     """
 
     config: TrainConfig
-    algos: tuple[str, ...]
-    betas: tuple[float, ...]
-    seeds: int
-    segments: int = 1
+    algos: tuple[str, ...] = static(ALGORITHMS, f"algorithms to sweep, each once, from {list(ALGORITHMS)}")
+    betas: tuple[float, ...] = static(DEFAULT_BETAS, "beta values in [0, 1], each once")
+    seeds: int = static(5, "seeds per beta (seeds 0 .. N-1, the same keys at every beta)")
+    segments: int = static(1, "saves per algorithm (resume points); must divide num_logs")
 
-    def validate(self) -> SweepSpec:
-        """Raise ``ConfigError`` naming the first bad field; return ``self`` when all are good."""
+    def __post_init__(self):
         if not (isinstance(self.algos, (tuple, list)) and self.algos and all(isinstance(a, str) for a in self.algos)):
             raise ConfigError(
                 f"algos={self.algos!r} is not allowed; give a non-empty tuple of names from {list(ALGORITHMS)}"
             )
-        _no_repeats("algos", self.algos, list(self.algos))
-        if not (isinstance(self.betas, (tuple, list)) and self.betas):
-            raise ConfigError(f"betas={self.betas!r} is not allowed; give a non-empty tuple of numbers in [0, 1]")
-        for i, beta in enumerate(self.betas):
-            if not (isinstance(beta, numbers.Real) and not isinstance(beta, bool)):
-                raise ConfigError(f"betas[{i}]={beta!r} is not allowed; it must be a number in [0, 1]")
-            validate_beta(float(beta), field=f"betas[{i}]")
-        _no_repeats("betas", self.betas, [float(np.float32(b)) for b in self.betas])
+        for i, algo in enumerate(self.algos):
+            if algo in self.algos[:i]:
+                raise ConfigError(
+                    f"algos={self.algos!r} is not allowed; {algo!r} appears more than once "
+                    "(each value once; seeds give the repeats)"
+                )
         for algo in self.algos:
             self.grid(algo)
-        return self
 
     def grid(self, algo: str) -> grid_lib.Grid:
         """The runs of ``algo``: betas x seeds of the config."""
         config = dataclasses.replace(self.config, algo=algo)
-        return grid_lib.Grid(config, {"beta": tuple(self.betas)}, self.seeds, segments=self.segments)
+        return grid_lib.Grid(config, {"beta": self.betas}, self.seeds, segments=self.segments)
 
     @property
     def num_runs(self) -> int:
         return len(self.betas) * int(self.seeds)
-
-    def run_betas(self) -> np.ndarray:
-        return np.repeat(np.asarray(self.betas, np.float32), int(self.seeds))
-
-    def run_seeds(self) -> np.ndarray:
-        return np.tile(np.arange(int(self.seeds), dtype=np.int32), len(self.betas))
 
     def fingerprint(self) -> dict[str, Any]:
         """Everything that determines the results (compared on resume)."""
@@ -127,21 +116,10 @@ class SweepSpec:
         }
 
 
-def _no_repeats(field: str, given: Sequence[Any], keys: list[Any]) -> None:
-    """Refuse ``given`` when two of its items have the same key (the first repeated item is named)."""
-    for i, key in enumerate(keys):
-        if key in keys[:i]:
-            raise ConfigError(
-                f"{field}={given!r} is not allowed; {given[i]!r} appears more than once "
-                "(each value once; seeds give the repeats)"
-            )
-
-
 _SWEEP_FILES = ("runs_*.npz", "progress_*.npz", "checkpoint_*")
 
 
 def _check_algo(spec: SweepSpec, algo: str) -> None:
-    spec.validate()
     if algo not in spec.algos:
         raise ConfigError(f"algo={algo!r} is not one of this sweep's algos {list(spec.algos)}")
 
@@ -190,7 +168,6 @@ def run_sweep(
     starts over. Damaged or foreign files are reported through the
     ``ris_jax.store`` logger and their part is recomputed.
     """
-    spec.validate()
 
     def run(algo: str, out: Path | None) -> dict[str, np.ndarray]:
         progress = (lambda done, total: on_segment(algo, done, total)) if on_segment else None

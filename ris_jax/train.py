@@ -1,8 +1,8 @@
 """RIS-off-PAC (Algorithm 1) and RIS-off-PNAC (Algorithm 2) as pure JAX programs.
 
-``make_train(config)`` returns ``train(key, beta, hyper=None)``: the whole run,
+``make_train(config)`` returns ``train(key, hyper=None)``: the whole run,
 environment stepping included, is ONE ``lax.scan``, so that
-``jax.jit(jax.vmap(train))(keys, betas)`` runs a beta x seed sweep as one
+``jax.jit(jax.vmap(train))(keys, hyper)`` runs a beta x seed sweep as one
 compiled program. Beta and the other ``HyperParams`` are traced values: a
 sweep over them never recompiles.
 
@@ -26,10 +26,14 @@ of the behaviour policy (docs/DESIGN.md, "The critic estimates V of the behaviou
 
 ``make_learner(config)`` exposes the pieces (``init``, ``run`` for a number of
 logging chunks) so that a sweep can save its state between chunks and resume.
+``update(model, state, batch)`` (steps 2-5 on a given batch) is a module-level
+function of the ``Model`` (environment and networks, ``build_model(config)``),
+callable and tested alone.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -90,21 +94,87 @@ class Batch(NamedTuple):
     boot_obs: jax.Array
 
 
-class Learner(NamedTuple):
-    """The parts of a run: the library's learner contract (``ris_jax.loop.Learner``) plus ``learn``.
+@dataclasses.dataclass(frozen=True)
+class Model:
+    """The static pieces of a RIS learner, built once from its config by ``build_model``.
 
-    ``init(key, hyper) -> state``; ``run(state, chunks, start=0) -> (state, metrics)``;
-    ``summary(state) -> metrics``; ``learn(state, batch) -> (state, info)`` is one
-    update of Algorithm 1 or 2 on a given ``Batch`` (no environment step), the
-    piece the transition tests check against a NumPy reference.
+    Attributes:
+      config: the configuration.
+      env: the plain environment (evaluation); ``train_env``: ``envs.AutoReset(env)`` (training).
+      env_params: the environment's params, ``config.env_overrides`` applied.
+      obs_dim: observation size.
+      dist: ``policies.Categorical`` or ``policies.DiagGaussian`` for the action space.
+      actor, critic, behaviour_net: the flax modules of pi, V and a learned or fixed b.
     """
 
     config: TrainConfig
-    init: Callable[[chex.PRNGKey, HyperParams], RunState]
+    env: Any
+    train_env: Any
+    env_params: Any
+    obs_dim: int
+    dist: Any
+    actor: Any
+    critic: Any
+    behaviour_net: Any
+
+    @property
+    def discrete(self) -> bool:
+        return isinstance(self.dist, policies.Categorical)
+
+    def importance(self, log_pi: jax.Array, log_b: jax.Array, beta: jax.Array) -> jax.Array:
+        """The configured importance weight ``[N]`` of ``log pi``, ``log b`` ``[N]`` (eq. 4 for ``ris``)."""
+        config = self.config
+        return weights.importance_weight(
+            config.weight, log_pi, log_b, beta, form=config.form, max_weight=config.max_weight
+        )
+
+    def log_pi(self, actor_params: Any, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """``log pi(a|s)`` of one observation ``[obs_dim]`` and action."""
+        return self.dist.log_prob(self.actor.apply(actor_params, obs), action)
+
+    def env_action(self, action: jax.Array) -> jax.Array:
+        """What the environment is given: Gaussian samples clipped to the action box (the
+        learner keeps the log-probability of the unclipped sample)."""
+        return action if self.discrete else jnp.clip(action, self.dist.low, self.dist.high)
+
+
+def build_model(config: TrainConfig) -> Model:
+    """The environment and networks of ``config`` (a valid config: it was checked at construction)."""
+    base_env, env_params = envs.make(config.env, **dict(config.env_overrides))
+    dist = policies.distribution_for(base_env.action_space(env_params))
+
+    def policy_net(hidden, activation):
+        if isinstance(dist, policies.Categorical):
+            return networks.CategoricalPolicy(dist.num_actions, hidden, activation)
+        return networks.GaussianPolicy(dist.action_dim, hidden, activation)
+
+    return Model(
+        config=config,
+        env=base_env,
+        train_env=envs.AutoReset(base_env),
+        env_params=env_params,
+        obs_dim=int(base_env.observation_space(env_params).shape[0]),
+        dist=dist,
+        actor=policy_net(config.hidden_sizes, config.activation),
+        critic=networks.ValueNetwork(config.hidden_sizes, config.activation),
+        behaviour_net=policy_net(config.behaviour_hidden_sizes, config.behaviour_activation),
+    )
+
+
+class Learner(NamedTuple):
+    """The library's learner contract (``ris_jax.loop.Learner``) plus the ``model`` it runs.
+
+    ``init(key, hyper=None) -> state``; ``run(state, chunks, start=0) -> (state, metrics)``;
+    ``summary(state) -> metrics``. One update on a given ``Batch`` is
+    ``update(learner.model, state, batch)``.
+    """
+
+    config: TrainConfig
+    init: Callable[..., RunState]
     run: Callable[..., tuple[RunState, Metrics]]
     summary: Callable[[RunState], Metrics]
     updates_per_chunk: int
-    learn: Callable[[RunState, Batch], tuple[RunState, Metrics]]
+    model: Model
 
 
 @flax.struct.dataclass
@@ -127,11 +197,6 @@ class _ChunkSums:
         return cls(EpisodeTally.zeros(), z, z, jnp.full((), -jnp.inf), z, z, z, z, jnp.zeros((), jnp.int32))
 
 
-def _count_nonfinite(*trees: Any) -> jax.Array:
-    leaves = jax.tree.leaves(trees)
-    return sum(jnp.sum(~jnp.isfinite(x), dtype=jnp.int32) for x in leaves)
-
-
 def _actor_optimizer(config: TrainConfig, hyper: HyperParams) -> optax.GradientTransformation:
     """Optimizer of pi; ``hyper`` leaves are traced, so it is built inside the trace."""
     parts = []
@@ -152,32 +217,88 @@ def _adam(config: TrainConfig, lr: jax.Array) -> optax.GradientTransformation:
     return optax.chain(*clip, optax.adam(lr))
 
 
+def update(model: Model, rs: RunState, batch: Batch) -> tuple[RunState, Metrics]:
+    """One update of Algorithm 1 or 2 on a given batch (steps 2-5; no environment step).
+
+    Critic, RIS weight, actor (natural for RIS-off-PNAC), learned behaviour,
+    in that order, all from the state's parameters before the update.
+
+    Returns the state with new parameters and optimizer states, and the
+    intermediate values ``delta``, ``mu``, ``critic_loss``, ``actor_loss``,
+    ``critic_grads``, ``actor_grads`` (for diagnostics and tests).
+    """
+    config, actor, critic, dist = model.config, model.actor, model.critic, model.dist
+    hyper = rs.hyper
+    obs, actions = batch.obs, batch.actions
+
+    # 2.-3. TD error and critic step.
+    def critic_objective(critic_params):
+        v_tm1 = critic.apply(critic_params, obs)
+        v_t = critic.apply(critic_params, batch.boot_obs)
+        per_env = jax.vmap(losses.critic_loss)(v_tm1, batch.reward, batch.discount, v_t)
+        return jnp.mean(per_env), jax.vmap(losses.td_error)(v_tm1, batch.reward, batch.discount, v_t)
+
+    (critic_loss, delta), critic_grads = jax.value_and_grad(critic_objective, has_aux=True)(rs.critic_params)
+    critic_updates, critic_opt_state = _adam(config, hyper.critic_lr).update(
+        critic_grads, rs.critic_opt_state, rs.critic_params
+    )
+    critic_params = optax.apply_updates(rs.critic_params, critic_updates)
+
+    # 4. Actor step with the RIS weight mu(pi, b).
+    log_pi = jax.vmap(dist.log_prob)(actor.apply(rs.actor_params, obs), actions)
+    mu = jax.lax.stop_gradient(model.importance(log_pi, batch.log_b, hyper.beta))
+
+    def actor_objective(actor_params):
+        lp = jax.vmap(model.log_pi, in_axes=(None, 0, 0))(actor_params, obs, actions)
+        return jnp.mean(jax.vmap(losses.weighted_policy_gradient_loss)(lp, mu, delta))
+
+    actor_loss, actor_grads = jax.value_and_grad(actor_objective)(rs.actor_params)
+    actor_tx = _actor_optimizer(config, hyper)
+    if config.algo == "ris-off-pnac":
+        scores = jax.vmap(jax.grad(model.log_pi), in_axes=(None, 0, 0))(rs.actor_params, obs, actions)
+        actor_updates, actor_opt_state = actor_tx.update(
+            actor_grads, rs.actor_opt_state, rs.actor_params, scores=scores
+        )
+    else:
+        actor_updates, actor_opt_state = actor_tx.update(actor_grads, rs.actor_opt_state, rs.actor_params)
+    actor_params = optax.apply_updates(rs.actor_params, actor_updates)
+
+    # 5. The learned behaviour network: on-policy actor-critic step.
+    behaviour_params, behaviour_opt_state = rs.behaviour_params, rs.behaviour_opt_state
+    if config.behaviour == "learned":
+
+        def behaviour_objective(params):
+            lb = jax.vmap(dist.log_prob)(model.behaviour_net.apply(params, obs), actions)
+            return jnp.mean(jax.vmap(losses.weighted_policy_gradient_loss)(lb, jnp.ones_like(lb), delta))
+
+        behaviour_grads = jax.grad(behaviour_objective)(rs.behaviour_params)
+        b_updates, behaviour_opt_state = _adam(config, hyper.behaviour_lr).update(
+            behaviour_grads, rs.behaviour_opt_state, rs.behaviour_params
+        )
+        behaviour_params = optax.apply_updates(rs.behaviour_params, b_updates)
+
+    rs = rs.replace(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        behaviour_params=behaviour_params,
+        actor_opt_state=actor_opt_state,
+        critic_opt_state=critic_opt_state,
+        behaviour_opt_state=behaviour_opt_state,
+    )
+    info = {"delta": delta, "mu": mu, "critic_loss": critic_loss, "actor_loss": actor_loss}
+    return rs, {**info, "critic_grads": critic_grads, "actor_grads": actor_grads}
+
+
 def make_learner(config: TrainConfig) -> Learner:
     """Build the pure pieces of a RIS-off-PAC / RIS-off-PNAC run for ``config``."""
-    config.validate()
-    base_env, env_params = envs.make(config.env, **dict(config.env_overrides))
-    env = envs.AutoReset(base_env)
-    obs_dim = int(base_env.observation_space(env_params).shape[0])
-    dist = policies.distribution_for(base_env.action_space(env_params))
-    discrete = isinstance(dist, policies.Categorical)
-
-    def policy_net(hidden, activation):
-        if discrete:
-            return networks.CategoricalPolicy(dist.num_actions, hidden, activation)
-        return networks.GaussianPolicy(dist.action_dim, hidden, activation)
-
-    actor = policy_net(config.hidden_sizes, config.activation)
-    behaviour_net = policy_net(config.behaviour_hidden_sizes, config.behaviour_activation)
-    critic = networks.ValueNetwork(config.hidden_sizes, config.activation)
+    model = build_model(config)
+    env, base_env, env_params, obs_dim = model.train_env, model.env, model.env_params, model.obs_dim
+    dist, actor, critic, behaviour_net = model.dist, model.actor, model.critic, model.behaviour_net
     n = config.num_envs
     samples_per_chunk = float(config.updates_per_log * n)
 
-    def importance(log_pi, log_b, beta):
-        return weights.importance_weight(
-            config.weight, log_pi, log_b, beta, form=config.form, max_weight=config.max_weight
-        )
-
-    def init(key: chex.PRNGKey, hyper: HyperParams) -> RunState:
+    def init(key: chex.PRNGKey, hyper: HyperParams | None = None) -> RunState:
+        hyper = config.hyperparams() if hyper is None else hyper
         actor_key, critic_key, behaviour_key, env_key, key = jax.random.split(key, 5)
         dummy = jnp.zeros((obs_dim,), jnp.float32)
         actor_params = actor.init(actor_key, dummy)
@@ -200,81 +321,6 @@ def make_learner(config: TrainConfig) -> Learner:
             first_nonfinite=jnp.full((), -1, jnp.int32),
             hyper=hyper,
         )
-
-    def to_env_action(action):
-        # Gaussian samples are clipped to the action box for the environment only;
-        # the learner keeps the log-probability of the unclipped sample.
-        return action if discrete else jnp.clip(action, dist.low, dist.high)
-
-    def log_pi_of(actor_params, obs, action):
-        return dist.log_prob(actor.apply(actor_params, obs), action)
-
-    def learn(rs: RunState, batch: Batch) -> tuple[RunState, Metrics]:
-        """Steps 2-5 on one batch of transitions: critic, RIS weight, actor (natural for PNAC), behaviour.
-
-        Returns the state with new parameters and optimizer states, and the
-        intermediate values ``delta``, ``mu``, ``critic_loss``, ``actor_loss``,
-        ``critic_grads``, ``actor_grads`` (for diagnostics and tests).
-        """
-        hyper = rs.hyper
-        obs, actions = batch.obs, batch.actions
-
-        # 2.-3. TD error and critic step.
-        def critic_objective(critic_params):
-            v_tm1 = critic.apply(critic_params, obs)
-            v_t = critic.apply(critic_params, batch.boot_obs)
-            per_env = jax.vmap(losses.critic_loss)(v_tm1, batch.reward, batch.discount, v_t)
-            return jnp.mean(per_env), jax.vmap(losses.td_error)(v_tm1, batch.reward, batch.discount, v_t)
-
-        (critic_loss, delta), critic_grads = jax.value_and_grad(critic_objective, has_aux=True)(rs.critic_params)
-        critic_updates, critic_opt_state = _adam(config, hyper.critic_lr).update(
-            critic_grads, rs.critic_opt_state, rs.critic_params
-        )
-        critic_params = optax.apply_updates(rs.critic_params, critic_updates)
-
-        # 4. Actor step with the RIS weight mu(pi, b).
-        log_pi = jax.vmap(dist.log_prob)(actor.apply(rs.actor_params, obs), actions)
-        mu = jax.lax.stop_gradient(importance(log_pi, batch.log_b, hyper.beta))
-
-        def actor_objective(actor_params):
-            lp = jax.vmap(log_pi_of, in_axes=(None, 0, 0))(actor_params, obs, actions)
-            return jnp.mean(jax.vmap(losses.weighted_policy_gradient_loss)(lp, mu, delta))
-
-        actor_loss, actor_grads = jax.value_and_grad(actor_objective)(rs.actor_params)
-        actor_tx = _actor_optimizer(config, hyper)
-        if config.algo == "ris-off-pnac":
-            scores = jax.vmap(jax.grad(log_pi_of), in_axes=(None, 0, 0))(rs.actor_params, obs, actions)
-            actor_updates, actor_opt_state = actor_tx.update(
-                actor_grads, rs.actor_opt_state, rs.actor_params, scores=scores
-            )
-        else:
-            actor_updates, actor_opt_state = actor_tx.update(actor_grads, rs.actor_opt_state, rs.actor_params)
-        actor_params = optax.apply_updates(rs.actor_params, actor_updates)
-
-        # 5. The learned behaviour network: on-policy actor-critic step.
-        behaviour_params, behaviour_opt_state = rs.behaviour_params, rs.behaviour_opt_state
-        if config.behaviour == "learned":
-
-            def behaviour_objective(params):
-                lb = jax.vmap(dist.log_prob)(behaviour_net.apply(params, obs), actions)
-                return jnp.mean(jax.vmap(losses.weighted_policy_gradient_loss)(lb, jnp.ones_like(lb), delta))
-
-            behaviour_grads = jax.grad(behaviour_objective)(rs.behaviour_params)
-            b_updates, behaviour_opt_state = _adam(config, hyper.behaviour_lr).update(
-                behaviour_grads, rs.behaviour_opt_state, rs.behaviour_params
-            )
-            behaviour_params = optax.apply_updates(rs.behaviour_params, b_updates)
-
-        rs = rs.replace(
-            actor_params=actor_params,
-            critic_params=critic_params,
-            behaviour_params=behaviour_params,
-            actor_opt_state=actor_opt_state,
-            critic_opt_state=critic_opt_state,
-            behaviour_opt_state=behaviour_opt_state,
-        )
-        info = {"delta": delta, "mu": mu, "critic_loss": critic_loss, "actor_loss": actor_loss}
-        return rs, {**info, "critic_grads": critic_grads, "actor_grads": actor_grads}
 
     def update_step(carry: tuple[RunState, _ChunkSums], _) -> tuple[tuple[RunState, _ChunkSums], None]:
         rs, sums = carry
@@ -299,27 +345,27 @@ def make_learner(config: TrainConfig) -> Learner:
             log_b = jax.vmap(dist.log_prob)(b_out, actions)
         log_b = jax.lax.stop_gradient(log_b)
         next_obs, env_state, reward, terminated, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-            env_keys, rs.env_state, to_env_action(actions), env_params
+            env_keys, rs.env_state, model.env_action(actions), env_params
         )
         # Bootstrap from the last observation of a finished episode, not the reset one.
         boot_obs = normalize(jnp.where(info["episode_done"][:, None], info["final_observation"], next_obs))
         discount = jax.vmap(losses.discount_from_flags, in_axes=(0, None))(terminated, config.gamma)
 
-        rs, learned = learn(rs, Batch(obs, actions, log_b, reward, discount, boot_obs))
+        rs, learned = update(model, rs, Batch(obs, actions, log_b, reward, discount, boot_obs))
         delta, mu, actor_grads, critic_grads = (learned[k] for k in ("delta", "mu", "actor_grads", "critic_grads"))
         critic_loss, actor_loss = learned["critic_loss"], learned["actor_loss"]
 
         done = info["episode_done"]
-        nonfinite = _count_nonfinite(critic_loss, actor_loss, mu, delta)
-        update = rs.update + 1
+        nonfinite = loop.count_nonfinite(critic_loss, actor_loss, mu, delta)
+        count = rs.update + 1
         rs = rs.replace(
             env_state=env_state,
             obs=next_obs,
             obs_stats=rs.obs_stats.update(next_obs) if config.normalize_observations else rs.obs_stats,
             recent=rs.recent.add(done, info["episode_return"], info["episode_length"]),
             key=key,
-            update=update,
-            first_nonfinite=jnp.where((rs.first_nonfinite < 0) & (nonfinite > 0), update, rs.first_nonfinite),
+            update=count,
+            first_nonfinite=jnp.where((rs.first_nonfinite < 0) & (nonfinite > 0), count, rs.first_nonfinite),
         )
         sums = _ChunkSums(
             tally=sums.tally.add(done, info["episode_return"], info["episode_length"]),
@@ -337,7 +383,7 @@ def make_learner(config: TrainConfig) -> Learner:
     def evaluate(rs: RunState, key: chex.PRNGKey) -> tuple[jax.Array, jax.Array]:
         def act(k, o):
             o = rs.obs_stats.normalize(o) if config.normalize_observations else o
-            return to_env_action(dist.sample(k, actor.apply(rs.actor_params, o)))
+            return model.env_action(dist.sample(k, actor.apply(rs.actor_params, o)))
 
         return evaluate_policy(key, base_env, env_params, act, config.eval_episodes)
 
@@ -347,7 +393,7 @@ def make_learner(config: TrainConfig) -> Learner:
         eval_returns, eval_lengths = evaluate(rs, eval_key)
         # The optimizer states too: an inverse Fisher can hold NaN for chunks before the
         # parameters do (seen on Humanoid, BENCHMARKS.md).
-        state_nonfinite = _count_nonfinite(
+        state_nonfinite = loop.count_nonfinite(
             rs.actor_params,
             rs.critic_params,
             rs.behaviour_params,
@@ -393,27 +439,19 @@ def make_learner(config: TrainConfig) -> Learner:
         """Whole-run records: the last finished behaviour episodes, oldest first, and the first non-finite update."""
         return {**loop.recent_records(rs.recent), "first_nonfinite": rs.first_nonfinite}
 
-    return Learner(config, init, run, summary, config.updates_per_log, learn)
+    return Learner(config, init, run, summary, config.updates_per_log, model)
 
 
 def make_train(config: TrainConfig) -> Callable[..., tuple[RunState, Metrics]]:
-    """Return the pure ``train(key, beta, hyper=None) -> (final_state, metrics)`` for ``config``.
+    """The pure ``train(key, hyper=None) -> (final_state, metrics)`` of ``config``: the one learner contract.
 
-    ``beta`` (and every leaf of ``hyper``, which defaults to
-    ``config.hyperparams()``) is traced, so ``jax.jit(jax.vmap(train))`` over
-    keys and betas compiles once. ``metrics`` holds per-chunk arrays with a
-    leading ``[num_logs]`` axis (``env_steps``, ``episode_return``,
-    ``eval_return``, ``weight_mean``, ``weight_var``, ...) and the whole-run
+    ``hyper`` (``HyperParams``, default ``config.hyperparams()``) is traced, so
+    ``jax.jit(jax.vmap(train))`` over keys and hyperparameters (beta, gap, ...)
+    compiles once. ``metrics`` holds per-chunk arrays with a leading
+    ``[num_logs]`` axis (``env_steps``, ``episode_return``, ``eval_return``,
+    ``weight_mean``, ``weight_var``, ...) and the whole-run
     ``recent_returns [recent_episodes]``, ``recent_lengths``, ``episodes_total``
     and ``first_nonfinite`` (the update where a non-finite value first
     appeared, -1 if never).
     """
-    learner = make_learner(config)
-
-    def train(key: chex.PRNGKey, beta: jax.Array, hyper: HyperParams | None = None):
-        hyper = config.hyperparams() if hyper is None else hyper
-        hyper = hyper.replace(beta=jnp.asarray(beta, jnp.float32))
-        state, metrics = learner.run(learner.init(key, hyper), config.num_logs)
-        return state, {**metrics, **learner.summary(state)}
-
-    return train
+    return loop.train_of(make_learner(config))

@@ -64,7 +64,7 @@ def run_corners(
     names = list(variants)
     hyper = jax.tree.map(lambda *xs: jnp.stack(xs), *[config.hyperparams(beta=beta, **variants[n]) for n in names])
     keys = jnp.stack([jax.random.PRNGKey(0)] * len(names))
-    metrics = jax.jit(jax.vmap(lambda k, h: train(k, h.beta, h)[1]))(keys, hyper)
+    metrics = jax.jit(jax.vmap(lambda k, h: train(k, h)[1]))(keys, hyper)
     metrics = jax.tree.map(np.asarray, metrics)
     return {name: {k: v[i] for k, v in metrics.items()} for i, name in enumerate(names)}
 

@@ -249,26 +249,23 @@ def test_bad_field_values_are_rejected(make, field):
 
 
 @pytest.mark.parametrize(
-    "config, message",
+    "make, message",
     [
-        (PPOConfig(env="NoSuchEnv-v0"), "NoSuchEnv-v0"),
-        (PPOConfig(env_overrides=(("no_such_field", 1),)), "no_such_field"),
-        (SACConfig(env="CartPole-v1"), "discrete"),
-        (PGConfig(rollout_length=499), "rollout_length=499"),
+        (lambda: PPOConfig(env="NoSuchEnv-v0"), "NoSuchEnv-v0"),
+        (lambda: PPOConfig(env_overrides=(("no_such_field", 1),)), "no_such_field"),
+        (lambda: SACConfig(env="CartPole-v1"), "discrete"),
+        (lambda: PGConfig(rollout_length=499), "rollout_length=499"),
     ],
 )
-def test_environment_dependent_errors(config, message):
+def test_environment_dependent_errors_at_construction(make, message):
     with pytest.raises(ConfigError, match=message):
-        config.validate()
-    make_train = {PPOConfig: ppo.make_train, SACConfig: sac.make_train, PGConfig: pg.make_train}[type(config)]
-    with pytest.raises(ConfigError, match=message):
-        make_train(config)
+        make()
 
 
 def test_registry_names_every_baseline():
     assert set(BASELINES) == {"a3c", "ppo", "pg", "sac"}
     for config_class, make_train in BASELINES.values():
-        assert callable(make_train) and config_class().validate() is not None
+        assert callable(make_train) and isinstance(config_class(), config_class)
 
 
 # --------------------------------------------------------------------------- learning runs

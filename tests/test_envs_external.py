@@ -312,6 +312,6 @@ def test_a_learner_runs_on_a_gymnax_env_and_a_registered_one(clean_registry):
 
     envs.register("Walk", functools.partial(envs.from_constructor, Walk))
     for name in ("gymnax:CartPole-v1", "Walk"):
-        config = TrainConfig(env=name, total_steps=256, num_envs=4, num_logs=2, eval_episodes=2).validate()
-        _, metrics = jax.jit(make_train(config))(jax.random.PRNGKey(0), 0.5)
+        config = TrainConfig(env=name, total_steps=256, num_envs=4, num_logs=2, eval_episodes=2)
+        _, metrics = jax.jit(make_train(config))(jax.random.PRNGKey(0))
         assert np.isfinite(np.asarray(metrics["eval_return"])).all()

@@ -36,7 +36,7 @@ def test_variance_vs_beta_small(tmp_path):
         "variance_vs_beta.py",
         "--out",
         str(out),
-        "--sims",
+        "--seeds",
         "30",
         "--samples",
         "20",
@@ -44,7 +44,7 @@ def test_variance_vs_beta_small(tmp_path):
         "1",
         "0",
         "0.5",
-        "--seed",
+        "--key-seed",
         "3",
         "--quiet",
     )
@@ -91,7 +91,7 @@ def test_q_estimators_small(tmp_path):
         "--ris-modes",
         "single",
         "product",
-        "--seed",
+        "--key-seed",
         "5",
         "--quiet",
     )

@@ -22,12 +22,11 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT / "experiments"), str(ROOT)]
 
 import gap_factor  # noqa: E402
 
 GAP_ARGS = [
-    "--sims",
+    "--seeds",
     "3",
     "--gaps",
     "0",
@@ -43,11 +42,11 @@ GAP_ARGS = [
     "2",
     "--eval-episodes",
     "2",
-    "--seed",
+    "--key-seed",
     "3",
 ]
 STABLE_ARGS = [
-    "--sims",
+    "--seeds",
     "2",
     "--betas",
     "0",
@@ -62,7 +61,7 @@ STABLE_ARGS = [
     "2",
     "--eval-episodes",
     "2",
-    "--seed",
+    "--key-seed",
     "1",
 ]
 PENDULUM_WORST_STEP = math.pi**2 + 0.1 * 8.0**2 + 0.001 * 2.0**2
@@ -188,12 +187,12 @@ def test_stable_learning_files_and_numbers(outputs):
 @pytest.mark.parametrize(
     "script,args,needle",
     [
-        ("gap_factor.py", ["--sims", "1"], "--sims"),
+        ("gap_factor.py", ["--seeds", "1"], "--seeds"),
         ("gap_factor.py", ["--gaps", "0", "1.5"], "--gaps"),
-        ("gap_factor.py", ["--num-logs", "4", "--segments", "3"], "--segments"),
+        ("gap_factor.py", ["--num-logs", "4", "--segments", "3"], "segments=3"),
         ("gap_factor.py", ["--actor-lr", "-1"], "actor_lr"),
         ("stable_learning.py", ["--betas", "0.2", "0.2"], "duplicates"),
-        ("stable_learning.py", ["--num-torques", "1"], "--num-torques"),
+        ("stable_learning.py", ["--env-overrides", "num_torques=1"], "num_torques"),
         ("stable_learning.py", ["--fisher-structure", "diagonal"], "fisher_structure"),
     ],
 )

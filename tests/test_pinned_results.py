@@ -27,7 +27,7 @@ SMALL = ["--total-steps", "1600", "--num-envs", "8", "--num-logs", "2", "--segme
 COMMANDS = {
     "sweep": (
         "sweep_beta.py",
-        ["--betas", "0", "0.5", "1", "--seeds", "2", "--form", "paper", *SMALL, "--no-progress"],
+        ["--betas", "0", "0.5", "1", "--seeds", "2", "--form", "paper", *SMALL, "--quiet"],
         ("summary.csv",),
     ),
     "compare": (
@@ -44,7 +44,7 @@ COMMANDS = {
     ),
     "gap_factor": (
         "gap_factor.py",
-        ["--sims", "2", "--gaps", "0", "1", *SMALL, "--seed", "3", "--quiet"],
+        ["--seeds", "2", "--gaps", "0", "1", *SMALL, "--key-seed", "3", "--quiet"],
         ("gap_factor.csv",),
     ),
 }

@@ -33,8 +33,6 @@ import pytest
 import scipy.stats
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import corner_grid  # noqa: E402
 import sweep_beta  # noqa: E402
@@ -65,8 +63,8 @@ def nothing_compiles(monkeypatch):
         ({"betas": (0.0, 1.5)}, r"betas\[1\]=1\.5 is not allowed; it must lie in \[0, 1\]"),
         ({"betas": (float("nan"),)}, r"betas\[0\]=nan is not allowed; it must lie in \[0, 1\]"),
         ({"betas": (-0.1,)}, r"betas\[0\]=-0\.1 is not allowed; it must lie in \[0, 1\]"),
-        ({"betas": ("0.5",)}, r"betas\[0\]='0\.5' is not allowed; it must be a number in \[0, 1\]"),
-        ({"betas": ()}, r"betas=\(\) is not allowed; give a non-empty tuple of numbers in \[0, 1\]"),
+        ({"betas": ("0.5",)}, r"betas\[0\]='0\.5' is not allowed; it must be a number$"),
+        ({"betas": ()}, r"betas=\(\) is not allowed; give a non-empty tuple of numbers$"),
         ({"betas": (0.5, 0.5)}, r"betas=\(0\.5, 0\.5\) is not allowed; 0\.5 appears more than once"),
         (
             {"algos": ("ris-on-pac",)},
@@ -81,11 +79,10 @@ def nothing_compiles(monkeypatch):
         ({"segments": 0}, r"segments=0 is not allowed"),
     ],
 )
-def test_bad_spec_raises_before_compiling(nothing_compiles, tmp_path, fields, pattern):
-    spec = dataclasses.replace(sweep.SweepSpec(BASE, ("ris-off-pac",), (0.0, 1.0), 2, 2), **fields)
+def test_bad_spec_raises_at_construction(nothing_compiles, fields, pattern):
+    good = sweep.SweepSpec(BASE, ("ris-off-pac",), (0.0, 1.0), 2, 2)
     with pytest.raises(ConfigError, match=pattern):
-        sweep.run_sweep(spec, tmp_path / "out")
-    assert not (tmp_path / "out").exists()
+        dataclasses.replace(good, **fields)
 
 
 @pytest.mark.parametrize(
@@ -104,19 +101,16 @@ def test_bad_spec_raises_before_compiling(nothing_compiles, tmp_path, fields, pa
         ("weight", "wis", r"weight='wis' is not allowed; choose one of \['ris', 'is', 'truncated-is', 'none'\]"),
     ],
 )
-def test_bad_config_in_a_spec_raises_before_compiling(nothing_compiles, tmp_path, field, value, pattern):
-    spec = sweep.SweepSpec(dataclasses.replace(BASE, **{field: value}), ("ris-off-pac",), (0.0,), 1)
+def test_bad_config_raises_at_construction(nothing_compiles, field, value, pattern):
     with pytest.raises(ConfigError, match=pattern):
-        sweep.run_sweep(spec, tmp_path)
+        dataclasses.replace(BASE, **{field: value})
     assert isinstance(ConfigError("x"), ValueError)
 
 
-def test_run_algorithm_checks_its_spec_too(nothing_compiles):
-    spec = sweep.SweepSpec(BASE, ("ris-off-pac",), (0.0,), 1, segments=3)
-    with pytest.raises(ConfigError, match="segments=3"):
-        sweep.run_algorithm(spec, "ris-off-pac")
+def test_run_algorithm_checks_its_algo(nothing_compiles):
+    spec = sweep.SweepSpec(BASE, ("ris-off-pac",), (0.0,), 1)
     with pytest.raises(ConfigError, match=r"algo='ris-off-pnac' is not one of this sweep's algos \['ris-off-pac'\]"):
-        sweep.run_algorithm(dataclasses.replace(spec, segments=1), "ris-off-pnac")
+        sweep.run_algorithm(spec, "ris-off-pnac")
 
 
 # --------------------------------------------------------------------------- bad input: command line
@@ -153,7 +147,10 @@ def _exit_status(argv: list[str]) -> int:
         (["--behaviour", "greedy"], "behaviour='greedy' is not allowed"),
         (["--weight", "wis"], "weight='wis' is not allowed"),
         (["--actor-optimizer", "rmsprop"], "actor_optimizer='rmsprop' is not allowed; choose one of ['adam', 'sgd']"),
-        (["--hidden", "0"], "hidden_sizes=(0,) is not allowed; it must be a non-empty tuple of positive integers"),
+        (
+            ["--hidden-sizes", "0"],
+            "hidden_sizes=(0,) is not allowed; it must be a non-empty tuple of positive integers",
+        ),
         (["--gamma", "1.5"], "gamma=1.5 is not allowed; it must lie in [0, 1]"),
         (["--eval-episodes", "0"], "eval_episodes=0 is not allowed"),
         (["--no-such-option"], "unrecognized arguments: --no-such-option"),
@@ -161,7 +158,7 @@ def _exit_status(argv: list[str]) -> int:
 )
 def test_bad_command_line_exits_2_with_one_line(nothing_compiles, tmp_path, capsys, options, words):
     out = tmp_path / "out"
-    assert _exit_status(["--out", str(out), "--no-progress", *options]) == 2
+    assert _exit_status(["--out", str(out), "--quiet", *options]) == 2
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "error" in lines[0], captured.err
@@ -172,7 +169,7 @@ def test_bad_command_line_exits_2_with_one_line(nothing_compiles, tmp_path, caps
 def test_output_path_that_is_a_file_exits_2(nothing_compiles, tmp_path, capsys):
     path = tmp_path / "a_file"
     path.write_text("not a folder")
-    assert _exit_status(["--out", str(path), "--no-progress"]) == 2
+    assert _exit_status(["--out", str(path), "--quiet"]) == 2
     assert capsys.readouterr().err.strip() == f"error: sweep_beta.py: --out {str(path)!r} exists and is not a folder"
 
 
@@ -204,7 +201,7 @@ def test_real_command_line_exit_status_and_no_traceback(tmp_path):
 DIVERGING = [
     "--env", "CartPole-v1", "--algos", "ris-off-pac", "--betas", "0", "0.5", "1", "--seeds", "4",
     "--total-steps", "1024", "--num-envs", "4", "--num-logs", "8", "--eval-episodes", "2", "--segments", "2",
-    "--form", "exact", "--actor-optimizer", "sgd", "--actor-lr", "1e5", "--no-progress",
+    "--form", "exact", "--actor-optimizer", "sgd", "--actor-lr", "1e5", "--quiet",
 ]  # fmt: skip
 
 

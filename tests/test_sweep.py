@@ -32,7 +32,6 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
 
 import sweep_beta  # noqa: E402
 
@@ -44,7 +43,7 @@ ALGO = "ris-off-pnac"
 REFERENCE = [
     "--env", "CartPole-v1", "--algos", ALGO, "--betas", "0", "0.5", "1", "--seeds", "2",
     "--total-steps", "1024", "--num-envs", "4", "--num-logs", "8", "--eval-episodes", "2", "--segments", "8",
-    "--no-progress",
+    "--quiet",
 ]  # fmt: skip
 SEGMENTS = 8
 RUNS_FILE = f"runs_{ALGO}.npz"
@@ -109,7 +108,7 @@ def test_each_run_of_the_sweep_equals_the_same_run_alone(reference):
     for run in (0, 3, 5):
         beta, seed = float(results["beta"][run]), int(results["seed"][run])
         assert (beta, seed) == ([0.0, 0.5, 1.0][run // 2], run % 2)
-        alone = jax.tree.map(np.asarray, train(jax.random.PRNGKey(seed), beta)[1])
+        alone = jax.tree.map(np.asarray, train(jax.random.PRNGKey(seed), config.hyperparams(beta=beta))[1])
         assert set(alone) <= set(results)
         for name, value in alone.items():
             np.testing.assert_allclose(results[name][run], value, rtol=1e-5, atol=1e-6, err_msg=f"run {run} {name}")

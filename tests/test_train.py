@@ -23,6 +23,12 @@ LEARN = TrainConfig(env="CartPole-v1", total_steps=60_000, num_envs=16, num_logs
 SMALL = TrainConfig(env="CartPole-v1", total_steps=2_048, num_envs=8, num_logs=4, eval_episodes=2)
 
 
+def with_beta(config):
+    """``train(key, beta)``: ``make_train(config)`` with beta traced and the config's other hyperparameters."""
+    train = make_train(config)
+    return lambda key, beta: train(key, config.hyperparams(beta=beta))
+
+
 @pytest.fixture(scope="module")
 def learned():
     """Both algorithms, 2 seeds x 2 betas, one compiled program each."""
@@ -30,7 +36,8 @@ def learned():
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(2).repeat(2))
     betas = jnp.tile(jnp.asarray([0.0, 1.0]), 2)
     for algo in ("ris-off-pac", "ris-off-pnac"):
-        train = jax.jit(jax.vmap(make_train(dataclasses.replace(LEARN, algo=algo))))
+        config = dataclasses.replace(LEARN, algo=algo)
+        train = jax.jit(jax.vmap(with_beta(config)))
         out[algo] = jax.tree.map(np.asarray, train(keys, betas)[1])
     return out
 
@@ -76,13 +83,13 @@ def test_metrics_shapes_and_ranges(learned):
 
 @pytest.fixture(scope="module")
 def small_train():
-    return jax.jit(make_train(SMALL))
+    return jax.jit(with_beta(SMALL))
 
 
 def test_vmapped_runs_equal_runs_one_by_one(small_train):
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(3))
     betas = jnp.asarray([0.0, 0.4, 1.0])
-    batched = jax.jit(jax.vmap(make_train(SMALL)))(keys, betas)[1]
+    batched = jax.jit(jax.vmap(with_beta(SMALL)))(keys, betas)[1]
     for i in range(3):
         single = small_train(keys[i], betas[i])[1]
         for name in ("eval_return", "episode_return", "weight_mean", "recent_returns"):
@@ -100,8 +107,8 @@ def test_pnac_with_fisher_step_zero_matches_pac():
     """With fisher_lr = 0 the inverse Fisher stays I, so PNAC is PAC with the same Adam."""
     config = dataclasses.replace(SMALL, fisher_lr=0.0)
     key = jax.random.PRNGKey(3)
-    pac_state, pac = jax.jit(make_train(config))(key, 0.5)
-    pnac_state, pnac = jax.jit(make_train(dataclasses.replace(config, algo="ris-off-pnac")))(key, 0.5)
+    pac_state, pac = jax.jit(make_train(config))(key)
+    pnac_state, pnac = jax.jit(make_train(dataclasses.replace(config, algo="ris-off-pnac")))(key)
     np.testing.assert_allclose(pac["eval_return"], pnac["eval_return"], rtol=1e-5)
     jax.tree.map(
         lambda x, y: np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-5),
@@ -128,6 +135,6 @@ def test_pnac_with_fisher_step_zero_matches_pac():
         ("env_overrides", (("gravity_typo", 9.8),), "gravity_typo"),
     ],
 )
-def test_bad_config_raises_before_compiling(field, value, words):
+def test_bad_config_raises_at_construction(field, value, words):
     with pytest.raises(ConfigError, match=words.replace("(", r"\(").replace(")", r"\)").replace(".", r"\.")):
-        make_train(dataclasses.replace(SMALL, **{field: value}))
+        dataclasses.replace(SMALL, **{field: value})

@@ -16,6 +16,8 @@ the chain rule, the optimizers by their update formulas.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,7 +25,7 @@ import pytest
 
 from ris_jax.baselines import a2c, ppo, sac
 from ris_jax.config import TrainConfig
-from ris_jax.train import Batch, make_learner
+from ris_jax.train import Batch, make_learner, update
 
 RNG = np.random.default_rng(7)
 N, OBS, ACTIONS, HIDDEN = 5, 4, 2, 8
@@ -189,7 +191,7 @@ def ris_transition(request):
     learner = make_learner(config)
     state = jax.jit(learner.init)(jax.random.PRNGKey(3), config.hyperparams())
     batch = _ris_batch()
-    new_state, info = jax.jit(learner.learn)(state, batch)
+    new_state, info = jax.jit(functools.partial(update, learner.model))(state, batch)
     return config, state, batch, new_state, info
 
 

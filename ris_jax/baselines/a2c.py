@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import loop, losses
+from ris_jax import fields, loop, losses
 from ris_jax.baselines import common
 from ris_jax.normalization import RunningMeanStd
 
@@ -134,17 +134,17 @@ class A2CConfig(common.RolloutConfig):
 
     def __post_init__(self):
         common.check_common_fields(self)
-        common.check_positive("rollout_length", self.rollout_length, integer=True)
-        common.check_positive("learning_rate", self.learning_rate)
-        common.check_positive("optimizer_eps", self.optimizer_eps)
-        common.check_choice("optimizer", self.optimizer, OPTIMIZERS)
-        common.check_unit_interval("rmsprop_decay", self.rmsprop_decay)
+        fields.check_positive("rollout_length", self.rollout_length, integer=True)
+        fields.check_positive("learning_rate", self.learning_rate)
+        fields.check_positive("optimizer_eps", self.optimizer_eps)
+        fields.check_choice("optimizer", self.optimizer, OPTIMIZERS)
+        fields.check_unit_interval("rmsprop_decay", self.rmsprop_decay)
         if self.rmsprop_decay == 1.0:
             raise common.ConfigError("rmsprop_decay=1.0 is not allowed; it must lie in [0, 1)")
         for field in ("entropy_coef", "value_coef", "max_grad_norm"):
-            common.check_non_negative(field, getattr(self, field))
+            fields.check_non_negative(field, getattr(self, field))
         for field in ("normalize_advantages", "normalize_observations"):
-            common.check_flag(field, getattr(self, field))
+            fields.check_flag(field, getattr(self, field))
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
 
 
@@ -165,7 +165,6 @@ def make_agent(config: A2CConfig) -> common.Agent:
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``grad_norm`` (+ ``_max``).
     """
-    config.validate()
     spec = common.make_environment(config.env, config.env_overrides)
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     if config.optimizer == "rmsprop":

@@ -11,7 +11,7 @@ updates followed by an evaluation of the current policy, so
 from __future__ import annotations
 
 import dataclasses
-import math
+import functools
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -26,6 +26,7 @@ import envs
 from ris_jax import loop, networks, policies
 from ris_jax.errors import ConfigError
 from ris_jax.evaluation import evaluate_policy
+from ris_jax.fields import check_choice, check_pairs, check_positive, check_sizes, check_unit_interval
 from ris_jax.networks import ACTIVATIONS
 from ris_jax.normalization import RunningMeanStd
 
@@ -37,43 +38,9 @@ Metrics = dict[str, jax.Array]
 # its one error class, ``ris_jax.errors.ConfigError``.
 
 
-def is_finite_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def check_positive(field: str, value: Any, *, integer: bool = False) -> None:
-    ok = is_finite_number(value) and value > 0 and (isinstance(value, int) or not integer)
-    if not ok:
-        kind = "a positive integer" if integer else "a positive finite number"
-        raise ConfigError(f"{field}={value!r} is not allowed; it must be {kind}")
-
-
-def check_non_negative(field: str, value: Any) -> None:
-    if not (is_finite_number(value) and value >= 0):
-        raise ConfigError(f"{field}={value!r} is not allowed; it must be a finite number >= 0")
-
-
-def check_unit_interval(field: str, value: Any, *, open_left: bool = False) -> None:
-    ok = is_finite_number(value) and value <= 1.0 and (value > 0.0 if open_left else value >= 0.0)
-    if not ok:
-        raise ConfigError(f"{field}={value!r} is not allowed; it must lie in {'(0, 1]' if open_left else '[0, 1]'}")
-
-
-def check_choice(field: str, value: Any, allowed: tuple[Any, ...]) -> None:
-    if value not in allowed:
-        raise ConfigError(f"{field}={value!r} is not allowed; choose one of {list(allowed)}")
-
-
-def check_flag(field: str, value: Any) -> None:
-    if not isinstance(value, bool):
-        raise ConfigError(f"{field}={value!r} is not allowed; it must be True or False")
-
-
-def check_common_fields(config: Any) -> None:
-    """Checks the fields every baseline config has; raises ``ConfigError`` naming the first bad one.
-
-    Cheap (no environment is built), so configs call it from ``__post_init__``.
-    """
+def check_common_fields(config: Any) -> EnvironmentSpec:
+    """Checks the fields every baseline config has and builds its environment (cached); configs call it
+    first in ``__post_init__``. Raises ``ConfigError`` naming the first bad field; returns the environment."""
     if not isinstance(config.env, str):
         raise ConfigError(
             f"env={config.env!r} is not allowed; it must be a registered name, one of {list(envs.registered())}"
@@ -82,12 +49,9 @@ def check_common_fields(config: Any) -> None:
         check_positive(field, getattr(config, field), integer=True)
     check_unit_interval("gamma", config.gamma)
     check_choice("activation", config.activation, tuple(ACTIVATIONS))
-    sizes = config.hidden_sizes
-    if not (isinstance(sizes, tuple) and sizes and all(isinstance(s, int) and s > 0 for s in sizes)):
-        raise ConfigError(f"hidden_sizes={sizes!r} is not allowed; it must be a non-empty tuple of positive integers")
-    overrides = config.env_overrides
-    if not (isinstance(overrides, tuple) and all(isinstance(o, tuple) and len(o) == 2 for o in overrides)):
-        raise ConfigError(f"env_overrides={overrides!r} is not allowed; it must be a tuple of (field, value) pairs")
+    check_sizes("hidden_sizes", config.hidden_sizes)
+    check_pairs("env_overrides", config.env_overrides)
+    return make_environment(config.env, config.env_overrides)
 
 
 def check_updates_fit(config: Any, steps_per_update: int, what: str) -> None:
@@ -113,11 +77,6 @@ class RolloutConfig:
     @property
     def updates_per_chunk(self) -> int:
         return self.total_steps // self.batch_size // self.num_logs
-
-    def validate(self):
-        """Checks that depend on the environment (it is built); returns ``self``."""
-        make_environment(self.env, self.env_overrides)
-        return self
 
 
 # --------------------------------------------------------------------------- environments
@@ -161,8 +120,12 @@ class EnvironmentSpec:
         return jnp.clip(action, self.action_low, self.action_high)
 
 
+@functools.lru_cache(maxsize=64)
 def make_environment(name: str, overrides: tuple[tuple[str, Any], ...] = ()) -> EnvironmentSpec:
-    """Builds ``name`` through ``envs.make``; its ``ValueError`` (unknown name or field) becomes a ``ConfigError``."""
+    """Builds ``name`` through ``envs.make``; its ``ValueError`` (unknown name or field) becomes a ``ConfigError``.
+
+    Cached: configs build their environment when constructed, and building Humanoid takes seconds.
+    """
     try:
         env, params = envs.make(name, **dict(overrides))
     except ValueError as err:

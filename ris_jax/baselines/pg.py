@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import loop
+from ris_jax import fields, loop
 from ris_jax.baselines import common
 from ris_jax.normalization import RunningMeanStd
 
@@ -133,24 +133,19 @@ class PGConfig(common.RolloutConfig):
     recent_episodes: int = 100
 
     def __post_init__(self):
-        common.check_common_fields(self)
-        common.check_positive("rollout_length", self.rollout_length, integer=True)
-        common.check_positive("learning_rate", self.learning_rate)
+        spec = common.check_common_fields(self)
+        fields.check_positive("rollout_length", self.rollout_length, integer=True)
+        fields.check_positive("learning_rate", self.learning_rate)
         for field in ("value_coef", "entropy_coef", "max_grad_norm"):
-            common.check_non_negative(field, getattr(self, field))
+            fields.check_non_negative(field, getattr(self, field))
         for field in ("use_baseline", "normalize_advantages", "normalize_observations"):
-            common.check_flag(field, getattr(self, field))
+            fields.check_flag(field, getattr(self, field))
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
-
-    def validate(self) -> PGConfig:
-        """Checks that depend on the environment (it is built); returns ``self``."""
-        spec = common.make_environment(self.env, self.env_overrides)
         if self.rollout_length < spec.max_steps:
             raise common.ConfigError(
                 f"rollout_length={self.rollout_length} is not allowed for env={self.env!r}: Monte-Carlo returns need "
                 f"whole episodes, so it must be at least the time limit max_steps_in_episode={spec.max_steps}"
             )
-        return self
 
 
 @flax.struct.dataclass
@@ -172,7 +167,6 @@ def make_agent(config: PGConfig) -> common.Agent:
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``
     (0 without baseline), ``entropy``, ``used_step_fraction``, ``grad_norm`` (+ ``_max``).
     """
-    config.validate()
     spec = common.make_environment(config.env, config.env_overrides)
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     clip = [optax.clip_by_global_norm(config.max_grad_norm)] if config.max_grad_norm > 0 else []

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import loop, losses
+from ris_jax import fields, loop, losses
 from ris_jax.baselines import common
 from ris_jax.normalization import RunningMeanStd
 
@@ -137,14 +137,14 @@ class PPOConfig(common.RolloutConfig):
     def __post_init__(self):
         common.check_common_fields(self)
         for field in ("rollout_length", "update_epochs", "num_minibatches"):
-            common.check_positive(field, getattr(self, field), integer=True)
+            fields.check_positive(field, getattr(self, field), integer=True)
         for field in ("learning_rate", "adam_eps", "clip_eps"):
-            common.check_positive(field, getattr(self, field))
-        common.check_unit_interval("gae_lambda", self.gae_lambda)
+            fields.check_positive(field, getattr(self, field))
+        fields.check_unit_interval("gae_lambda", self.gae_lambda)
         for field in ("anneal_lr", "clip_value", "normalize_advantages", "normalize_observations"):
-            common.check_flag(field, getattr(self, field))
+            fields.check_flag(field, getattr(self, field))
         for field in ("entropy_coef", "value_coef", "max_grad_norm"):
-            common.check_non_negative(field, getattr(self, field))
+            fields.check_non_negative(field, getattr(self, field))
         if self.batch_size % self.num_minibatches:
             raise common.ConfigError(
                 f"num_minibatches={self.num_minibatches} is not allowed: it must divide the batch "
@@ -174,7 +174,6 @@ def make_agent(config: PPOConfig) -> common.Agent:
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``approx_kl``, ``clip_fraction``, ``grad_norm`` (+ ``_max``).
     """
-    config.validate()
     spec = common.make_environment(config.env, config.env_overrides)
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     minibatch_size = config.batch_size // config.num_minibatches

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ris_jax import loop, losses, networks, policies
+from ris_jax import fields, loop, losses, networks, policies
 from ris_jax.baselines import common
 
 LOG_STD_MIN = policies.LOG_STD_MIN
@@ -168,9 +168,9 @@ class SACConfig:
     recent_episodes: int = 100
 
     def __post_init__(self):
-        common.check_common_fields(self)
+        spec = common.check_common_fields(self)
         for field in ("buffer_size", "batch_size"):
-            common.check_positive(field, getattr(self, field), integer=True)
+            fields.check_positive(field, getattr(self, field), integer=True)
         if (
             isinstance(self.learning_starts, bool)
             or not isinstance(self.learning_starts, int)
@@ -180,10 +180,10 @@ class SACConfig:
                 f"learning_starts={self.learning_starts!r} is not allowed; it must be an integer >= 0"
             )
         for field in ("utd_ratio", "actor_lr", "critic_lr", "alpha_lr", "initial_alpha"):
-            common.check_positive(field, getattr(self, field))
-        common.check_unit_interval("tau", self.tau, open_left=True)
-        common.check_flag("autotune_alpha", self.autotune_alpha)
-        if self.target_entropy is not None and not common.is_finite_number(self.target_entropy):
+            fields.check_positive(field, getattr(self, field))
+        fields.check_unit_interval("tau", self.tau, open_left=True)
+        fields.check_flag("autotune_alpha", self.autotune_alpha)
+        if self.target_entropy is not None and not fields.is_finite_number(self.target_entropy):
             raise common.ConfigError(
                 f"target_entropy={self.target_entropy!r} is not allowed; it must be a finite number or None"
             )
@@ -198,6 +198,16 @@ class SACConfig:
             raise common.ConfigError(
                 f"learning_starts={self.learning_starts} is not allowed: it must be below the env steps of the run "
                 f"({self.env_steps}), or nothing is learned"
+            )
+        if spec.discrete:
+            raise common.ConfigError(
+                f"env={self.env!r} is not allowed for SAC: its actions are discrete ({spec.env.action_space(spec.params)}); "
+                "this SAC handles continuous (Box) actions only"
+            )
+        if not (np.all(np.isfinite(spec.action_low)) and np.all(np.isfinite(spec.action_high))):
+            raise common.ConfigError(
+                f"env={self.env!r} is not allowed for SAC: its action box [{spec.action_low}, {spec.action_high}] "
+                "is unbounded, and the tanh-squashed policy needs finite bounds"
             )
 
     @property
@@ -216,21 +226,6 @@ class SACConfig:
     @property
     def capacity(self) -> int:
         return min(self.buffer_size, self.env_steps)
-
-    def validate(self) -> SACConfig:
-        """Checks that depend on the environment (it is built); returns ``self``."""
-        spec = common.make_environment(self.env, self.env_overrides)
-        if spec.discrete:
-            raise common.ConfigError(
-                f"env={self.env!r} is not allowed for SAC: its actions are discrete ({spec.env.action_space(spec.params)}); "
-                "this SAC handles continuous (Box) actions only"
-            )
-        if not (np.all(np.isfinite(spec.action_low)) and np.all(np.isfinite(spec.action_high))):
-            raise common.ConfigError(
-                f"env={self.env!r} is not allowed for SAC: its action box [{spec.action_low}, {spec.action_high}] "
-                "is unbounded, and the tanh-squashed policy needs finite bounds"
-            )
-        return self
 
 
 @flax.struct.dataclass
@@ -290,7 +285,6 @@ def make_agent(config: SACConfig) -> common.Agent:
     ``actor_loss``, ``alpha``, ``alpha_loss``, ``entropy`` (``-log pi`` of the
     actor's samples), ``q_mean``, ``critic_grad_norm``, ``actor_grad_norm`` (+ ``_max``).
     """
-    config.validate()
     spec = common.make_environment(config.env, config.env_overrides)
     dist = spec.distribution
     action_dim = dist.action_dim
