@@ -27,16 +27,16 @@ import jax.numpy as jnp
 from ris_jax.behaviour import BEHAVIOUR_MODES
 from ris_jax.errors import ConfigError
 from ris_jax.fields import (
+    RunFields,
     check_fields,
     check_flag,
     check_non_negative,
-    check_pairs,
     check_positive,
-    check_positive_int,
     check_sizes,
     check_unit_interval,
     check_unit_interval_open_right,
     check_value,
+    redefault,
     static,
     traced,
     traced_names,
@@ -49,13 +49,6 @@ __all__ = ["ConfigError", "HyperParams", "TRACED_FIELDS", "TrainConfig", "check_
 
 ALGORITHMS = ("ris-off-pac", "ris-off-pnac")
 ACTOR_OPTIMIZERS = ("adam", "sgd")
-
-
-def _check_env(field: str, value: Any) -> None:
-    import envs  # local: envs imports nothing of ris_jax, keep the dependency one-way
-
-    if value not in envs.registered():
-        raise ConfigError(f"{field}={value!r} is not known; choose one of {list(envs.registered())}")
 
 
 @functools.lru_cache(maxsize=64)
@@ -76,7 +69,7 @@ def config_to_dict(config: Any) -> dict[str, Any]:
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(RunFields):
     """Configuration of one RIS-off-PAC / RIS-off-PNAC run (each field's ``help`` says what it is).
 
     ``fisher_damping`` pulls the inverse Fisher towards I, a rate per score
@@ -87,20 +80,13 @@ class TrainConfig:
     above ``fisher_lr`` keeps it bounded.
     """
 
-    algo: str = static("ris-off-pac", "ris-off-pac (Algorithm 1) or ris-off-pnac (Algorithm 2)", choices=ALGORITHMS)
-    env: str = static("CartPole-v1", "environment name (envs.registered() lists them)", check=_check_env)
-    env_overrides: tuple[tuple[str, Any], ...] = static(
-        (), "FIELD=VALUE pairs replacing fields of the environment's params", check=check_pairs
-    )
-    total_steps: int = static(
-        200_000, "environment steps per run, summed over its parallel envs", check=check_positive_int
-    )
-    num_envs: int = static(
+    num_envs: int = redefault(
+        RunFields,
+        "num_envs",
         16,
         "parallel environments per run; each update uses one transition from each (1 = the paper's online updates)",
-        check=check_positive_int,
     )
-    gamma: float = static(0.99, "discount", check=check_unit_interval)
+    algo: str = static("ris-off-pac", "ris-off-pac (Algorithm 1) or ris-off-pnac (Algorithm 2)", choices=ALGORITHMS)
     weight: str = static(
         "ris", "importance weight: ris (the paper), is, truncated-is or none (no correction)", choices=WEIGHT_KINDS
     )
@@ -144,20 +130,11 @@ class TrainConfig:
         choices=ACTOR_OPTIMIZERS,
     )
     max_grad_norm: float = static(0.0, "global-norm clipping of each update, 0 for none", check=check_non_negative)
-    hidden_sizes: tuple[int, ...] = static((24,), "hidden layer widths of actor and critic", check=check_sizes)
-    activation: str = static("relu", "activation of actor and critic", choices=tuple(ACTIVATIONS))
     behaviour_hidden_sizes: tuple[int, ...] = static(
         (24,), "hidden layer widths of a learned or fixed behaviour network (paper: 24 CReLU units)", check=check_sizes
     )
     behaviour_activation: str = static("crelu", "activation of the behaviour network", choices=tuple(ACTIVATIONS))
     normalize_observations: bool = static(False, "running mean/std normalisation of observations", check=check_flag)
-    num_logs: int = static(
-        20, "logging chunks per run (one evaluation of pi at the end of each)", check=check_positive_int
-    )
-    eval_episodes: int = static(10, "evaluation episodes of pi per chunk", check=check_positive_int)
-    recent_episodes: int = static(
-        100, "size of the buffer of recent behaviour-episode returns", check=check_positive_int
-    )
 
     def __post_init__(self):
         check_fields(self)

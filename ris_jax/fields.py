@@ -15,6 +15,10 @@ A config of the library is a frozen dataclass whose fields are declared with
 
 ``check_fields(config)`` runs every field's check: configs call it from
 ``__post_init__``, so a config that exists is valid and nothing is validated twice.
+
+``RunFields`` declares the fields every learner's config has (environment,
+budget, networks, logging) once; a config subclasses it and changes a default
+with ``redefault``.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ris_jax.errors import ConfigError
+from ris_jax.networks import ACTIVATIONS
 
 Check = Callable[[str, Any], None]
 
@@ -81,6 +86,13 @@ def check_pairs(field: str, value: Any) -> None:
         raise ConfigError(f"{field}={value!r} is not allowed; it must be a tuple of (field, value) pairs")
 
 
+def check_env(field: str, value: Any) -> None:
+    import envs  # local: envs imports nothing of ris_jax, keep the dependency one-way
+
+    if value not in envs.registered():
+        raise ConfigError(f"{field}={value!r} is not known; choose one of {list(envs.registered())}")
+
+
 def _field(default: Any, help: str, traced: bool, check: Check | None, choices: tuple[Any, ...] | None):
     if choices is not None:
         check = lambda name, value: check_choice(name, value, choices)  # noqa: E731
@@ -116,3 +128,35 @@ def check_fields(config: Any) -> None:
         check = field.metadata.get("check")
         if check is not None:
             check(field.name, getattr(config, field.name))
+
+
+def redefault(base: type, name: str, default: Any, help: str | None = None):
+    """Field ``name`` of ``base`` with another default (and help text): how a subclass of
+    ``RunFields`` changes a default without declaring the field again."""
+    (field,) = [f for f in dataclasses.fields(base) if f.name == name]
+    metadata = dict(field.metadata) if help is None else {**field.metadata, "help": help}
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunFields:
+    """The fields every learner's config has; each field's ``help`` says what it is."""
+
+    env: str = static("CartPole-v1", "environment name (envs.registered() lists them)", check=check_env)
+    env_overrides: tuple[tuple[str, Any], ...] = static(
+        (), "FIELD=VALUE pairs replacing fields of the environment's params", check=check_pairs
+    )
+    total_steps: int = static(
+        200_000, "environment steps per run, summed over its parallel envs", check=check_positive_int
+    )
+    num_envs: int = static(16, "parallel environments per run", check=check_positive_int)
+    gamma: float = static(0.99, "discount", check=check_unit_interval)
+    hidden_sizes: tuple[int, ...] = static((24,), "hidden layer widths of actor and critic", check=check_sizes)
+    activation: str = static("relu", "activation of actor and critic", choices=tuple(ACTIVATIONS))
+    num_logs: int = static(
+        20, "logging chunks per run (one evaluation of the policy at the end of each)", check=check_positive_int
+    )
+    eval_episodes: int = static(10, "evaluation episodes of the policy per chunk", check=check_positive_int)
+    recent_episodes: int = static(
+        100, "size of the record of the last finished training episodes", check=check_positive_int
+    )

@@ -44,6 +44,7 @@ import optax
 
 from ris_jax import fields, loop, losses
 from ris_jax.baselines import common
+from ris_jax.fields import RunFields, redefault
 from ris_jax.normalization import RunningMeanStd
 
 OPTIMIZERS = ("rmsprop", "adam")
@@ -88,49 +89,36 @@ def n_step_returns(
 
 
 @dataclasses.dataclass(frozen=True)
-class A2CConfig(common.RolloutConfig):
+class A2CConfig(RunFields, common.RolloutConfig):
     """A2C ("A3C" in the comparison tables) hyperparameters; defaults in the module docstring.
 
-    Attributes:
-      env, env_overrides: an ``envs`` name and ``((field, value), ...)`` for its params.
-      total_steps: env steps of the run, summed over envs (rounded down to whole chunks).
-      num_envs: parallel environments (A3C's actor-learner threads).
+    Attributes (besides the ``ris_jax.fields.RunFields`` ones):
       rollout_length: steps per env per update (A3C's t_max).
       learning_rate: step size.
       optimizer: ``rmsprop`` or ``adam``.
       rmsprop_decay: RMSprop's squared-gradient decay.
       optimizer_eps: epsilon of RMSprop (outside the square root) or Adam.
-      gamma: discount.
       entropy_coef, value_coef: loss weights.
       max_grad_norm: global-norm gradient clipping, 0 for none.
       normalize_advantages: normalise advantages over each update's batch.
       normalize_observations: running mean/std normalisation of observations
         (statistics frozen within an update).
-      hidden_sizes, activation: both MLPs.
-      num_logs, eval_episodes, recent_episodes: logging chunks, evaluation episodes
-        per chunk, size of the recent-episodes record.
     """
 
-    env: str = "CartPole-v1"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    total_steps: int = 1_000_000
-    num_envs: int = 8
+    total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
+    num_envs: int = redefault(RunFields, "num_envs", 8)
+    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (64, 64))
+    activation: str = redefault(RunFields, "activation", "tanh")
     rollout_length: int = 5
     learning_rate: float = 7e-4
     optimizer: str = "rmsprop"
     rmsprop_decay: float = 0.99
     optimizer_eps: float = 1e-5
-    gamma: float = 0.99
     entropy_coef: float = 0.01
     value_coef: float = 0.5
     max_grad_norm: float = 0.5
     normalize_advantages: bool = False
     normalize_observations: bool = False
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    num_logs: int = 20
-    eval_episodes: int = 10
-    recent_episodes: int = 100
 
     def __post_init__(self):
         common.check_common_fields(self)

@@ -26,31 +26,21 @@ import envs
 from ris_jax import loop, networks, policies
 from ris_jax.errors import ConfigError
 from ris_jax.evaluation import evaluate_policy
-from ris_jax.fields import check_choice, check_pairs, check_positive, check_sizes, check_unit_interval
-from ris_jax.networks import ACTIVATIONS
+from ris_jax.fields import check_fields
 from ris_jax.normalization import RunningMeanStd
 
 Metrics = dict[str, jax.Array]
 
 # --------------------------------------------------------------------------- config checks
 #
-# The baselines do not depend on the RIS learner's configuration module; they share
-# its one error class, ``ris_jax.errors.ConfigError``.
+# The configs share their common fields with the RIS learner's (``ris_jax.fields.RunFields``)
+# and its one error class, ``ris_jax.errors.ConfigError``.
 
 
 def check_common_fields(config: Any) -> EnvironmentSpec:
-    """Checks the fields every baseline config has and builds its environment (cached); configs call it
+    """Checks the ``RunFields`` of a baseline's config and builds its environment (cached); configs call it
     first in ``__post_init__``. Raises ``ConfigError`` naming the first bad field; returns the environment."""
-    if not isinstance(config.env, str):
-        raise ConfigError(
-            f"env={config.env!r} is not allowed; it must be a registered name, one of {list(envs.registered())}"
-        )
-    for field in ("total_steps", "num_envs", "num_logs", "eval_episodes", "recent_episodes"):
-        check_positive(field, getattr(config, field), integer=True)
-    check_unit_interval("gamma", config.gamma)
-    check_choice("activation", config.activation, tuple(ACTIVATIONS))
-    check_sizes("hidden_sizes", config.hidden_sizes)
-    check_pairs("env_overrides", config.env_overrides)
+    check_fields(config)
     return make_environment(config.env, config.env_overrides)
 
 

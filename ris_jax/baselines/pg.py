@@ -47,6 +47,7 @@ import optax
 
 from ris_jax import fields, loop
 from ris_jax.baselines import common
+from ris_jax.fields import RunFields, redefault
 from ris_jax.normalization import RunningMeanStd
 
 
@@ -91,16 +92,12 @@ def episode_start_steps(done: jax.Array) -> jax.Array:
 
 
 @dataclasses.dataclass(frozen=True)
-class PGConfig(common.RolloutConfig):
+class PGConfig(RunFields, common.RolloutConfig):
     """REINFORCE hyperparameters; the episode scheme and defaults are in the module docstring.
 
-    Attributes:
-      env, env_overrides: an ``envs`` name and ``((field, value), ...)`` for its params.
-      total_steps: simulator steps of the run, summed over envs (rounded down to whole chunks).
-      num_envs: parallel environments.
+    Attributes (besides the ``ris_jax.fields.RunFields`` ones):
       rollout_length: window ``T`` of each update; at least the time limit.
       learning_rate: Adam step size.
-      gamma: discount.
       use_baseline: learn a state-value baseline (REINFORCE with baseline).
       value_coef: weight of the baseline's squared-error loss.
       entropy_coef: entropy bonus (0: plain REINFORCE).
@@ -108,29 +105,20 @@ class PGConfig(common.RolloutConfig):
       max_grad_norm: global-norm gradient clipping, 0 for none.
       normalize_observations: running mean/std normalisation of observations
         (statistics frozen within an update).
-      hidden_sizes, activation: both MLPs.
-      num_logs, eval_episodes, recent_episodes: logging chunks, evaluation episodes
-        per chunk, size of the recent-episodes record.
     """
 
-    env: str = "CartPole-v1"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    total_steps: int = 1_000_000
-    num_envs: int = 4
+    total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
+    num_envs: int = redefault(RunFields, "num_envs", 4)
+    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (64, 64))
+    activation: str = redefault(RunFields, "activation", "tanh")
     rollout_length: int = 1000
     learning_rate: float = 1e-3
-    gamma: float = 0.99
     use_baseline: bool = True
     value_coef: float = 0.5
     entropy_coef: float = 0.0
     normalize_advantages: bool = True
     max_grad_norm: float = 0.0
     normalize_observations: bool = False
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    num_logs: int = 20
-    eval_episodes: int = 10
-    recent_episodes: int = 100
 
     def __post_init__(self):
         spec = common.check_common_fields(self)

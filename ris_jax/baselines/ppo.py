@@ -40,6 +40,7 @@ import optax
 
 from ris_jax import fields, loop, losses
 from ris_jax.baselines import common
+from ris_jax.fields import RunFields, redefault
 from ris_jax.normalization import RunningMeanStd
 
 
@@ -86,17 +87,15 @@ def generalized_advantage_estimation(
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig(common.RolloutConfig):
+class PPOConfig(RunFields, common.RolloutConfig):
     """PPO hyperparameters (defaults: PureJaxRL / CleanRL CartPole; see the module docstring).
 
-    Attributes:
-      env, env_overrides: an ``envs`` name and ``((field, value), ...)`` for its params.
-      total_steps: env steps of the run, summed over envs (rounded down to whole chunks).
-      num_envs, rollout_length: parallel envs and steps per env per update.
+    Attributes (besides the ``ris_jax.fields.RunFields`` ones):
+      rollout_length: parallel envs and steps per env per update.
       update_epochs, num_minibatches: passes over each batch, and minibatches per pass.
       learning_rate: Adam step size; ``anneal_lr`` decays it linearly to 0 over the updates.
       adam_eps: Adam epsilon.
-      gamma, gae_lambda: discount and GAE lambda.
+      gae_lambda: discount and GAE lambda.
       clip_eps: PPO ratio clipping (also the value clipping range).
       clip_value: clip the value loss around the old values.
       entropy_coef, value_coef: loss weights.
@@ -104,22 +103,18 @@ class PPOConfig(common.RolloutConfig):
       normalize_advantages: per-minibatch advantage normalisation.
       normalize_observations: running mean/std normalisation of observations
         (PureJaxRL's continuous-control setting; statistics frozen within an update).
-      hidden_sizes, activation: both MLPs.
-      num_logs, eval_episodes, recent_episodes: logging chunks, evaluation episodes
-        per chunk, size of the recent-episodes record.
     """
 
-    env: str = "CartPole-v1"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    total_steps: int = 500_000
-    num_envs: int = 4
+    total_steps: int = redefault(RunFields, "total_steps", 500_000)
+    num_envs: int = redefault(RunFields, "num_envs", 4)
+    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (64, 64))
+    activation: str = redefault(RunFields, "activation", "tanh")
     rollout_length: int = 128
     update_epochs: int = 4
     num_minibatches: int = 4
     learning_rate: float = 2.5e-4
     anneal_lr: bool = True
     adam_eps: float = 1e-5
-    gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     clip_value: bool = True
@@ -128,11 +123,6 @@ class PPOConfig(common.RolloutConfig):
     max_grad_norm: float = 0.5
     normalize_advantages: bool = True
     normalize_observations: bool = False
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    num_logs: int = 20
-    eval_episodes: int = 10
-    recent_episodes: int = 100
 
     def __post_init__(self):
         common.check_common_fields(self)

@@ -49,6 +49,7 @@ import optax
 
 from ris_jax import fields, loop, losses, networks, policies
 from ris_jax.baselines import common
+from ris_jax.fields import RunFields, redefault
 
 LOG_STD_MIN = policies.LOG_STD_MIN
 LOG_STD_MAX = policies.LOG_STD_MAX
@@ -124,36 +125,29 @@ class TwinQ(nn.Module):
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig:
+class SACConfig(RunFields):
     """SAC hyperparameters; defaults (CleanRL) in the module docstring.
 
-    Attributes:
-      env, env_overrides: an ``envs`` name (continuous actions) and ``((field, value), ...)``.
-      total_steps: env steps of the run, summed over envs (rounded down to whole chunks).
-      num_envs: parallel environments; each iteration adds ``num_envs`` transitions.
+    Attributes (besides the ``ris_jax.fields.RunFields`` ones):
       buffer_size: replay capacity (the buffer holds ``min(buffer_size, total_steps)``).
       batch_size: minibatch of each gradient step.
       learning_starts: env steps of uniform random actions before learning.
       utd_ratio: gradient steps per env step; ``utd_ratio * num_envs`` must be a positive integer.
-      gamma, tau: discount and Polyak rate.
+      tau: Polyak rate.
       actor_lr, critic_lr, alpha_lr: Adam step sizes.
       initial_alpha: initial temperature.
       autotune_alpha: learn the temperature (SAC v2); False keeps ``initial_alpha``.
       target_entropy: temperature target; None means ``-action_dim``.
-      hidden_sizes, activation: actor and critic MLPs.
-      num_logs, eval_episodes, recent_episodes: logging chunks, evaluation episodes
-        per chunk, size of the recent-episodes record.
     """
 
-    env: str = "Pendulum-v1"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    total_steps: int = 1_000_000
-    num_envs: int = 1
+    env: str = redefault(RunFields, "env", "Pendulum-v1")
+    total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
+    num_envs: int = redefault(RunFields, "num_envs", 1)
+    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (256, 256))
     buffer_size: int = 1_000_000
     batch_size: int = 256
     learning_starts: int = 5_000
     utd_ratio: float = 1.0
-    gamma: float = 0.99
     tau: float = 0.005
     actor_lr: float = 3e-4
     critic_lr: float = 1e-3
@@ -161,11 +155,6 @@ class SACConfig:
     initial_alpha: float = 1.0
     autotune_alpha: bool = True
     target_entropy: float | None = None
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    activation: str = "relu"
-    num_logs: int = 20
-    eval_episodes: int = 10
-    recent_episodes: int = 100
 
     def __post_init__(self):
         spec = common.check_common_fields(self)
