@@ -162,6 +162,15 @@ def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
     return path
 
 
+def save_panels(fig: Any, axes: Iterable[Any], path: str | Path) -> Path:
+    """Grid lines and a small legend on every panel, a tight layout, then `save_figure`."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def progress(message: str, quiet: bool = False) -> None:
     """One progress line on stderr (flushed), unless `quiet`."""
     if not quiet:
@@ -241,6 +250,7 @@ __all__ = [
     "saving_in",
     "pyplot",
     "save_figure",
+    "save_panels",
     "unit_interval",
     "write_config",
     "write_csv",

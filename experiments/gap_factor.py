@@ -355,26 +355,27 @@ def plot(rows_by_algo, curves_by_algo, path):
         ylabel="pi's evaluation return",
         title="learning curves of pi (mean over simulations)",
     )
-    for ax in axes.flat:
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _common.save_figure(fig, path)
+    return _common.save_panels(fig, axes.flat, path)
+
+
+def run_simulations(args, axis: str, values, what: str):
+    """Checks the grids, creates ``args.out``, prints what runs and runs it: ``(out, grids, results, timings,
+    start)`` (``start`` the ``time.perf_counter()`` before running)."""
+    grids = simulation_grids(args, axis, values)
+    out = _common.prepare_out(args.out)
+    start = time.perf_counter()
+    _common.progress(
+        f"{what}, {len(args.algos)} algorithms x {len(values)} {axis}s x {args.seeds} simulations, "
+        f"{args.config.env_steps:,} env steps per run, key seed {args.key_seed}",
+        args.quiet,
+    )
+    return (out, grids, *_common.run_grids(grids, out, args.quiet), start)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    grids = simulation_grids(args, "gap", args.gaps)
-    out = _common.prepare_out(args.out)
-
-    start = time.perf_counter()
     gaps, config0 = args.gaps, args.config
-    _common.progress(
-        f"gap_factor: {config0.env}, {len(gaps)} gaps x {args.seeds} simulations, "
-        f"{config0.env_steps:,} env steps per run, key seed {args.key_seed}",
-        args.quiet,
-    )
-    results, timings = _common.run_grids(grids, out, args.quiet)
+    out, grids, results, timings, start = run_simulations(args, "gap", gaps, f"gap_factor: {config0.env}")
     rows_by_algo, curves_by_algo, verdicts, texts = {}, {}, {}, []
     for algo, metrics in results.items():
         _common.progress(f"{algo}: writing", args.quiet)
@@ -447,9 +448,9 @@ def finish(out, experiment: str, axis: str, values, args, grids, timings, elapse
         out / "config.json",
         {
             "experiment": experiment,
-            "seed": args.key_seed,
-            "seed_rule": f"simulation i uses key i of jax.random.split(PRNGKey(seed), sims) at every {axis}",
-            "sims": args.seeds,
+            "key_seed": args.key_seed,
+            "seed_rule": f"simulation i uses key i of jax.random.split(PRNGKey(key_seed), seeds) at every {axis}",
+            "seeds": args.seeds,
             f"{axis}s": values,
             "algos": args.algos,
             "segments": args.segments,

@@ -48,7 +48,7 @@ from gap_factor import (
     nonfinite_lines,
     parse_simulation_args,
     per_run_scores,
-    simulation_grids,
+    run_simulations,
     spread_test,
     timing_text,
     trend,
@@ -241,28 +241,14 @@ def plot(algo: str, rows, g, steps, path):
     ax_vc.set(
         xlabel="environment steps", ylabel="variance across simulations", title="variance over training", yscale="log"
     )
-    for ax in (ax_r, ax_v, ax_rc, ax_vc):
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _common.save_figure(fig, path)
+    return _common.save_panels(fig, (ax_r, ax_v, ax_rc, ax_vc), path)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    grids = simulation_grids(args, "beta", args.betas)
-    out = _common.prepare_out(args.out)
-
-    start = time.perf_counter()
     betas, config0 = args.betas, args.config
     env_text = f"{config0.env} ({', '.join(f'{k} {v}' for k, v in config0.env_overrides)})"
-    _common.progress(
-        f"stable_learning: {env_text}, {len(args.algos)} algorithms x "
-        f"{len(betas)} betas x {args.seeds} simulations, {config0.env_steps:,} env steps per run, "
-        f"key seed {args.key_seed}",
-        args.quiet,
-    )
-    results, timings = _common.run_grids(grids, out, args.quiet)
+    out, grids, results, timings, start = run_simulations(args, "beta", betas, f"stable_learning: {env_text}")
     all_rows, verdicts, texts = [], {}, []
     for algo, metrics in results.items():
         _common.progress(f"{algo}: writing", args.quiet)

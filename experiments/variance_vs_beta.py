@@ -295,17 +295,7 @@ def main(argv=None) -> int:
     _common.write_markdown(out / "summary.md", text)
     _common.write_config(
         out / "config.json",
-        {
-            "experiment": "variance_vs_beta",
-            "seed": args.key_seed,
-            "sims": args.seeds,
-            "samples": args.samples,
-            "betas": args.betas,
-            "gamma": args.gamma,
-            "logit_scale": args.logit_scale,
-            "num_actions": NUM_ACTIONS,
-            "wall_time_s": round(elapsed, 2),
-        },
+        {"experiment": "variance_vs_beta", **vars(args), "num_actions": NUM_ACTIONS, "wall_time_s": round(elapsed, 2)},
     )
     _common.progress(f"wrote {out}/variance_vs_beta.csv, .png, summary.md, config.json ({elapsed:.1f} s)", args.quiet)
     return 0

@@ -64,7 +64,7 @@ def test_variance_vs_beta_small(tmp_path):
     for r in rows:
         assert float(r["mean_estimate_var"]) == pytest.approx(float(r["mean_exact_estimate_var"]), rel=0.5)
     config = json.loads((out / "config.json").read_text())
-    assert config["seed"] == 3 and config["sims"] == 30 and config["betas"] == [0.0, 0.5, 1.0]
+    assert config["key_seed"] == 3 and config["seeds"] == 30 and config["betas"] == [0.0, 0.5, 1.0]
     summary = (out / "summary.md").read_text()
     assert "Theorem 2" in summary and "beta = 1" in summary
 
@@ -136,7 +136,7 @@ def test_q_estimators_small(tmp_path):
         np.testing.assert_allclose(mse["RIS exact product beta=0"], mse["PDIS"], rtol=1e-9)
         np.testing.assert_allclose(mse["RIS exact single beta=1"], mse["RIS exact product beta=1"], rtol=1e-12)
     config = json.loads((out / "config.json").read_text())
-    assert config["seed"] == 5 and config["mdps"] == 3 and config["jax_x64"] is True
+    assert config["key_seed"] == 5 and config["mdps"] == 3 and config["jax_x64"] is True
     assert "verdict (uniform)" in (out / "summary.md").read_text()
 
 

@@ -106,7 +106,7 @@ def test_gap_factor_files_and_progress(outputs):
     for phase in ("compiling", "running", "writing"):
         assert phase in stderr
     config = json.loads((out / "config.json").read_text())
-    assert config["seed"] == 3 and config["sims"] == 3 and config["gaps"] == [0.0, 0.5, 1.0]
+    assert config["key_seed"] == 3 and config["seeds"] == 3 and config["gaps"] == [0.0, 0.5, 1.0]
     assert config["verdicts"]["ris-off-pac"] in ("holds", "does not hold", "mixed")
     assert config["verdicts"]["ris-off-pac"].upper() in (out / "summary.md").read_text()
     assert (out / "gap_factor.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -152,7 +152,7 @@ def test_stable_learning_files_and_numbers(outputs):
     for phase in ("compiling", "running", "writing"):
         assert phase in stderr
     config = json.loads((out / "config.json").read_text())
-    assert config["seed"] == 1 and config["betas"] == [0.0, 1.0] and config["algos"] == ["ris-off-pac", "ris-off-pnac"]
+    assert config["key_seed"] == 1 and config["betas"] == [0.0, 1.0] and config["algos"] == ["ris-off-pac", "ris-off-pnac"]
     assert config["train_config"]["ris-off-pac"]["env"] == "PendulumDiscrete-v1"
     rows = _read_csv(out / "stable_learning.csv")
     assert [(r["algo"], float(r["beta"])) for r in rows] == [

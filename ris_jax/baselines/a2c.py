@@ -34,10 +34,8 @@ end.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 import chex
-import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
@@ -45,7 +43,6 @@ import optax
 from ris_jax import fields, loop, losses
 from ris_jax.baselines import common
 from ris_jax.fields import RunFields, redefault
-from ris_jax.normalization import RunningMeanStd
 
 OPTIMIZERS = ("rmsprop", "adam")
 
@@ -136,19 +133,10 @@ class A2CConfig(RunFields, common.RolloutConfig):
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
 
 
-@flax.struct.dataclass
-class A2CState:
-    params: Any
-    opt_state: Any
-    env_state: Any
-    obs: jax.Array
-    obs_stats: RunningMeanStd
-
-
 def make_agent(config: A2CConfig) -> common.Agent:
     """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
 
-    ``train(key) -> (A2CState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
+    ``train(key) -> (common.ActorCriticState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``grad_norm`` (+ ``_max``).
@@ -176,7 +164,7 @@ def make_agent(config: A2CConfig) -> common.Agent:
         total = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
         return total, {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy}
 
-    def update(state: A2CState, key: chex.PRNGKey, index: jax.Array):
+    def update(state: common.ActorCriticState, key: chex.PRNGKey, index: jax.Array):
         del index
         params = state.params
         preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
@@ -196,11 +184,13 @@ def make_agent(config: A2CConfig) -> common.Agent:
         params = optax.apply_updates(params, updates)
         stats = {**stats, "grad_norm": optax.tree.norm(grads), "nonfinite": common.count_nonfinite(loss, grads)}
         obs_stats = common.updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
-        new_state = A2CState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, obs_stats=obs_stats)
+        new_state = common.ActorCriticState(
+            params=params, opt_state=opt_state, env_state=env_state, obs=obs, obs_stats=obs_stats
+        )
         return new_state, common.FinishedEpisodes.of(trajectory), stats
 
     evaluate = common.actor_critic_evaluate(config, spec, model)
-    init_state = common.actor_critic_init(config, spec, model, optimizer, A2CState)
+    init_state = common.actor_critic_init(config, spec, model, optimizer)
 
     learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
     return common.Agent(learner, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})

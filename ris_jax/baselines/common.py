@@ -44,6 +44,22 @@ def check_common_fields(config: Any) -> EnvironmentSpec:
     return make_environment(config.env, config.env_overrides)
 
 
+def reverse_discounted_sum(values: jax.Array, continues: jax.Array) -> jax.Array:
+    """``y_t = x_t + c_t y_{t+1}`` backwards from ``y_T = 0``: ``[T], [T] -> [T]`` (returns, GAE).
+
+    ``continues`` ``c_t`` is the factor carried across step ``t`` (the discount, 0 where an episode ends).
+    """
+    chex.assert_rank([values, continues], 1)
+
+    def backwards(next_sum, xs):
+        value, cont = xs
+        total = value + cont * next_sum
+        return total, total
+
+    _, sums = jax.lax.scan(backwards, jnp.zeros((), values.dtype), (values, continues), reverse=True)
+    return sums
+
+
 def check_updates_fit(config: Any, steps_per_update: int, what: str) -> None:
     """``total_steps`` must give at least one update per logging chunk."""
     needed = steps_per_update * config.num_logs
@@ -364,14 +380,26 @@ def actor_critic_evaluate(config: Any, spec: EnvironmentSpec, model: ActorCritic
     return evaluate
 
 
-def actor_critic_init(config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any, state_class: type):
-    """``init_state(key) -> (state_class(params, opt_state, env_state, obs, obs_stats), loop_key)`` of A2C and PPO."""
+@flax.struct.dataclass
+class ActorCriticState:
+    """The state of A2C and PPO between updates: parameters, optimizer state, the environments' state and
+    observations ``[N, obs_dim]``, and the observation statistics."""
+
+    params: Any
+    opt_state: Any
+    env_state: Any
+    obs: jax.Array
+    obs_stats: RunningMeanStd
+
+
+def actor_critic_init(config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any):
+    """``init_state(key) -> (ActorCriticState, loop_key)`` of A2C and PPO."""
 
     def init_state(key: chex.PRNGKey):
         init_key, env_key, loop_key = jax.random.split(key, 3)
         params = model.init(init_key)
         obs, env_state = reset_all(env_key, spec, config.num_envs)
         obs_stats = RunningMeanStd.create(spec.obs_dim)
-        return state_class(params, optimizer.init(params), env_state, obs, obs_stats), loop_key
+        return ActorCriticState(params, optimizer.init(params), env_state, obs, obs_stats), loop_key
 
     return init_state

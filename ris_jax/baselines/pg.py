@@ -69,15 +69,7 @@ def monte_carlo_returns(rewards: jax.Array, done: jax.Array, gamma: float) -> ja
     """
     chex.assert_rank([rewards, done], 1)
     chex.assert_equal_shape([rewards, done])
-    continues = gamma * (1.0 - done.astype(rewards.dtype))
-
-    def backwards(return_next, xs):
-        reward, cont = xs
-        ret = reward + cont * return_next
-        return ret, ret
-
-    _, returns = jax.lax.scan(backwards, jnp.zeros((), rewards.dtype), (rewards, continues), reverse=True)
-    return returns
+    return common.reverse_discounted_sum(rewards, gamma * (1.0 - done.astype(rewards.dtype)))
 
 
 def episode_start_steps(done: jax.Array) -> jax.Array:

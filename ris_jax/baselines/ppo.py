@@ -30,10 +30,8 @@ episode end.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 import chex
-import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
@@ -41,7 +39,6 @@ import optax
 from ris_jax import fields, loop, losses
 from ris_jax.baselines import common
 from ris_jax.fields import RunFields, redefault
-from ris_jax.normalization import RunningMeanStd
 
 
 def generalized_advantage_estimation(
@@ -75,15 +72,7 @@ def generalized_advantage_estimation(
     chex.assert_rank([rewards, values, next_values, terminated, done], 1)
     chex.assert_equal_shape([rewards, values, next_values, terminated, done])
     deltas = jax.vmap(losses.td_error)(values, rewards, losses.discount_from_flags(terminated, gamma), next_values)
-    continues = gamma * lam * (1.0 - done.astype(rewards.dtype))
-
-    def backwards(advantage_next, xs):
-        delta, cont = xs
-        advantage = delta + cont * advantage_next
-        return advantage, advantage
-
-    _, advantages = jax.lax.scan(backwards, jnp.zeros((), rewards.dtype), (deltas, continues), reverse=True)
-    return advantages
+    return common.reverse_discounted_sum(deltas, gamma * lam * (1.0 - done.astype(rewards.dtype)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,19 +136,10 @@ class PPOConfig(RunFields, common.RolloutConfig):
         return self.updates_per_chunk * self.num_logs
 
 
-@flax.struct.dataclass
-class PPOState:
-    params: Any
-    opt_state: Any
-    env_state: Any
-    obs: jax.Array
-    obs_stats: RunningMeanStd
-
-
 def make_agent(config: PPOConfig) -> common.Agent:
     """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
 
-    ``train(key) -> (PPOState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
+    ``train(key) -> (common.ActorCriticState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``approx_kl``, ``clip_fraction``, ``grad_norm`` (+ ``_max``).
@@ -219,7 +199,7 @@ def make_agent(config: PPOConfig) -> common.Agent:
         )
         return jax.lax.scan(minibatch_step, carry, minibatches)
 
-    def update(state: PPOState, key: chex.PRNGKey, index: jax.Array):
+    def update(state: common.ActorCriticState, key: chex.PRNGKey, index: jax.Array):
         del index
         rollout_key, epoch_key = jax.random.split(key)
         params = state.params
@@ -261,11 +241,13 @@ def make_agent(config: PPOConfig) -> common.Agent:
         )
         stats = {name: (jnp.sum(v) if name == "nonfinite" else jnp.mean(v)) for name, v in stats.items()}
         obs_stats = common.updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
-        new_state = PPOState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, obs_stats=obs_stats)
+        new_state = common.ActorCriticState(
+            params=params, opt_state=opt_state, env_state=env_state, obs=obs, obs_stats=obs_stats
+        )
         return new_state, common.FinishedEpisodes.of(trajectory), stats
 
     evaluate = common.actor_critic_evaluate(config, spec, model)
-    init_state = common.actor_critic_init(config, spec, model, optimizer, PPOState)
+    init_state = common.actor_critic_init(config, spec, model, optimizer)
 
     learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
     return common.Agent(
