@@ -132,6 +132,11 @@ def per_run_scores(metrics: dict[str, Any]) -> dict[str, Any]:
     return scores
 
 
+def group_row(algo: str, axis: str, value: float, finite) -> dict[str, Any]:
+    """The first columns of a row of one grid point: algorithm, axis value, finite and non-finite simulations."""
+    return {"algo": algo, axis: float(value), "sims": int(finite.sum()), "nonfinite_sims": int((~finite).sum())}
+
+
 def group_stats(values, name: str) -> dict[str, float]:
     """Mean, Student-t 95% half-width and sample variance (ddof = 1) of the finite `values`."""
     import numpy as np
@@ -207,12 +212,7 @@ def summarise(algo: str, gaps, sims: int, metrics) -> list[dict[str, Any]]:
     rows = []
     for g, gap in enumerate(gaps):
         ok = scores["finite"][g]
-        row: dict[str, Any] = {
-            "algo": algo,
-            "gap": float(gap),
-            "sims": int(ok.sum()),
-            "nonfinite_sims": int((~ok).sum()),
-        }
+        row = group_row(algo, "gap", gap, ok)
         row.update(group_stats(scores["eval_return"][g][ok], "eval_return"))
         row.update(group_stats(scores["return_last100"][g][ok], "behaviour_return"))
         row.update(group_stats(scores["within_run_var"][g][ok], "within_run_var"))

@@ -44,6 +44,7 @@ from gap_factor import (
     TREND_ALPHA,
     claim_verdict,
     finish,
+    group_row,
     group_stats,
     nonfinite_lines,
     parse_simulation_args,
@@ -118,12 +119,7 @@ def summarise(algo: str, betas, g) -> list[dict[str, Any]]:
     rows = []
     for b, beta in enumerate(betas):
         ok = g["finite"][b]
-        row: dict[str, Any] = {
-            "algo": algo,
-            "beta": float(beta),
-            "sims": int(ok.sum()),
-            "nonfinite_sims": int((~ok).sum()),
-        }
+        row = group_row(algo, "beta", beta, ok)
         row.update(group_stats(g["return_last100"][b][ok], "behaviour_return"))
         row.update(group_stats(g["eval_return"][b][ok], "eval_return"))
         row.update(group_stats(g["training_return"][b][ok], "training_return"))

@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import fields, loop, losses
+from ris_jax import fields, losses
 from ris_jax.baselines import common
 from ris_jax.fields import RunFields, redefault
 
@@ -86,50 +86,28 @@ def n_step_returns(
 
 
 @dataclasses.dataclass(frozen=True)
-class A2CConfig(RunFields, common.RolloutConfig):
+class A2CConfig(common.RolloutConfig):
     """A2C ("A3C" in the comparison tables) hyperparameters; defaults in the module docstring.
 
-    Attributes (besides the ``ris_jax.fields.RunFields`` ones):
-      rollout_length: steps per env per update (A3C's t_max).
-      learning_rate: step size.
+    Attributes (besides those of ``common.RolloutConfig``; ``rollout_length`` is A3C's t_max):
       optimizer: ``rmsprop`` or ``adam``.
       rmsprop_decay: RMSprop's squared-gradient decay.
       optimizer_eps: epsilon of RMSprop (outside the square root) or Adam.
-      entropy_coef, value_coef: loss weights.
-      max_grad_norm: global-norm gradient clipping, 0 for none.
-      normalize_advantages: normalise advantages over each update's batch.
-      normalize_observations: running mean/std normalisation of observations
-        (statistics frozen within an update).
     """
 
     total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
     num_envs: int = redefault(RunFields, "num_envs", 8)
-    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (64, 64))
-    activation: str = redefault(RunFields, "activation", "tanh")
-    rollout_length: int = 5
-    learning_rate: float = 7e-4
     optimizer: str = "rmsprop"
     rmsprop_decay: float = 0.99
     optimizer_eps: float = 1e-5
-    entropy_coef: float = 0.01
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    normalize_advantages: bool = False
-    normalize_observations: bool = False
 
     def __post_init__(self):
         common.check_common_fields(self)
-        fields.check_positive("rollout_length", self.rollout_length, integer=True)
-        fields.check_positive("learning_rate", self.learning_rate)
         fields.check_positive("optimizer_eps", self.optimizer_eps)
         fields.check_choice("optimizer", self.optimizer, OPTIMIZERS)
         fields.check_unit_interval("rmsprop_decay", self.rmsprop_decay)
         if self.rmsprop_decay == 1.0:
             raise common.ConfigError("rmsprop_decay=1.0 is not allowed; it must lie in [0, 1)")
-        for field in ("entropy_coef", "value_coef", "max_grad_norm"):
-            fields.check_non_negative(field, getattr(self, field))
-        for field in ("normalize_advantages", "normalize_observations"):
-            fields.check_flag(field, getattr(self, field))
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
 
 
@@ -183,17 +161,12 @@ def make_agent(config: A2CConfig) -> common.Agent:
         updates, opt_state = optimizer.update(grads, state.opt_state, params)
         params = optax.apply_updates(params, updates)
         stats = {**stats, "grad_norm": optax.tree.norm(grads), "nonfinite": common.count_nonfinite(loss, grads)}
-        obs_stats = common.updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
-        new_state = common.ActorCriticState(
-            params=params, opt_state=opt_state, env_state=env_state, obs=obs, obs_stats=obs_stats
-        )
-        return new_state, common.FinishedEpisodes.of(trajectory), stats
+        new_state, finished = common.actor_critic_next(config, state, params, opt_state, env_state, obs, trajectory)
+        return new_state, finished, stats
 
-    evaluate = common.actor_critic_evaluate(config, spec, model)
-    init_state = common.actor_critic_init(config, spec, model, optimizer)
-
-    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
-    return common.Agent(learner, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
+    return common.actor_critic_agent(
+        config, spec, model, optimizer, update, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn}
+    )
 
 
 def make_train(config: A2CConfig):

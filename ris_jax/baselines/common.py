@@ -26,7 +26,16 @@ import envs
 from ris_jax import loop, networks, policies
 from ris_jax.errors import ConfigError
 from ris_jax.evaluation import evaluate_policy
-from ris_jax.fields import check_fields
+from ris_jax.fields import (
+    RunFields,
+    check_fields,
+    check_flag,
+    check_non_negative,
+    check_positive,
+    check_positive_int,
+    redefault,
+    static,
+)
 from ris_jax.normalization import RunningMeanStd
 
 Metrics = dict[str, jax.Array]
@@ -70,11 +79,22 @@ def check_updates_fit(config: Any, steps_per_update: int, what: str) -> None:
         )
 
 
-class RolloutConfig:
-    """What the on-policy baselines' configs (``num_envs`` x ``rollout_length`` per update) share.
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig(RunFields):
+    """The fields the on-policy baselines' configs (``num_envs`` x ``rollout_length`` per update) share;
+    each config changes their defaults with ``redefault``."""
 
-    A mixin of methods only: each config declares its own fields and defaults.
-    """
+    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (64, 64))
+    activation: str = redefault(RunFields, "activation", "tanh")
+    rollout_length: int = static(5, "steps per environment per update", check=check_positive_int)
+    learning_rate: float = static(7e-4, "step size of the optimizer", check=check_positive)
+    entropy_coef: float = static(0.01, "weight of the entropy bonus", check=check_non_negative)
+    value_coef: float = static(0.5, "weight of the value loss", check=check_non_negative)
+    max_grad_norm: float = static(0.5, "global-norm gradient clipping, 0 for none", check=check_non_negative)
+    normalize_advantages: bool = static(False, "normalise the advantages over each update's batch", check=check_flag)
+    normalize_observations: bool = static(
+        False, "running mean/std normalisation of observations (statistics frozen within an update)", check=check_flag
+    )
 
     @property
     def batch_size(self) -> int:
@@ -390,6 +410,23 @@ class ActorCriticState:
     env_state: Any
     obs: jax.Array
     obs_stats: RunningMeanStd
+
+
+def actor_critic_next(config: Any, state: ActorCriticState, params, opt_state, env_state, obs, trajectory):
+    """``(ActorCriticState, FinishedEpisodes)`` at the end of an A2C or PPO update: the new parameters,
+    optimizer and environment states, the rollout's observations folded into the statistics."""
+    obs_stats = updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
+    return ActorCriticState(params, opt_state, env_state, obs, obs_stats), FinishedEpisodes.of(trajectory)
+
+
+def actor_critic_agent(
+    config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any, update: Callable[..., Any], pieces
+) -> Agent:
+    """The ``Agent`` of A2C or PPO: ``update`` on ``loop.chunked``, the init and evaluation they share."""
+    evaluate = actor_critic_evaluate(config, spec, model)
+    init_state = actor_critic_init(config, spec, model, optimizer)
+    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
+    return Agent(learner, update, evaluate, pieces)
 
 
 def actor_critic_init(config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any):

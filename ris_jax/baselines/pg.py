@@ -84,42 +84,28 @@ def episode_start_steps(done: jax.Array) -> jax.Array:
 
 
 @dataclasses.dataclass(frozen=True)
-class PGConfig(RunFields, common.RolloutConfig):
+class PGConfig(common.RolloutConfig):
     """REINFORCE hyperparameters; the episode scheme and defaults are in the module docstring.
 
-    Attributes (besides the ``ris_jax.fields.RunFields`` ones):
-      rollout_length: window ``T`` of each update; at least the time limit.
-      learning_rate: Adam step size.
+    Attributes (besides those of ``common.RolloutConfig``; the optimizer is Adam, ``value_coef``
+    weighs the baseline's squared-error loss, ``entropy_coef`` 0 is plain REINFORCE):
       use_baseline: learn a state-value baseline (REINFORCE with baseline).
-      value_coef: weight of the baseline's squared-error loss.
-      entropy_coef: entropy bonus (0: plain REINFORCE).
-      normalize_advantages: normalise ``G_t - b(s_t)`` over the used steps.
-      max_grad_norm: global-norm gradient clipping, 0 for none.
-      normalize_observations: running mean/std normalisation of observations
-        (statistics frozen within an update).
     """
 
     total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
     num_envs: int = redefault(RunFields, "num_envs", 4)
-    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (64, 64))
-    activation: str = redefault(RunFields, "activation", "tanh")
-    rollout_length: int = 1000
-    learning_rate: float = 1e-3
+    rollout_length: int = redefault(
+        common.RolloutConfig, "rollout_length", 1000, "window T of each update; at least the time limit"
+    )
+    learning_rate: float = redefault(common.RolloutConfig, "learning_rate", 1e-3)
+    entropy_coef: float = redefault(common.RolloutConfig, "entropy_coef", 0.0)
+    max_grad_norm: float = redefault(common.RolloutConfig, "max_grad_norm", 0.0)
+    normalize_advantages: bool = redefault(common.RolloutConfig, "normalize_advantages", True)
     use_baseline: bool = True
-    value_coef: float = 0.5
-    entropy_coef: float = 0.0
-    normalize_advantages: bool = True
-    max_grad_norm: float = 0.0
-    normalize_observations: bool = False
 
     def __post_init__(self):
         spec = common.check_common_fields(self)
-        fields.check_positive("rollout_length", self.rollout_length, integer=True)
-        fields.check_positive("learning_rate", self.learning_rate)
-        for field in ("value_coef", "entropy_coef", "max_grad_norm"):
-            fields.check_non_negative(field, getattr(self, field))
-        for field in ("use_baseline", "normalize_advantages", "normalize_observations"):
-            fields.check_flag(field, getattr(self, field))
+        fields.check_flag("use_baseline", self.use_baseline)
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
         if self.rollout_length < spec.max_steps:
             raise common.ConfigError(

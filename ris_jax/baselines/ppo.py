@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import fields, loop, losses
+from ris_jax import fields, losses
 from ris_jax.baselines import common
 from ris_jax.fields import RunFields, redefault
 
@@ -76,54 +76,43 @@ def generalized_advantage_estimation(
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig(RunFields, common.RolloutConfig):
+class PPOConfig(common.RolloutConfig):
     """PPO hyperparameters (defaults: PureJaxRL / CleanRL CartPole; see the module docstring).
 
-    Attributes (besides the ``ris_jax.fields.RunFields`` ones):
-      rollout_length: parallel envs and steps per env per update.
+    Attributes (besides those of ``common.RolloutConfig``):
       update_epochs, num_minibatches: passes over each batch, and minibatches per pass.
       learning_rate: Adam step size; ``anneal_lr`` decays it linearly to 0 over the updates.
       adam_eps: Adam epsilon.
-      gae_lambda: discount and GAE lambda.
+      gae_lambda: the GAE lambda.
       clip_eps: PPO ratio clipping (also the value clipping range).
       clip_value: clip the value loss around the old values.
-      entropy_coef, value_coef: loss weights.
-      max_grad_norm: global-norm gradient clipping, 0 for none.
-      normalize_advantages: per-minibatch advantage normalisation.
-      normalize_observations: running mean/std normalisation of observations
-        (PureJaxRL's continuous-control setting; statistics frozen within an update).
+
+    ``normalize_advantages`` normalises per minibatch; ``normalize_observations`` is
+    PureJaxRL's continuous-control setting.
     """
 
     total_steps: int = redefault(RunFields, "total_steps", 500_000)
     num_envs: int = redefault(RunFields, "num_envs", 4)
-    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (64, 64))
-    activation: str = redefault(RunFields, "activation", "tanh")
-    rollout_length: int = 128
+    rollout_length: int = redefault(common.RolloutConfig, "rollout_length", 128)
+    learning_rate: float = redefault(common.RolloutConfig, "learning_rate", 2.5e-4)
+    normalize_advantages: bool = redefault(common.RolloutConfig, "normalize_advantages", True)
     update_epochs: int = 4
     num_minibatches: int = 4
-    learning_rate: float = 2.5e-4
     anneal_lr: bool = True
     adam_eps: float = 1e-5
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     clip_value: bool = True
-    entropy_coef: float = 0.01
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    normalize_advantages: bool = True
-    normalize_observations: bool = False
 
     def __post_init__(self):
         common.check_common_fields(self)
-        for field in ("rollout_length", "update_epochs", "num_minibatches"):
+        for field in ("update_epochs", "num_minibatches"):
             fields.check_positive(field, getattr(self, field), integer=True)
-        for field in ("learning_rate", "adam_eps", "clip_eps"):
+        for field in ("adam_eps", "clip_eps"):
             fields.check_positive(field, getattr(self, field))
         fields.check_unit_interval("gae_lambda", self.gae_lambda)
-        for field in ("anneal_lr", "clip_value", "normalize_advantages", "normalize_observations"):
+        for field in ("anneal_lr", "clip_value"):
             fields.check_flag(field, getattr(self, field))
-        for field in ("entropy_coef", "value_coef", "max_grad_norm"):
-            fields.check_non_negative(field, getattr(self, field))
         if self.batch_size % self.num_minibatches:
             raise common.ConfigError(
                 f"num_minibatches={self.num_minibatches} is not allowed: it must divide the batch "
@@ -240,22 +229,11 @@ def make_agent(config: PPOConfig) -> common.Agent:
             jax.random.split(epoch_key, config.update_epochs),
         )
         stats = {name: (jnp.sum(v) if name == "nonfinite" else jnp.mean(v)) for name, v in stats.items()}
-        obs_stats = common.updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
-        new_state = common.ActorCriticState(
-            params=params, opt_state=opt_state, env_state=env_state, obs=obs, obs_stats=obs_stats
-        )
-        return new_state, common.FinishedEpisodes.of(trajectory), stats
+        new_state, finished = common.actor_critic_next(config, state, params, opt_state, env_state, obs, trajectory)
+        return new_state, finished, stats
 
-    evaluate = common.actor_critic_evaluate(config, spec, model)
-    init_state = common.actor_critic_init(config, spec, model, optimizer)
-
-    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
-    return common.Agent(
-        learner,
-        update,
-        evaluate,
-        {"model": model, "optimizer": optimizer, "loss_fn": loss_fn, "minibatch_step": minibatch_step, "epoch": epoch},
-    )
+    pieces = {"model": model, "optimizer": optimizer, "loss_fn": loss_fn, "minibatch_step": minibatch_step}
+    return common.actor_critic_agent(config, spec, model, optimizer, update, {**pieces, "epoch": epoch})
 
 
 def make_train(config: PPOConfig):
