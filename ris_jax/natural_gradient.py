@@ -470,14 +470,7 @@ def direct_batch_update(
     inv((1 - a) G + a M) = (I + a S M)^-1 S. Cheaper than the N x N form once
     N >= P.
 
-    Args:
-      g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
-      psis: [N, P] score vectors, one per row.
-      alpha: rate a in [0, 1); may be traced.
-      damping: in [0, 1); may be traced.
-
-    Returns:
-      [P, P] updated inverse.
+    Args and returns: as `woodbury_update`.
     """
     return _mean_update(g_inv, psis, alpha, damping, "direct")
 
@@ -494,14 +487,7 @@ def batch_fisher_update(
     `woodbury_update` when N < P, else `direct_batch_update`: the cheaper
     form from the static shapes (`weighted_woodbury_update`, form "auto").
 
-    Args:
-      g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
-      psis: [N, P] score vectors, one per row.
-      alpha: rate a in [0, 1); may be traced.
-      damping: in [0, 1), applied once; may be traced.
-
-    Returns:
-      [P, P] updated inverse.
+    Args and returns: as `woodbury_update` (damping applied once).
     """
     return _mean_update(g_inv, psis, alpha, damping, "auto")
 
