@@ -18,12 +18,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gap_factor
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-
-import gap_factor  # noqa: E402
 
 GAP_ARGS = [
     "--seeds",
@@ -152,7 +151,9 @@ def test_stable_learning_files_and_numbers(outputs):
     for phase in ("compiling", "running", "writing"):
         assert phase in stderr
     config = json.loads((out / "config.json").read_text())
-    assert config["key_seed"] == 1 and config["betas"] == [0.0, 1.0] and config["algos"] == ["ris-off-pac", "ris-off-pnac"]
+    assert (
+        config["key_seed"] == 1 and config["betas"] == [0.0, 1.0] and config["algos"] == ["ris-off-pac", "ris-off-pnac"]
+    )
     assert config["train_config"]["ris-off-pac"]["env"] == "PendulumDiscrete-v1"
     rows = _read_csv(out / "stable_learning.csv")
     assert [(r["algo"], float(r["beta"])) for r in rows] == [

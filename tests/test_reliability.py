@@ -27,19 +27,18 @@ import subprocess
 import sys
 from pathlib import Path
 
+import corner_grid
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.stats
+import sweep_beta
+
+from ris_jax import grid, report, sweep
+from ris_jax.config import ConfigError, TrainConfig
+from ris_jax.weights import WEIGHT_FORMS, WEIGHT_KINDS, importance_weight
 
 ROOT = Path(__file__).resolve().parents[1]
-
-import corner_grid  # noqa: E402
-import sweep_beta  # noqa: E402
-
-from ris_jax import grid, report, sweep  # noqa: E402
-from ris_jax.config import ConfigError, TrainConfig  # noqa: E402
-from ris_jax.weights import WEIGHT_FORMS, WEIGHT_KINDS, importance_weight  # noqa: E402
 
 BASE = TrainConfig(env="CartPole-v1", total_steps=1024, num_envs=4, num_logs=4, eval_episodes=2)
 

@@ -30,14 +30,13 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+import sweep_beta
+
+from ris_jax import sweep
+from ris_jax.config import ConfigError
+from ris_jax.train import make_train
 
 ROOT = Path(__file__).resolve().parents[1]
-
-import sweep_beta  # noqa: E402
-
-from ris_jax import sweep  # noqa: E402
-from ris_jax.config import ConfigError  # noqa: E402
-from ris_jax.train import make_train  # noqa: E402
 
 ALGO = "ris-off-pnac"
 REFERENCE = [

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import sweep_beta  # noqa: E402
+import sweep_beta
 
 
 def _config(*argv: str):
