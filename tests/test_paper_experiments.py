@@ -18,16 +18,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gap_factor
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT / "experiments"), str(ROOT)]
-
-import gap_factor  # noqa: E402
 
 GAP_ARGS = [
-    "--sims",
+    "--seeds",
     "3",
     "--gaps",
     "0",
@@ -43,11 +41,11 @@ GAP_ARGS = [
     "2",
     "--eval-episodes",
     "2",
-    "--seed",
+    "--key-seed",
     "3",
 ]
 STABLE_ARGS = [
-    "--sims",
+    "--seeds",
     "2",
     "--betas",
     "0",
@@ -62,7 +60,7 @@ STABLE_ARGS = [
     "2",
     "--eval-episodes",
     "2",
-    "--seed",
+    "--key-seed",
     "1",
 ]
 PENDULUM_WORST_STEP = math.pi**2 + 0.1 * 8.0**2 + 0.001 * 2.0**2
@@ -107,7 +105,7 @@ def test_gap_factor_files_and_progress(outputs):
     for phase in ("compiling", "running", "writing"):
         assert phase in stderr
     config = json.loads((out / "config.json").read_text())
-    assert config["seed"] == 3 and config["sims"] == 3 and config["gaps"] == [0.0, 0.5, 1.0]
+    assert config["key_seed"] == 3 and config["seeds"] == 3 and config["gaps"] == [0.0, 0.5, 1.0]
     assert config["verdicts"]["ris-off-pac"] in ("holds", "does not hold", "mixed")
     assert config["verdicts"]["ris-off-pac"].upper() in (out / "summary.md").read_text()
     assert (out / "gap_factor.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -153,7 +151,9 @@ def test_stable_learning_files_and_numbers(outputs):
     for phase in ("compiling", "running", "writing"):
         assert phase in stderr
     config = json.loads((out / "config.json").read_text())
-    assert config["seed"] == 1 and config["betas"] == [0.0, 1.0] and config["algos"] == ["ris-off-pac", "ris-off-pnac"]
+    assert (
+        config["key_seed"] == 1 and config["betas"] == [0.0, 1.0] and config["algos"] == ["ris-off-pac", "ris-off-pnac"]
+    )
     assert config["train_config"]["ris-off-pac"]["env"] == "PendulumDiscrete-v1"
     rows = _read_csv(out / "stable_learning.csv")
     assert [(r["algo"], float(r["beta"])) for r in rows] == [
@@ -188,12 +188,12 @@ def test_stable_learning_files_and_numbers(outputs):
 @pytest.mark.parametrize(
     "script,args,needle",
     [
-        ("gap_factor.py", ["--sims", "1"], "--sims"),
+        ("gap_factor.py", ["--seeds", "1"], "--seeds"),
         ("gap_factor.py", ["--gaps", "0", "1.5"], "--gaps"),
-        ("gap_factor.py", ["--num-logs", "4", "--segments", "3"], "--segments"),
+        ("gap_factor.py", ["--num-logs", "4", "--segments", "3"], "segments=3"),
         ("gap_factor.py", ["--actor-lr", "-1"], "actor_lr"),
         ("stable_learning.py", ["--betas", "0.2", "0.2"], "duplicates"),
-        ("stable_learning.py", ["--num-torques", "1"], "--num-torques"),
+        ("stable_learning.py", ["--env-overrides", "num_torques=1"], "num_torques"),
         ("stable_learning.py", ["--fisher-structure", "diagonal"], "fisher_structure"),
     ],
 )

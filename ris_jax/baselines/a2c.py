@@ -34,17 +34,15 @@ end.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 import chex
-import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import loop, losses
+from ris_jax import fields, losses
 from ris_jax.baselines import common
-from ris_jax.normalization import RunningMeanStd
+from ris_jax.fields import RunFields, redefault
 
 OPTIMIZERS = ("rmsprop", "adam")
 
@@ -91,81 +89,36 @@ def n_step_returns(
 class A2CConfig(common.RolloutConfig):
     """A2C ("A3C" in the comparison tables) hyperparameters; defaults in the module docstring.
 
-    Attributes:
-      env, env_overrides: an ``envs`` name and ``((field, value), ...)`` for its params.
-      total_steps: env steps of the run, summed over envs (rounded down to whole chunks).
-      num_envs: parallel environments (A3C's actor-learner threads).
-      rollout_length: steps per env per update (A3C's t_max).
-      learning_rate: step size.
+    Attributes (besides those of ``common.RolloutConfig``; ``rollout_length`` is A3C's t_max):
       optimizer: ``rmsprop`` or ``adam``.
       rmsprop_decay: RMSprop's squared-gradient decay.
       optimizer_eps: epsilon of RMSprop (outside the square root) or Adam.
-      gamma: discount.
-      entropy_coef, value_coef: loss weights.
-      max_grad_norm: global-norm gradient clipping, 0 for none.
-      normalize_advantages: normalise advantages over each update's batch.
-      normalize_observations: running mean/std normalisation of observations
-        (statistics frozen within an update).
-      hidden_sizes, activation: both MLPs.
-      num_logs, eval_episodes, recent_episodes: logging chunks, evaluation episodes
-        per chunk, size of the recent-episodes record.
     """
 
-    env: str = "CartPole-v1"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    total_steps: int = 1_000_000
-    num_envs: int = 8
-    rollout_length: int = 5
-    learning_rate: float = 7e-4
+    total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
+    num_envs: int = redefault(RunFields, "num_envs", 8)
     optimizer: str = "rmsprop"
     rmsprop_decay: float = 0.99
     optimizer_eps: float = 1e-5
-    gamma: float = 0.99
-    entropy_coef: float = 0.01
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    normalize_advantages: bool = False
-    normalize_observations: bool = False
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    num_logs: int = 20
-    eval_episodes: int = 10
-    recent_episodes: int = 100
 
     def __post_init__(self):
         common.check_common_fields(self)
-        common.check_positive("rollout_length", self.rollout_length, integer=True)
-        common.check_positive("learning_rate", self.learning_rate)
-        common.check_positive("optimizer_eps", self.optimizer_eps)
-        common.check_choice("optimizer", self.optimizer, OPTIMIZERS)
-        common.check_unit_interval("rmsprop_decay", self.rmsprop_decay)
+        fields.check_positive("optimizer_eps", self.optimizer_eps)
+        fields.check_choice("optimizer", self.optimizer, OPTIMIZERS)
+        fields.check_unit_interval("rmsprop_decay", self.rmsprop_decay)
         if self.rmsprop_decay == 1.0:
             raise common.ConfigError("rmsprop_decay=1.0 is not allowed; it must lie in [0, 1)")
-        for field in ("entropy_coef", "value_coef", "max_grad_norm"):
-            common.check_non_negative(field, getattr(self, field))
-        for field in ("normalize_advantages", "normalize_observations"):
-            common.check_flag(field, getattr(self, field))
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
-
-
-@flax.struct.dataclass
-class A2CState:
-    params: Any
-    opt_state: Any
-    env_state: Any
-    obs: jax.Array
-    obs_stats: RunningMeanStd
 
 
 def make_agent(config: A2CConfig) -> common.Agent:
     """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
 
-    ``train(key) -> (A2CState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
+    ``train(key) -> (common.ActorCriticState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``grad_norm`` (+ ``_max``).
     """
-    config.validate()
     spec = common.make_environment(config.env, config.env_overrides)
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     if config.optimizer == "rmsprop":
@@ -189,7 +142,7 @@ def make_agent(config: A2CConfig) -> common.Agent:
         total = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
         return total, {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy}
 
-    def update(state: A2CState, key: chex.PRNGKey, index: jax.Array):
+    def update(state: common.ActorCriticState, key: chex.PRNGKey, index: jax.Array):
         del index
         params = state.params
         preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
@@ -208,15 +161,12 @@ def make_agent(config: A2CConfig) -> common.Agent:
         updates, opt_state = optimizer.update(grads, state.opt_state, params)
         params = optax.apply_updates(params, updates)
         stats = {**stats, "grad_norm": optax.tree.norm(grads), "nonfinite": common.count_nonfinite(loss, grads)}
-        obs_stats = common.updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
-        new_state = A2CState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, obs_stats=obs_stats)
-        return new_state, common.FinishedEpisodes.of(trajectory), stats
+        new_state, finished = common.actor_critic_next(config, state, params, opt_state, env_state, obs, trajectory)
+        return new_state, finished, stats
 
-    evaluate = common.actor_critic_evaluate(config, spec, model)
-    init_state = common.actor_critic_init(config, spec, model, optimizer, A2CState)
-
-    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
-    return common.Agent(learner, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
+    return common.actor_critic_agent(
+        config, spec, model, optimizer, update, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn}
+    )
 
 
 def make_train(config: A2CConfig):
