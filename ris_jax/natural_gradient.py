@@ -328,7 +328,7 @@ def weighted_woodbury_update(
       by construction; about 2 N P^2 + 8 P^3 / 3 multiply-adds.
 
     "auto" picks, from the static shapes, "capacitance" when N < P, else
-    "square-root". Both read G_inv once. The result is symmetrised, then
+    "square-root". Each reads G_inv once. The result is symmetrised, then
     G_inv <- (1 - damping) G_inv + damping I. keep = 1 with all weights 0
     returns `g_inv` unchanged (bit for bit when damping = 0, for
     "capacitance" and "direct").
