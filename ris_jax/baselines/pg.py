@@ -45,8 +45,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import loop
+from ris_jax import fields, loop
 from ris_jax.baselines import common
+from ris_jax.fields import RunFields, redefault
 from ris_jax.normalization import RunningMeanStd
 
 
@@ -68,15 +69,7 @@ def monte_carlo_returns(rewards: jax.Array, done: jax.Array, gamma: float) -> ja
     """
     chex.assert_rank([rewards, done], 1)
     chex.assert_equal_shape([rewards, done])
-    continues = gamma * (1.0 - done.astype(rewards.dtype))
-
-    def backwards(return_next, xs):
-        reward, cont = xs
-        ret = reward + cont * return_next
-        return ret, ret
-
-    _, returns = jax.lax.scan(backwards, jnp.zeros((), rewards.dtype), (rewards, continues), reverse=True)
-    return returns
+    return common.reverse_discounted_sum(rewards, gamma * (1.0 - done.astype(rewards.dtype)))
 
 
 def episode_start_steps(done: jax.Array) -> jax.Array:
@@ -94,63 +87,31 @@ def episode_start_steps(done: jax.Array) -> jax.Array:
 class PGConfig(common.RolloutConfig):
     """REINFORCE hyperparameters; the episode scheme and defaults are in the module docstring.
 
-    Attributes:
-      env, env_overrides: an ``envs`` name and ``((field, value), ...)`` for its params.
-      total_steps: simulator steps of the run, summed over envs (rounded down to whole chunks).
-      num_envs: parallel environments.
-      rollout_length: window ``T`` of each update; at least the time limit.
-      learning_rate: Adam step size.
-      gamma: discount.
+    Attributes (besides those of ``common.RolloutConfig``; the optimizer is Adam, ``value_coef``
+    weighs the baseline's squared-error loss, ``entropy_coef`` 0 is plain REINFORCE):
       use_baseline: learn a state-value baseline (REINFORCE with baseline).
-      value_coef: weight of the baseline's squared-error loss.
-      entropy_coef: entropy bonus (0: plain REINFORCE).
-      normalize_advantages: normalise ``G_t - b(s_t)`` over the used steps.
-      max_grad_norm: global-norm gradient clipping, 0 for none.
-      normalize_observations: running mean/std normalisation of observations
-        (statistics frozen within an update).
-      hidden_sizes, activation: both MLPs.
-      num_logs, eval_episodes, recent_episodes: logging chunks, evaluation episodes
-        per chunk, size of the recent-episodes record.
     """
 
-    env: str = "CartPole-v1"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    total_steps: int = 1_000_000
-    num_envs: int = 4
-    rollout_length: int = 1000
-    learning_rate: float = 1e-3
-    gamma: float = 0.99
+    total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
+    num_envs: int = redefault(RunFields, "num_envs", 4)
+    rollout_length: int = redefault(
+        common.RolloutConfig, "rollout_length", 1000, "window T of each update; at least the time limit"
+    )
+    learning_rate: float = redefault(common.RolloutConfig, "learning_rate", 1e-3)
+    entropy_coef: float = redefault(common.RolloutConfig, "entropy_coef", 0.0)
+    max_grad_norm: float = redefault(common.RolloutConfig, "max_grad_norm", 0.0)
+    normalize_advantages: bool = redefault(common.RolloutConfig, "normalize_advantages", True)
     use_baseline: bool = True
-    value_coef: float = 0.5
-    entropy_coef: float = 0.0
-    normalize_advantages: bool = True
-    max_grad_norm: float = 0.0
-    normalize_observations: bool = False
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    num_logs: int = 20
-    eval_episodes: int = 10
-    recent_episodes: int = 100
 
     def __post_init__(self):
-        common.check_common_fields(self)
-        common.check_positive("rollout_length", self.rollout_length, integer=True)
-        common.check_positive("learning_rate", self.learning_rate)
-        for field in ("value_coef", "entropy_coef", "max_grad_norm"):
-            common.check_non_negative(field, getattr(self, field))
-        for field in ("use_baseline", "normalize_advantages", "normalize_observations"):
-            common.check_flag(field, getattr(self, field))
+        spec = common.check_common_fields(self)
+        fields.check_flag("use_baseline", self.use_baseline)
         common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
-
-    def validate(self) -> PGConfig:
-        """Checks that depend on the environment (it is built); returns ``self``."""
-        spec = common.make_environment(self.env, self.env_overrides)
         if self.rollout_length < spec.max_steps:
             raise common.ConfigError(
                 f"rollout_length={self.rollout_length} is not allowed for env={self.env!r}: Monte-Carlo returns need "
                 f"whole episodes, so it must be at least the time limit max_steps_in_episode={spec.max_steps}"
             )
-        return self
 
 
 @flax.struct.dataclass
@@ -172,7 +133,6 @@ def make_agent(config: PGConfig) -> common.Agent:
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``
     (0 without baseline), ``entropy``, ``used_step_fraction``, ``grad_norm`` (+ ``_max``).
     """
-    config.validate()
     spec = common.make_environment(config.env, config.env_overrides)
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     clip = [optax.clip_by_global_norm(config.max_grad_norm)] if config.max_grad_norm > 0 else []
