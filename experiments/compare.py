@@ -32,6 +32,7 @@ import argparse
 import dataclasses
 import sys
 import time
+from pathlib import Path
 
 import _common
 

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import fields, losses
+from ris_jax import fields, loop, losses
 from ris_jax.baselines import common
 from ris_jax.fields import RunFields, redefault
 
