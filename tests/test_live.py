@@ -33,7 +33,7 @@ from ris_jax import live, sweep  # noqa: E402
 ALGO = "ris-off-pac"
 COMMAND = [
     "--algos", ALGO, "--betas", "0", "1", "--seeds", "2", "--total-steps", "1024", "--num-envs", "4",
-    "--num-logs", "4", "--segments", "2", "--eval-episodes", "2", "--no-progress",
+    "--num-logs", "4", "--segments", "2", "--eval-episodes", "2", "--quiet",
 ]  # fmt: skip
 RUNS, CHUNKS = 4, 4
 

@@ -11,7 +11,7 @@ updates followed by an evaluation of the current policy, so
 from __future__ import annotations
 
 import dataclasses
-import math
+import functools
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -26,68 +26,47 @@ import envs
 from ris_jax import loop, networks, policies
 from ris_jax.errors import ConfigError
 from ris_jax.evaluation import evaluate_policy
-from ris_jax.networks import ACTIVATIONS
+from ris_jax.fields import (
+    RunFields,
+    check_fields,
+    check_flag,
+    check_non_negative,
+    check_positive,
+    check_positive_int,
+    redefault,
+    static,
+)
 from ris_jax.normalization import RunningMeanStd
 
 Metrics = dict[str, jax.Array]
 
 # --------------------------------------------------------------------------- config checks
 #
-# The baselines do not depend on the RIS learner's configuration module; they share
-# its one error class, ``ris_jax.errors.ConfigError``.
+# The configs share their common fields with the RIS learner's (``ris_jax.fields.RunFields``)
+# and its one error class, ``ris_jax.errors.ConfigError``.
 
 
-def is_finite_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+def check_common_fields(config: Any) -> EnvironmentSpec:
+    """Checks the ``RunFields`` of a baseline's config and builds its environment (cached); configs call it
+    first in ``__post_init__``. Raises ``ConfigError`` naming the first bad field; returns the environment."""
+    check_fields(config)
+    return make_environment(config.env, config.env_overrides)
 
 
-def check_positive(field: str, value: Any, *, integer: bool = False) -> None:
-    ok = is_finite_number(value) and value > 0 and (isinstance(value, int) or not integer)
-    if not ok:
-        kind = "a positive integer" if integer else "a positive finite number"
-        raise ConfigError(f"{field}={value!r} is not allowed; it must be {kind}")
+def reverse_discounted_sum(values: jax.Array, continues: jax.Array) -> jax.Array:
+    """``y_t = x_t + c_t y_{t+1}`` backwards from ``y_T = 0``: ``[T], [T] -> [T]`` (returns, GAE).
 
-
-def check_non_negative(field: str, value: Any) -> None:
-    if not (is_finite_number(value) and value >= 0):
-        raise ConfigError(f"{field}={value!r} is not allowed; it must be a finite number >= 0")
-
-
-def check_unit_interval(field: str, value: Any, *, open_left: bool = False) -> None:
-    ok = is_finite_number(value) and value <= 1.0 and (value > 0.0 if open_left else value >= 0.0)
-    if not ok:
-        raise ConfigError(f"{field}={value!r} is not allowed; it must lie in {'(0, 1]' if open_left else '[0, 1]'}")
-
-
-def check_choice(field: str, value: Any, allowed: tuple[Any, ...]) -> None:
-    if value not in allowed:
-        raise ConfigError(f"{field}={value!r} is not allowed; choose one of {list(allowed)}")
-
-
-def check_flag(field: str, value: Any) -> None:
-    if not isinstance(value, bool):
-        raise ConfigError(f"{field}={value!r} is not allowed; it must be True or False")
-
-
-def check_common_fields(config: Any) -> None:
-    """Checks the fields every baseline config has; raises ``ConfigError`` naming the first bad one.
-
-    Cheap (no environment is built), so configs call it from ``__post_init__``.
+    ``continues`` ``c_t`` is the factor carried across step ``t`` (the discount, 0 where an episode ends).
     """
-    if not isinstance(config.env, str):
-        raise ConfigError(
-            f"env={config.env!r} is not allowed; it must be a registered name, one of {list(envs.registered())}"
-        )
-    for field in ("total_steps", "num_envs", "num_logs", "eval_episodes", "recent_episodes"):
-        check_positive(field, getattr(config, field), integer=True)
-    check_unit_interval("gamma", config.gamma)
-    check_choice("activation", config.activation, tuple(ACTIVATIONS))
-    sizes = config.hidden_sizes
-    if not (isinstance(sizes, tuple) and sizes and all(isinstance(s, int) and s > 0 for s in sizes)):
-        raise ConfigError(f"hidden_sizes={sizes!r} is not allowed; it must be a non-empty tuple of positive integers")
-    overrides = config.env_overrides
-    if not (isinstance(overrides, tuple) and all(isinstance(o, tuple) and len(o) == 2 for o in overrides)):
-        raise ConfigError(f"env_overrides={overrides!r} is not allowed; it must be a tuple of (field, value) pairs")
+    chex.assert_rank([values, continues], 1)
+
+    def backwards(next_sum, xs):
+        value, cont = xs
+        total = value + cont * next_sum
+        return total, total
+
+    _, sums = jax.lax.scan(backwards, jnp.zeros((), values.dtype), (values, continues), reverse=True)
+    return sums
 
 
 def check_updates_fit(config: Any, steps_per_update: int, what: str) -> None:
@@ -100,11 +79,22 @@ def check_updates_fit(config: Any, steps_per_update: int, what: str) -> None:
         )
 
 
-class RolloutConfig:
-    """What the on-policy baselines' configs (``num_envs`` x ``rollout_length`` per update) share.
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig(RunFields):
+    """The fields the on-policy baselines' configs (``num_envs`` x ``rollout_length`` per update) share;
+    each config changes their defaults with ``redefault``."""
 
-    A mixin of methods only: each config declares its own fields and defaults.
-    """
+    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (64, 64))
+    activation: str = redefault(RunFields, "activation", "tanh")
+    rollout_length: int = static(5, "steps per environment per update", check=check_positive_int)
+    learning_rate: float = static(7e-4, "step size of the optimizer", check=check_positive)
+    entropy_coef: float = static(0.01, "weight of the entropy bonus", check=check_non_negative)
+    value_coef: float = static(0.5, "weight of the value loss", check=check_non_negative)
+    max_grad_norm: float = static(0.5, "global-norm gradient clipping, 0 for none", check=check_non_negative)
+    normalize_advantages: bool = static(False, "normalise the advantages over each update's batch", check=check_flag)
+    normalize_observations: bool = static(
+        False, "running mean/std normalisation of observations (statistics frozen within an update)", check=check_flag
+    )
 
     @property
     def batch_size(self) -> int:
@@ -113,11 +103,6 @@ class RolloutConfig:
     @property
     def updates_per_chunk(self) -> int:
         return self.total_steps // self.batch_size // self.num_logs
-
-    def validate(self):
-        """Checks that depend on the environment (it is built); returns ``self``."""
-        make_environment(self.env, self.env_overrides)
-        return self
 
 
 # --------------------------------------------------------------------------- environments
@@ -161,8 +146,12 @@ class EnvironmentSpec:
         return jnp.clip(action, self.action_low, self.action_high)
 
 
+@functools.lru_cache(maxsize=64)
 def make_environment(name: str, overrides: tuple[tuple[str, Any], ...] = ()) -> EnvironmentSpec:
-    """Builds ``name`` through ``envs.make``; its ``ValueError`` (unknown name or field) becomes a ``ConfigError``."""
+    """Builds ``name`` through ``envs.make``; its ``ValueError`` (unknown name or field) becomes a ``ConfigError``.
+
+    Cached: configs build their environment when constructed, and building Humanoid takes seconds.
+    """
     try:
         env, params = envs.make(name, **dict(overrides))
     except ValueError as err:
@@ -411,14 +400,43 @@ def actor_critic_evaluate(config: Any, spec: EnvironmentSpec, model: ActorCritic
     return evaluate
 
 
-def actor_critic_init(config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any, state_class: type):
-    """``init_state(key) -> (state_class(params, opt_state, env_state, obs, obs_stats), loop_key)`` of A2C and PPO."""
+@flax.struct.dataclass
+class ActorCriticState:
+    """The state of A2C and PPO between updates: parameters, optimizer state, the environments' state and
+    observations ``[N, obs_dim]``, and the observation statistics."""
+
+    params: Any
+    opt_state: Any
+    env_state: Any
+    obs: jax.Array
+    obs_stats: RunningMeanStd
+
+
+def actor_critic_next(config: Any, state: ActorCriticState, params, opt_state, env_state, obs, trajectory):
+    """``(ActorCriticState, FinishedEpisodes)`` at the end of an A2C or PPO update: the new parameters,
+    optimizer and environment states, the rollout's observations folded into the statistics."""
+    obs_stats = updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
+    return ActorCriticState(params, opt_state, env_state, obs, obs_stats), FinishedEpisodes.of(trajectory)
+
+
+def actor_critic_agent(
+    config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any, update: Callable[..., Any], pieces
+) -> Agent:
+    """The ``Agent`` of A2C or PPO: ``update`` on ``loop.chunked``, the init and evaluation they share."""
+    evaluate = actor_critic_evaluate(config, spec, model)
+    init_state = actor_critic_init(config, spec, model, optimizer)
+    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
+    return Agent(learner, update, evaluate, pieces)
+
+
+def actor_critic_init(config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any):
+    """``init_state(key) -> (ActorCriticState, loop_key)`` of A2C and PPO."""
 
     def init_state(key: chex.PRNGKey):
         init_key, env_key, loop_key = jax.random.split(key, 3)
         params = model.init(init_key)
         obs, env_state = reset_all(env_key, spec, config.num_envs)
         obs_stats = RunningMeanStd.create(spec.obs_dim)
-        return state_class(params, optimizer.init(params), env_state, obs, obs_stats), loop_key
+        return ActorCriticState(params, optimizer.init(params), env_state, obs, obs_stats), loop_key
 
     return init_state

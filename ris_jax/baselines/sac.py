@@ -47,8 +47,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ris_jax import loop, losses, networks, policies
+from ris_jax import fields, loop, losses, networks, policies
 from ris_jax.baselines import common
+from ris_jax.fields import RunFields, redefault
 
 LOG_STD_MIN = policies.LOG_STD_MIN
 LOG_STD_MAX = policies.LOG_STD_MAX
@@ -124,36 +125,29 @@ class TwinQ(nn.Module):
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig:
+class SACConfig(RunFields):
     """SAC hyperparameters; defaults (CleanRL) in the module docstring.
 
-    Attributes:
-      env, env_overrides: an ``envs`` name (continuous actions) and ``((field, value), ...)``.
-      total_steps: env steps of the run, summed over envs (rounded down to whole chunks).
-      num_envs: parallel environments; each iteration adds ``num_envs`` transitions.
+    Attributes (besides the ``ris_jax.fields.RunFields`` ones):
       buffer_size: replay capacity (the buffer holds ``min(buffer_size, total_steps)``).
       batch_size: minibatch of each gradient step.
       learning_starts: env steps of uniform random actions before learning.
       utd_ratio: gradient steps per env step; ``utd_ratio * num_envs`` must be a positive integer.
-      gamma, tau: discount and Polyak rate.
+      tau: Polyak rate.
       actor_lr, critic_lr, alpha_lr: Adam step sizes.
       initial_alpha: initial temperature.
       autotune_alpha: learn the temperature (SAC v2); False keeps ``initial_alpha``.
       target_entropy: temperature target; None means ``-action_dim``.
-      hidden_sizes, activation: actor and critic MLPs.
-      num_logs, eval_episodes, recent_episodes: logging chunks, evaluation episodes
-        per chunk, size of the recent-episodes record.
     """
 
-    env: str = "Pendulum-v1"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    total_steps: int = 1_000_000
-    num_envs: int = 1
+    env: str = redefault(RunFields, "env", "Pendulum-v1")
+    total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
+    num_envs: int = redefault(RunFields, "num_envs", 1)
+    hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (256, 256))
     buffer_size: int = 1_000_000
     batch_size: int = 256
     learning_starts: int = 5_000
     utd_ratio: float = 1.0
-    gamma: float = 0.99
     tau: float = 0.005
     actor_lr: float = 3e-4
     critic_lr: float = 1e-3
@@ -161,16 +155,11 @@ class SACConfig:
     initial_alpha: float = 1.0
     autotune_alpha: bool = True
     target_entropy: float | None = None
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    activation: str = "relu"
-    num_logs: int = 20
-    eval_episodes: int = 10
-    recent_episodes: int = 100
 
     def __post_init__(self):
-        common.check_common_fields(self)
+        spec = common.check_common_fields(self)
         for field in ("buffer_size", "batch_size"):
-            common.check_positive(field, getattr(self, field), integer=True)
+            fields.check_positive(field, getattr(self, field), integer=True)
         if (
             isinstance(self.learning_starts, bool)
             or not isinstance(self.learning_starts, int)
@@ -180,10 +169,10 @@ class SACConfig:
                 f"learning_starts={self.learning_starts!r} is not allowed; it must be an integer >= 0"
             )
         for field in ("utd_ratio", "actor_lr", "critic_lr", "alpha_lr", "initial_alpha"):
-            common.check_positive(field, getattr(self, field))
-        common.check_unit_interval("tau", self.tau, open_left=True)
-        common.check_flag("autotune_alpha", self.autotune_alpha)
-        if self.target_entropy is not None and not common.is_finite_number(self.target_entropy):
+            fields.check_positive(field, getattr(self, field))
+        fields.check_unit_interval("tau", self.tau, open_left=True)
+        fields.check_flag("autotune_alpha", self.autotune_alpha)
+        if self.target_entropy is not None and not fields.is_finite_number(self.target_entropy):
             raise common.ConfigError(
                 f"target_entropy={self.target_entropy!r} is not allowed; it must be a finite number or None"
             )
@@ -198,6 +187,16 @@ class SACConfig:
             raise common.ConfigError(
                 f"learning_starts={self.learning_starts} is not allowed: it must be below the env steps of the run "
                 f"({self.env_steps}), or nothing is learned"
+            )
+        if spec.discrete:
+            raise common.ConfigError(
+                f"env={self.env!r} is not allowed for SAC: its actions are discrete ({spec.env.action_space(spec.params)}); "
+                "this SAC handles continuous (Box) actions only"
+            )
+        if not (np.all(np.isfinite(spec.action_low)) and np.all(np.isfinite(spec.action_high))):
+            raise common.ConfigError(
+                f"env={self.env!r} is not allowed for SAC: its action box [{spec.action_low}, {spec.action_high}] "
+                "is unbounded, and the tanh-squashed policy needs finite bounds"
             )
 
     @property
@@ -216,21 +215,6 @@ class SACConfig:
     @property
     def capacity(self) -> int:
         return min(self.buffer_size, self.env_steps)
-
-    def validate(self) -> SACConfig:
-        """Checks that depend on the environment (it is built); returns ``self``."""
-        spec = common.make_environment(self.env, self.env_overrides)
-        if spec.discrete:
-            raise common.ConfigError(
-                f"env={self.env!r} is not allowed for SAC: its actions are discrete ({spec.env.action_space(spec.params)}); "
-                "this SAC handles continuous (Box) actions only"
-            )
-        if not (np.all(np.isfinite(spec.action_low)) and np.all(np.isfinite(spec.action_high))):
-            raise common.ConfigError(
-                f"env={self.env!r} is not allowed for SAC: its action box [{spec.action_low}, {spec.action_high}] "
-                "is unbounded, and the tanh-squashed policy needs finite bounds"
-            )
-        return self
 
 
 @flax.struct.dataclass
@@ -290,7 +274,6 @@ def make_agent(config: SACConfig) -> common.Agent:
     ``actor_loss``, ``alpha``, ``alpha_loss``, ``entropy`` (``-log pi`` of the
     actor's samples), ``q_mean``, ``critic_grad_norm``, ``actor_grad_norm`` (+ ``_max``).
     """
-    config.validate()
     spec = common.make_environment(config.env, config.env_overrides)
     dist = spec.distribution
     action_dim = dist.action_dim
@@ -299,8 +282,9 @@ def make_agent(config: SACConfig) -> common.Agent:
     target_entropy = -float(action_dim) if config.target_entropy is None else float(config.target_entropy)
     actor = SquashedGaussianActor(action_dim, config.hidden_sizes, config.activation)
     critic = TwinQ(config.hidden_sizes, config.activation)
-    actor_tx = optax.adam(config.actor_lr)
-    critic_tx = optax.adam(config.critic_lr)
+    # A tuning grid's step-size multiplier (``loop.StepScale``) scales the actor's and critic's steps, not alpha's.
+    actor_tx = loop.step_scaled(optax.adam(config.actor_lr))
+    critic_tx = loop.step_scaled(optax.adam(config.critic_lr))
     alpha_tx = optax.adam(config.alpha_lr)
     n = config.num_envs
     random_iterations = -(-config.learning_starts // n)  # ceil: iterations acting uniformly at random
