@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ris_jax import store
+from ris_jax import policy_io, store
 from ris_jax.config import ConfigError, HyperParams, TrainConfig, check_traced, config_to_dict
 from ris_jax.train import make_learner
 
@@ -163,8 +163,9 @@ class GridProgram(NamedTuple):
     """The compiled pieces of a grid, shared by every grid of the same config, segment length and devices.
 
     ``init(keys, hyper) -> states``, ``run_segment(states) -> (states, metrics)``
-    (donates its input) and ``summarize(states) -> metrics``, all over the
-    leading runs axis, sharded as ``sharding``.
+    (donates its input), ``summarize(states) -> metrics`` and ``policy(states)
+    -> policies`` (None for a learner without ``policy``: the baselines), all
+    over the leading runs axis, sharded as ``sharding``.
     """
 
     init: Callable[..., Any]
@@ -172,6 +173,7 @@ class GridProgram(NamedTuple):
     summarize: Callable[[Any], Any]
     sharding: NamedSharding
     updates_per_chunk: int
+    policy: Callable[[Any], Any] | None
 
 
 def learner_for(config: Any) -> Any:
@@ -199,7 +201,8 @@ def _program(config: Any, chunks_per_segment: int, devices: tuple[Any, ...]) -> 
         donate_argnums=0,
     )
     summarize = jax.jit(jax.vmap(learner.summary))
-    return GridProgram(init, run_segment, summarize, sharding, learner.updates_per_chunk)
+    policy = jax.jit(jax.vmap(learner.policy)) if hasattr(learner, "policy") else None
+    return GridProgram(init, run_segment, summarize, sharding, learner.updates_per_chunk, policy)
 
 
 def _pad_runs(tree: Any, num_runs: int, multiple: int) -> Any:
@@ -233,7 +236,8 @@ def run_segments(
     ``timing["compile_s"]``, ``timing["run_s"]`` record the seconds of each.
 
     With ``out_dir``, saves the states after each segment (``store.Checkpoints``
-    named ``name``) and resumes from what is saved. ``on_segment(done, total)`` is
+    named ``name``) and resumes from what is saved; at the end, the final
+    policies of every run (``ris_jax.policy_io``, ``policies/<name>/``). ``on_segment(done, total)`` is
     called once the state is ready (``done`` = segments already saved) and after
     each segment (progress bars; a stop request raised from it loses no saved segment).
     """
@@ -278,6 +282,9 @@ def run_segments(
     metrics.update(jax.tree.map(np.asarray, program.summarize(state)))
     if timing is not None:
         timing["run_s"] = time.perf_counter() - started
+    if out_dir is not None and program.policy is not None:
+        policies = jax.tree.map(lambda leaf: np.asarray(leaf)[: grid.num_runs], program.policy(state))
+        policy_io.save_policies(Path(out_dir), name, grid, fingerprint, policies)
     metrics = {k: v[: grid.num_runs] for k, v in metrics.items()}
     for axis, _ in grid.axes:
         metrics[axis] = grid.run_values(axis)

@@ -97,6 +97,13 @@ class Learner(NamedTuple):
     ``summary(state) -> metrics``; ``learn(state, batch) -> (state, info)`` is one
     update of Algorithm 1 or 2 on a given ``Batch`` (no environment step), the
     piece the transition tests check against a NumPy reference.
+
+    ``policy(state) -> {"actor": params, "obs_stats": RunningMeanStd}`` is all
+    that acting with pi needs (what ``ris_jax.policy_io`` saves);
+    ``act(policy, key, obs [obs_dim]) -> action`` samples pi for ONE
+    observation, clipped to the action box; ``evaluate(state, key) ->
+    (returns [eval_episodes], lengths)`` is the evaluation that closes every
+    chunk: ``evaluate_policy`` of ``act`` with ``policy(state)``.
     """
 
     config: TrainConfig
@@ -105,6 +112,9 @@ class Learner(NamedTuple):
     summary: Callable[[RunState], Metrics]
     updates_per_chunk: int
     learn: Callable[[RunState, Batch], tuple[RunState, Metrics]]
+    policy: Callable[[RunState], Any]
+    act: Callable[[Any, chex.PRNGKey, jax.Array], jax.Array]
+    evaluate: Callable[[RunState, chex.PRNGKey], tuple[jax.Array, jax.Array]]
 
 
 @flax.struct.dataclass
@@ -334,12 +344,16 @@ def make_learner(config: TrainConfig) -> Learner:
         )
         return (rs, sums), None
 
-    def evaluate(rs: RunState, key: chex.PRNGKey) -> tuple[jax.Array, jax.Array]:
-        def act(k, o):
-            o = rs.obs_stats.normalize(o) if config.normalize_observations else o
-            return to_env_action(dist.sample(k, actor.apply(rs.actor_params, o)))
+    def policy(rs: RunState) -> dict[str, Any]:
+        return {"actor": rs.actor_params, "obs_stats": rs.obs_stats}
 
-        return evaluate_policy(key, base_env, env_params, act, config.eval_episodes)
+    def act(pi: dict[str, Any], key: chex.PRNGKey, obs: jax.Array) -> jax.Array:
+        obs = pi["obs_stats"].normalize(obs) if config.normalize_observations else obs
+        return to_env_action(dist.sample(key, actor.apply(pi["actor"], obs)))
+
+    def evaluate(rs: RunState, key: chex.PRNGKey) -> tuple[jax.Array, jax.Array]:
+        pi = policy(rs)
+        return evaluate_policy(key, base_env, env_params, lambda k, o: act(pi, k, o), config.eval_episodes)
 
     def chunk(rs: RunState, _) -> tuple[RunState, Metrics]:
         (rs, sums), _ = jax.lax.scan(update_step, (rs, _ChunkSums.zeros()), None, length=config.updates_per_log)
@@ -393,7 +407,7 @@ def make_learner(config: TrainConfig) -> Learner:
         """Whole-run records: the last finished behaviour episodes, oldest first, and the first non-finite update."""
         return {**loop.recent_records(rs.recent), "first_nonfinite": rs.first_nonfinite}
 
-    return Learner(config, init, run, summary, config.updates_per_log, learn)
+    return Learner(config, init, run, summary, config.updates_per_log, learn, policy, act, evaluate)
 
 
 def make_train(config: TrainConfig) -> Callable[..., tuple[RunState, Metrics]]:
