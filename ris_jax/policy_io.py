@@ -143,7 +143,9 @@ class SavedPolicies(NamedTuple):
         match = np.ones(len(next(iter(self.runs.values()))), bool)
         for key, value in selection.items():
             if key not in self.runs:
-                raise ConfigError(f"{key}={value!r}: the saved runs have no axis {key!r}; they have {sorted(self.runs)}")
+                raise ConfigError(
+                    f"{key}={value!r}: the saved runs have no axis {key!r}; they have {sorted(self.runs)}"
+                )
             column = np.asarray(self.runs[key])
             match &= column == np.asarray(value, column.dtype if key == self.record["seed_name"] else np.float32)
         for key, column in self.runs.items():

@@ -80,4 +80,3 @@ def test_unknown_runs_are_refused_by_name(sweep):
         policy_io.load_policy(out, "ris-off-pac", 0.5, 0)
     with pytest.raises(ConfigError, match=r"beta is not given"):
         policy_io.load_policy(out, "ris-off-pac", seed=0)
-
