@@ -231,8 +231,8 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
     import jax
     from tqdm import tqdm
 
-    from ris_jax import report
-    from ris_jax.sweep import config_to_dict, run_sweep, save_json
+    from ris_jax import provenance, report
+    from ris_jax.sweep import run_sweep, save_json
 
     if args.fresh:
         for name in REPORT_FILES:
@@ -274,10 +274,15 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
     save_json(
         out / "config.json",
         {
-            **spec.fingerprint(),
-            "resolved_config": config_to_dict(spec.config),
-            "jax": jax.__version__,
-            "devices": [str(d) for d in jax.devices()],
+            **provenance.run_record(),
+            "sweep": {
+                "algos": list(spec.algos),
+                "betas": list(spec.betas),
+                "seeds": spec.seeds,
+                "segments": spec.segments,
+                "env_steps": spec.config.env_steps,
+            },
+            "runs": spec.run_configs(),
         },
     )
     header = (

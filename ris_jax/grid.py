@@ -295,7 +295,8 @@ def run_segments(
 _REQUIRED = ("first_nonfinite", "recent_returns", "eval_return", "episode_return", "nonfinite")
 
 
-def _result_problem(grid: Grid, data: dict[str, np.ndarray]) -> str | None:
+def result_problem(grid: Grid, data: dict[str, np.ndarray]) -> str | None:
+    """Why ``data`` is not the saved results of ``grid`` (a missing array, other runs, a wrong shape), or None."""
     for name in (*_REQUIRED, *(a for a, _ in grid.axes), grid.seed_name):
         if name not in data:
             return f"it has no array {name!r}"
@@ -326,7 +327,7 @@ def run_grid(
     out = Path(out_dir)
     path = out / f"runs_{name}.npz"
     fingerprint = store.fingerprint_text({**grid.fingerprint(), "name": name})
-    result = store.load_npz(path, fingerprint, name, check=functools.partial(_result_problem, grid))
+    result = store.load_npz(path, fingerprint, name, check=functools.partial(result_problem, grid))
     if result is not None:
         store.Checkpoints(out, name, "").clear()  # left when a process died between saving the result and clearing
         if on_segment:

@@ -41,7 +41,16 @@ import numpy as np
 from ris_jax import store
 from ris_jax.config import ConfigError, TrainConfig, config_to_dict
 
-__all__ = ["POLICY_FORMAT", "SavedPolicies", "load_policies", "load_policy", "policy_folder", "save_policies"]
+__all__ = [
+    "POLICY_FORMAT",
+    "SavedPolicies",
+    "abstract_policies",
+    "load_policies",
+    "load_policy",
+    "load_stacked",
+    "policy_folder",
+    "save_policies",
+]
 
 POLICY_FORMAT = 1
 """Version of the layout of ``policies/<name>/``; a folder of another version is refused."""
@@ -113,6 +122,41 @@ def config_from_dict(values: dict[str, Any]) -> TrainConfig:
     if "env_overrides" in values:
         values["env_overrides"] = tuple(tuple(pair) for pair in values["env_overrides"])
     return TrainConfig(**values).validate()
+
+
+def load_stacked(folder: Path, name: str, fingerprint: str, abstract: Any) -> Any | None:
+    """The stacked policies saved as ``policies/<name>`` under ``fingerprint`` (structure ``abstract``), or None.
+
+    None when nothing is saved there, or (reported by ``store.discard``, folder
+    removed) when it belongs to another run or cannot be restored.
+    """
+    import orbax.checkpoint as ocp
+
+    out = policy_folder(folder, name)
+    if not (out / "policy.json").exists():
+        return None
+    try:
+        record = json.loads((out / "policy.json").read_text())
+        if record.get("fingerprint") != fingerprint:
+            store.discard(out, "it belongs to another run", f"the policies of {name}")
+            return None
+        with ocp.StandardCheckpointer() as checkpointer:
+            saved = checkpointer.restore((out / "final").absolute(), store.non_empty_leaves(abstract))
+    # Orbax and tensorstore raise many types for a missing or damaged checkpoint.
+    except Exception as err:  # noqa: BLE001
+        store.discard(out, f"it cannot be restored ({type(err).__name__}: {str(err)[:200]})", f"the policies of {name}")
+        return None
+    return store.with_empty_leaves(abstract, saved)
+
+
+def abstract_policies(config: TrainConfig, num_runs: int) -> Any:
+    """The shapes and dtypes of ``num_runs`` stacked policies of ``config`` (nothing computed)."""
+    from ris_jax.train import make_learner
+
+    learner = make_learner(config)
+    keys = jax.ShapeDtypeStruct((num_runs, 2), jnp.uint32)
+    hyper = jax.tree.map(lambda leaf: jax.ShapeDtypeStruct((num_runs,), leaf.dtype), config.hyperparams())
+    return jax.eval_shape(lambda k, h: jax.vmap(learner.policy)(jax.vmap(learner.init)(k, h)), keys, hyper)
 
 
 class SavedPolicies(NamedTuple):
@@ -189,10 +233,7 @@ def load_policies(folder: str | Path, algo: str) -> SavedPolicies:
         )
     config = config_from_dict(record["config"])
     learner = make_learner(config)
-    num_runs = len(record["runs"][record["seed_name"]])
-    keys = jax.ShapeDtypeStruct((num_runs, 2), jnp.uint32)
-    hyper = jax.tree.map(lambda leaf: jax.ShapeDtypeStruct((num_runs,), leaf.dtype), config.hyperparams())
-    abstract = jax.eval_shape(lambda k, h: jax.vmap(learner.policy)(jax.vmap(learner.init)(k, h)), keys, hyper)
+    abstract = abstract_policies(config, len(record["runs"][record["seed_name"]]))
     try:
         with ocp.StandardCheckpointer() as checkpointer:
             saved = checkpointer.restore((out / "final").absolute(), store.non_empty_leaves(abstract))

@@ -13,10 +13,23 @@ import numpy as np
 from ris_jax import analysis
 
 SUMMARY_COLUMNS = (
-    "env", "algo", "beta", "n_seeds", "return_last100_mean", "return_last100_ci95",
-    "eval_return_mean", "eval_return_ci95", "behaviour_return_final_mean", "weight_var_mean",
-    "nonfinite_seeds", "env_steps", "wall_s",
+    "env", "algo", "beta", "n_seeds",
+    "return_last100_mean", "return_last100_ci95", "return_last100_ci_low", "return_last100_ci_high",
+    "eval_return_mean", "eval_return_ci95", "eval_return_ci_low", "eval_return_ci_high",
+    "behaviour_return_final_mean", "weight_var_mean", "nonfinite_seeds", "env_steps", "wall_s",
 )  # fmt: skip
+"""Columns of ``summary.csv``: ``*_ci95`` is the Student-t 95% half-width, ``*_ci_low`` / ``*_ci_high`` the
+interval's ends; returns are rounded to 0.1, weight statistics to 4 significant digits (``summary_rows``)."""
+
+RETURN_DECIMALS = 1
+"""Returns are kept to 0.1: over 5-10 evaluation episodes per run and a few seeds, finer digits are noise."""
+SIGNIFICANT_DIGITS = 4
+"""Weight statistics are kept to 4 significant digits (they span 0 to about 1e2)."""
+
+
+def round_significant(x: float, digits: int = SIGNIFICANT_DIGITS) -> float:
+    """``x`` rounded to ``digits`` significant digits (NaN and 0 unchanged)."""
+    return float(f"{x:.{digits}g}") if np.isfinite(x) and x != 0 else float(x)
 
 
 _mean_ci = analysis.mean_ci_columns
@@ -43,7 +56,8 @@ def run_scores(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 def summary_rows(
     env: str, results: dict[str, dict[str, np.ndarray]], env_steps: int, wall_s: dict[str, float]
 ) -> list[dict[str, Any]]:
-    """One row per (algo, beta): means and Student-t 95% CIs over the finite seeds."""
+    """One row per (algo, beta): means and Student-t 95% CIs (half-width and ends) over the finite seeds,
+    rounded as ``SUMMARY_COLUMNS`` says (the CI ends from the unrounded mean and half-width)."""
     rows = []
     for algo, metrics in results.items():
         scores = run_scores(metrics)
@@ -57,10 +71,13 @@ def summary_rows(
                 "n_seeds": int(finite.sum()),
             }
             for name in ("return_last100", "eval_return"):
-                mean, half = _mean_ci(scores[name][finite])
-                row[f"{name}_mean"], row[f"{name}_ci95"] = float(mean), float(half)
-            row["behaviour_return_final_mean"] = float(_mean_ci(scores["behaviour_return_final"][finite])[0])
-            row["weight_var_mean"] = float(_mean_ci(scores["weight_var"][finite])[0])
+                mean, half = (float(x) for x in _mean_ci(scores[name][finite]))
+                row[f"{name}_mean"], row[f"{name}_ci95"] = round(mean, RETURN_DECIMALS), round(half, RETURN_DECIMALS)
+                row[f"{name}_ci_low"] = round(mean - half, RETURN_DECIMALS)
+                row[f"{name}_ci_high"] = round(mean + half, RETURN_DECIMALS)
+            behaviour = float(_mean_ci(scores["behaviour_return_final"][finite])[0])
+            row["behaviour_return_final_mean"] = round(behaviour, RETURN_DECIMALS)
+            row["weight_var_mean"] = round_significant(float(_mean_ci(scores["weight_var"][finite])[0]))
             row["nonfinite_seeds"] = " ".join(str(s) for s in metrics["seed"][runs & ~scores["finite"]])
             row["env_steps"] = env_steps
             row["wall_s"] = round(wall_s.get(algo, np.nan), 2)

@@ -127,6 +127,15 @@ def save_result(path: Path, arrays: dict[str, np.ndarray], fingerprint: str) -> 
     save_npz(path, {**arrays, FINGERPRINT_KEY: np.asarray(fingerprint)})
 
 
+def saved_fingerprint(path: Path) -> str | None:
+    """The fingerprint ``path`` was saved under, or None when it is absent or unreadable (nothing is removed)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return str(data[FINGERPRINT_KEY])
+    except UNREADABLE:
+        return None
+
+
 def load_npz(
     path: Path, fingerprint: str, what: str, check: Callable[[dict[str, np.ndarray]], str | None] | None = None
 ) -> dict[str, np.ndarray] | None:

@@ -36,16 +36,20 @@ bit, as an uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 import numbers
 import os
+import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from ris_jax import grid as grid_lib
-from ris_jax import store
+from ris_jax import policy_io, store
 from ris_jax.config import ALGORITHMS, ConfigError, TrainConfig, config_to_dict, validate_beta
 from ris_jax.store import FINGERPRINT_KEY, save_json, save_npz
 
@@ -114,6 +118,24 @@ class SweepSpec:
 
     def run_seeds(self) -> np.ndarray:
         return np.tile(np.arange(int(self.seeds), dtype=np.int32), len(self.betas))
+
+    def run_configs(self) -> list[dict[str, Any]]:
+        """The exact configuration of every run: one entry per (algo, beta) with its seeds, in run order.
+
+        Each ``config`` is the ``TrainConfig`` that ran, ``algo`` and ``beta`` set
+        (the base config's own ``beta`` is only the default of runs that set none);
+        seed ``s`` runs with the PRNG key ``jax.random.PRNGKey(s)``.
+        """
+        return [
+            {
+                "algo": algo,
+                "beta": float(beta),
+                "seeds": list(range(int(self.seeds))),
+                "config": config_to_dict(dataclasses.replace(self.config, algo=algo, beta=float(beta))),
+            }
+            for algo in self.algos
+            for beta in self.betas
+        ]
 
     def fingerprint(self) -> dict[str, Any]:
         """Everything that determines the results (compared on resume)."""
@@ -194,10 +216,108 @@ def run_sweep(
 
     def run(algo: str, out: Path | None) -> dict[str, np.ndarray]:
         progress = (lambda done, total: on_segment(algo, done, total)) if on_segment else None
+        if grown_from is not None:
+            return _grow(spec, algo, out, grown_from, on_segment=progress, devices=devices)
         return grid_lib.run_grid(spec.grid(algo), out, algo, on_segment=progress, devices=devices)
 
+    grown_from = None
     if out_dir is None:
         return {algo: run(algo, None) for algo in spec.algos}
     with store.folder_lock(Path(out_dir)) as out:
-        store.claim_folder(out, "sweep_spec.json", spec.fingerprint(), _SWEEP_FILES, fresh)
-        return {algo: run(algo, out) for algo in spec.algos}
+        grown_from = None if fresh else _saved_seeds_to_grow(out, spec)
+        if grown_from is None:
+            store.claim_folder(out, "sweep_spec.json", spec.fingerprint(), _SWEEP_FILES, fresh)
+        results = {algo: run(algo, out) for algo in spec.algos}
+        if grown_from is not None:  # only once every algorithm holds all the seeds
+            save_json(out / "sweep_spec.json", spec.fingerprint())
+        return results
+
+
+# --------------------------------------------------------------------------- growing a sweep by seeds
+
+
+def _saved_seeds_to_grow(out: Path, spec: SweepSpec) -> int | None:
+    """The seed count of the sweep saved in ``out`` when ``spec`` is that sweep with more seeds, else None.
+
+    Everything else of the fingerprint (config, algos, betas, segments) must be
+    equal; any other difference is left to ``store.claim_folder`` to refuse.
+    """
+    try:
+        saved = json.loads((out / "sweep_spec.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    current = json.loads(json.dumps(spec.fingerprint()))
+    if not isinstance(saved, dict) or not isinstance(saved.get("seeds"), int):
+        return None
+    if {**saved, "seeds": current["seeds"]} != current or not 1 <= saved["seeds"] < current["seeds"]:
+        return None
+    return saved["seeds"]
+
+
+def _interleave_seeds(groups: int, old: Any, new: Any) -> Any:
+    """Per leaf: old ``[groups * S_old, ...]`` and new ``[groups * S_new, ...]`` runs into the runs of the grid
+    with ``S_old + S_new`` seeds per group (group-major, seeds in order)."""
+
+    def merge(a, b):
+        a, b = np.asarray(a), np.asarray(b)
+        a = a.reshape(groups, a.shape[0] // groups, *a.shape[1:])
+        b = b.reshape(groups, b.shape[0] // groups, *b.shape[1:])
+        merged = np.concatenate([a, b], axis=1)
+        return merged.reshape(-1, *merged.shape[2:])
+
+    return jax.tree.map(merge, old, new)
+
+
+def _grow(
+    spec: SweepSpec,
+    algo: str,
+    out: Path,
+    old_seeds: int,
+    *,
+    on_segment: Callable[[int, int], None] | None,
+    devices: Sequence[Any] | None,
+) -> dict[str, np.ndarray]:
+    """``algo``'s runs of ``spec``, reusing the saved runs of its first ``old_seeds`` seeds.
+
+    The saved results (and policies) are taken only under the fingerprint of the
+    same sweep with ``old_seeds`` seeds; the seeds ``old_seeds .. spec.seeds-1``
+    are computed as their own grid (same PRNG keys as in the whole grid, saved
+    and resumable as ``runs_<algo>.seeds<a>-<b>.npz``) and merged in run order. A
+    saved file that fails its check is reported and the whole grid recomputed.
+    """
+    full = spec.grid(algo)
+    path = out / f"runs_{algo}.npz"
+    full_fingerprint = store.fingerprint_text({**full.fingerprint(), "name": algo})
+    old = dataclasses.replace(spec, seeds=old_seeds).grid(algo)
+    old_fingerprint = store.fingerprint_text({**old.fingerprint(), "name": algo})
+    old_result = None
+    # Grown already (by a run that stopped before the sweep's other algorithms), or anything else: run_grid
+    # reuses the first, and reports and recomputes the rest.
+    if store.saved_fingerprint(path) == old_fingerprint:
+        old_result = store.load_npz(path, old_fingerprint, algo, check=functools.partial(grid_lib.result_problem, old))
+    if old_result is None:
+        return grid_lib.run_grid(full, out, algo, on_segment=on_segment, devices=devices)
+    new = dataclasses.replace(old, seeds=tuple(range(old_seeds, int(spec.seeds))))
+    part = f"{algo}.seeds{old_seeds}-{int(spec.seeds) - 1}"
+    new_result = grid_lib.run_grid(new, out, part, on_segment=on_segment, devices=devices)
+    groups = len(full.groups)
+    merged = {
+        key: _interleave_seeds(groups, old_result[key], new_result[key])
+        for key in old_result
+        if key not in ("beta", "seed")
+    }
+    merged["beta"], merged["seed"] = full.run_values("beta"), full.run_seeds()
+    if isinstance(full.config, TrainConfig):
+        abstract_old = policy_io.abstract_policies(full.config, old.num_runs)
+        abstract_new = policy_io.abstract_policies(full.config, new.num_runs)
+        old_policies = policy_io.load_stacked(out, algo, old_fingerprint, abstract_old)
+        new_policies = policy_io.load_stacked(
+            out, part, store.fingerprint_text({**new.fingerprint(), "name": part}), abstract_new
+        )
+        if old_policies is not None and new_policies is not None:
+            policies = _interleave_seeds(groups, old_policies, new_policies)
+            policy_io.save_policies(out, algo, full, full_fingerprint, policies)
+    store.save_result(path, merged, full_fingerprint)
+    path.with_name(f"runs_{part}.npz").unlink(missing_ok=True)  # merged: the part is in runs_<algo>.npz now
+    shutil.rmtree(policy_io.policy_folder(out, part), ignore_errors=True)
+    return merged

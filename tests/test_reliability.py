@@ -265,9 +265,14 @@ def test_summary_marks_diverged_seeds_and_keeps_the_statistics_of_the_others(div
             ("return_last100", np.nanmean(runs["recent_returns"][keep], axis=1)),
         ]:
             mean, half = _t_interval(values)
-            np.testing.assert_allclose(float(row[f"{column}_mean"]), mean, rtol=1e-9, err_msg=f"beta={beta} {column}")
-            np.testing.assert_allclose(float(row[f"{column}_ci95"]), half, rtol=1e-9, err_msg=f"beta={beta} {column}")
-        np.testing.assert_allclose(float(row["weight_var_mean"]), np.mean(runs["weight_var"][keep]), rtol=1e-6)
+            # Returns are rounded to 0.1 in summary.csv: equal to the reference within half of that.
+            for suffix, want in (("mean", mean), ("ci95", half), ("ci_low", mean - half), ("ci_high", mean + half)):
+                got = float(row[f"{column}_{suffix}"])
+                assert math.isnan(got) or got == round(got, 1), f"beta={beta} {column}_{suffix}={got}: > 1 decimal"
+                np.testing.assert_allclose(got, want, atol=0.05 + 1e-6, err_msg=f"beta={beta} {column}_{suffix}")
+        weight_var = np.mean(runs["weight_var"][keep])
+        np.testing.assert_allclose(float(row["weight_var_mean"]), weight_var, rtol=5e-4)  # 4 significant digits
+        assert float(row["weight_var_mean"]) == float(f"{float(row['weight_var_mean']):.4g}")
     assert rows[1.0]["nonfinite_seeds"] != ""
     assert (out / "learning_curves.png").stat().st_size > 0  # the figures are drawn from the finite runs
 
