@@ -3,8 +3,10 @@
 All runs of an algorithm (betas x seeds) are ONE compiled XLA program
 (``jax.jit(jax.vmap(train))``), the environment stepping inside it. Writes into
 ``--out``: ``summary.csv``, ``summary.md``, ``runs_<algo>.npz`` (raw per-run
-curves), ``config.json``, ``nonfinite.csv`` and PNG figures. Stopped and started
-again with the same command, it resumes from what it saved; ``--fresh`` starts over.
+curves), ``policies/<algo>/`` (the final policy of every run; ``evaluate.py``),
+``config.json``, ``nonfinite.csv`` and PNG figures. Stopped and started again
+with the same command, it resumes from what it saved; with a larger ``--seeds``
+it computes only the new seeds; ``--fresh`` starts over.
 
     python experiments/sweep_beta.py                       # the default sweep (CartPole-v1)
     python experiments/sweep_beta.py --algos ris-off-pac --betas 0 0.5 1 --seeds 3
@@ -332,7 +334,8 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
             f"sweep_beta.py: {len(bad)} run(s) produced non-finite values; see {out / 'nonfinite.csv'}", file=sys.stderr
         )
     print(
-        f"results in {out.resolve()}: summary.csv, summary.md, {', '.join(p.name for p in figures)}, runs_*.npz, config.json"
+        f"results in {out.resolve()}: summary.csv, summary.md, {', '.join(p.name for p in figures)}, runs_*.npz, "
+        "policies/, config.json"
     )
     return 0
 

@@ -20,6 +20,7 @@ from ris_jax.natural_gradient import (
     sherman_morrison_update,
     woodbury_update,
 )
+from ris_jax.policy_io import load_policies, load_policy
 from ris_jax.train import make_learner, make_train
 from ris_jax.weights import (
     WEIGHT_FORMS,
@@ -48,6 +49,8 @@ __all__ = [
     "importance_weight",
     "init_block_diagonal",
     "is_weight",
+    "load_policies",
+    "load_policy",
     "make_learner",
     "make_train",
     "natural_direction",

@@ -13,7 +13,12 @@ A sweep never loses finished work, and never takes a damaged file for a
 finished one. In ``out_dir``:
 
 - ``sweep_spec.json``: the spec's fingerprint. A different spec in the same
-  folder is refused (``store.FolderConflict``) unless ``fresh``, which starts over.
+  folder is refused (``store.FolderConflict``) unless ``fresh``, which starts
+  over; the same spec with MORE seeds grows the sweep: only the new seeds are
+  computed (their own grid, ``runs_<algo>.seeds<a>-<b>.npz`` until merged),
+  the saved runs are reused after their fingerprint checks, and the merged
+  results equal a fresh sweep's.
+- ``policies/<algo>/``: the final policy of every run (``ris_jax.policy_io``).
 - ``progress_<algo>.npz`` + ``checkpoint_<algo>/segment_<k>``: the program
   runs in ``segments`` calls (same compiled program each time); after each,
   the run states are saved with orbax and then the metrics so far with an
@@ -159,7 +164,7 @@ def _no_repeats(field: str, given: Sequence[Any], keys: list[Any]) -> None:
             )
 
 
-_SWEEP_FILES = ("runs_*.npz", "progress_*.npz", "checkpoint_*")
+_SWEEP_FILES = ("runs_*.npz", "progress_*.npz", "checkpoint_*", "policies")
 
 
 def _check_algo(spec: SweepSpec, algo: str) -> None:
