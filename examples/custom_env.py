@@ -58,7 +58,8 @@ def main(argv: list[str] | None = None) -> dict[float, list[float]]:
     config = TrainConfig(algo="ris-off-pac", env="Walk", total_steps=args.total_steps, num_logs=args.num_logs)
     betas = jnp.asarray([0.0, 1.0]).repeat(2)  # 2 betas x 2 seeds
     keys = jax.vmap(jax.random.PRNGKey)(jnp.tile(jnp.arange(2), 2))
-    _, metrics = jax.jit(jax.vmap(make_train(config)))(keys, betas)
+    hyper = jax.vmap(lambda beta: config.hyperparams(beta=beta))(betas)  # traced: one program for all betas
+    _, metrics = jax.jit(jax.vmap(make_train(config)))(keys, hyper)
     final = {}
     for beta in (0.0, 1.0):
         runs = betas == beta

@@ -20,10 +20,7 @@ from pathlib import Path
 # MuJoCo reads its OpenGL backend when first imported: headless EGL unless the user chose another.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import _common  # noqa: E402
+import _common  # noqa: E402  (after MUJOCO_GL: nothing may import mujoco first)
 
 
 def parse_args(argv: list[str] | None = None):

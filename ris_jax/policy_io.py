@@ -110,7 +110,7 @@ def _env_of(config: TrainConfig):
 
 
 def config_from_dict(values: dict[str, Any]) -> TrainConfig:
-    """The ``TrainConfig`` that ``config_to_dict`` wrote (JSON lists back to tuples), validated."""
+    """The ``TrainConfig`` that ``config_to_dict`` wrote (JSON lists back to tuples), validated at construction."""
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = sorted(set(values) - fields)
     if unknown:
@@ -121,7 +121,7 @@ def config_from_dict(values: dict[str, Any]) -> TrainConfig:
             values[key] = tuple(values[key])
     if "env_overrides" in values:
         values["env_overrides"] = tuple(tuple(pair) for pair in values["env_overrides"])
-    return TrainConfig(**values).validate()
+    return TrainConfig(**values)
 
 
 def load_stacked(folder: Path, name: str, fingerprint: str, abstract: Any) -> Any | None:

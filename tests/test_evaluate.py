@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
 
 import evaluate  # noqa: E402  (first: it picks MuJoCo's headless backend before mujoco is imported)
 import jax  # noqa: E402

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
 
 import sweep_beta  # noqa: E402
 
@@ -43,7 +42,7 @@ def test_custom_environment_trains_within_its_bounds():
 def sweep_folder(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
     argv = ["--algos", "ris-off-pac", "--betas", "0", "1", "--seeds", "2", "--total-steps", "800", "--num-envs", "4"]
-    argv += ["--num-logs", "2", "--segments", "1", "--eval-episodes", "2", "--no-progress", "--out", str(out)]
+    argv += ["--num-logs", "2", "--segments", "1", "--eval-episodes", "2", "--quiet", "--out", str(out)]
     assert sweep_beta.main(argv) == 0
     return out
 
