@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ris_jax import store
+from ris_jax import policy_io, store
 from ris_jax.config import TRACED_FIELDS, ConfigError, HyperParams, TrainConfig, check_traced, config_to_dict
 from ris_jax.fields import static
 from ris_jax.train import make_learner
@@ -172,8 +172,9 @@ class GridProgram(NamedTuple):
 
     ``init(keys, hyper) -> states``, ``run_chunk(states, chunk) -> (states, metrics)``
     (ONE logging chunk; ``chunk`` = chunks already run, an int32 scalar; donates
-    its states) and ``summarize(states) -> metrics``, all over the leading runs
-    axis, sharded as ``sharding``.
+    its states), ``summarize(states) -> metrics`` and ``policy(states) ->
+    policies`` (None for a learner without ``policy``: the baselines), all over
+    the leading runs axis, sharded as ``sharding``.
     """
 
     init: Callable[..., Any]
@@ -181,6 +182,7 @@ class GridProgram(NamedTuple):
     summarize: Callable[[Any], Any]
     sharding: NamedSharding
     updates_per_chunk: int
+    policy: Callable[[Any], Any] | None
 
 
 def learner_for(config: Any) -> Any:
@@ -210,7 +212,8 @@ def _program(config: Any, devices: tuple[Any, ...]) -> GridProgram:
         donate_argnums=0,
     )
     summarize = jax.jit(jax.vmap(learner.summary))
-    return GridProgram(init, run_chunk, summarize, sharding, learner.updates_per_chunk)
+    policy = jax.jit(jax.vmap(learner.policy)) if hasattr(learner, "policy") else None
+    return GridProgram(init, run_chunk, summarize, sharding, learner.updates_per_chunk, policy)
 
 
 @functools.lru_cache(maxsize=16)
@@ -344,8 +347,9 @@ class GridRun:
         self.devices = tuple(jax.devices() if devices is None else devices)
         self.program, inputs = grid_program(grid, self.devices)
         self.padded_runs = int(inputs[0].shape[0])
-        fingerprint = store.fingerprint_text({**grid.fingerprint(), "name": name})
-        self.checkpoints = None if out_dir is None else store.Checkpoints(Path(out_dir), name, fingerprint)
+        self.out_dir = None if out_dir is None else Path(out_dir)
+        self.fingerprint = store.fingerprint_text({**grid.fingerprint(), "name": name})
+        self.checkpoints = None if out_dir is None else store.Checkpoints(self.out_dir, name, self.fingerprint)
         restored = None
         if self.checkpoints is not None:
             restored = self.checkpoints.load(
@@ -448,6 +452,11 @@ class GridRun:
         metrics.update(jax.tree.map(np.asarray, self.program.summarize(self.state)))
         metrics = {k: v[: self.grid.num_runs] for k, v in metrics.items()}
         metrics.update(self.columns)
+        if self.out_dir is not None and self.program.policy is not None:
+            policies = jax.tree.map(
+                lambda leaf: np.asarray(leaf)[: self.grid.num_runs], self.program.policy(self.state)
+            )
+            policy_io.save_policies(self.out_dir, self.name, self.grid, self.fingerprint, policies)
         return metrics
 
 
@@ -463,7 +472,9 @@ def run_segments(
     """Run every run of ``grid``; returns per-run metrics ``[num_runs, ...]`` plus the axis and seed columns.
 
     With ``out_dir``, saves the states after each segment (``store.Checkpoints``
-    named ``name``) and resumes from what is saved. ``on_chunk(Progress)`` is
+    named ``name``) and resumes from what is saved; at the end, it saves the
+    final policies of every run (``ris_jax.policy_io``, ``policies/<name>/``).
+    ``on_chunk(Progress)`` is
     called once the states are ready, once compiled, after every chunk (with
     its metrics) and when finished. ``should_stop()``, asked after every
     chunk, stops the run by raising ``Stopped`` once the chunks finished so far
@@ -477,7 +488,8 @@ def run_segments(
 _REQUIRED = ("first_nonfinite", "recent_returns", "eval_return", "episode_return", "nonfinite")
 
 
-def _result_problem(grid: Grid, data: dict[str, np.ndarray]) -> str | None:
+def result_problem(grid: Grid, data: dict[str, np.ndarray]) -> str | None:
+    """Why ``data`` is not the saved results of ``grid`` (a missing array, other runs, a wrong shape), or None."""
     for name in (*_REQUIRED, *(a for a, _ in grid.axes), grid.seed_name):
         if name not in data:
             return f"it has no array {name!r}"
@@ -501,7 +513,7 @@ def finished_result(grid: Grid, out_dir: str | Path, name: str) -> dict[str, np.
     """
     out = Path(out_dir)
     path, fingerprint = _result_path_and_fingerprint(grid, out, name)
-    result = store.load_npz(path, fingerprint, name, check=functools.partial(_result_problem, grid))
+    result = store.load_npz(path, fingerprint, name, check=functools.partial(result_problem, grid))
     if result is not None:
         store.Checkpoints(out, name, "").clear()  # left when a process died between saving the result and clearing
     return result
