@@ -65,8 +65,8 @@ def timed(fn: Callable, *args: Any) -> dict[str, float]:
     return {"compile_s": compile_s, "run_s": min(runs), "run_s_all": runs}
 
 
-def env_limit(env_name: str, batch: int, steps: int) -> dict[str, float]:
-    """Steps/s of ``batch`` auto-resetting envs with uniform random actions, in one lax.scan."""
+def env_limit_program(env_name: str, batch: int, steps: int) -> Callable[[jax.Array], jax.Array]:
+    """``rollout(key)``: ``steps`` steps of ``batch`` auto-resetting envs with uniform random actions, in one lax.scan."""
     base, params = envs.make(env_name)
     env = envs.AutoReset(base)
     space = base.action_space(params)
@@ -87,7 +87,12 @@ def env_limit(env_name: str, batch: int, steps: int) -> dict[str, float]:
         (_, total), _ = jax.lax.scan(step, (state, jnp.zeros(())), jax.random.split(key, steps))
         return total
 
-    t = timed(rollout, jax.random.PRNGKey(0))
+    return rollout
+
+
+def env_limit(env_name: str, batch: int, steps: int) -> dict[str, float]:
+    """Steps/s of ``env_limit_program``: the bare environment, the limit a learner is measured against."""
+    t = timed(env_limit_program(env_name, batch, steps), jax.random.PRNGKey(0))
     return {**t, "env_steps": batch * steps, "steps_per_s": batch * steps / t["run_s"]}
 
 

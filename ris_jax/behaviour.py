@@ -41,9 +41,17 @@ def mixture_log_prob(dist: Distribution, pi_out: Any, action: jax.Array, gap: ja
     return jnp.logaddexp(jnp.log1p(-gap) + log_pi, jnp.log(gap) + log_u)
 
 
-def mixture_sample(key: chex.PRNGKey, dist: Distribution, pi_out: Any, gap: jax.Array) -> jax.Array:
-    """Sample a ~ (1 - gap) pi + gap u for one state."""
+MIXTURE_UNIFORMS = 1
+"""Uniforms ``mixture_sample`` takes before the distribution's own ``num_uniforms``: the coin."""
+
+
+def mixture_sample(dist: Distribution, pi_out: Any, gap: jax.Array, uniforms: jax.Array) -> jax.Array:
+    """Sample a ~ (1 - gap) pi + gap u for one state from ``uniforms [1 + dist.num_uniforms]`` in [0, 1).
+
+    ``uniforms[0]`` is the coin (u with probability ``gap``); the rest drive
+    whichever part the coin picks, so the two parts may share them.
+    """
     chex.assert_rank(gap, 0)
-    coin_key, pi_key, u_key = jax.random.split(key, 3)
-    from_uniform = jax.random.uniform(coin_key) < gap
-    return jnp.where(from_uniform, dist.uniform_sample(u_key), dist.sample(pi_key, pi_out))
+    chex.assert_shape(uniforms, (MIXTURE_UNIFORMS + dist.num_uniforms,))
+    coin, rest = uniforms[0], uniforms[MIXTURE_UNIFORMS:]
+    return jnp.where(coin < gap, dist.uniform_from_uniforms(rest), dist.sample_from_uniforms(pi_out, rest))

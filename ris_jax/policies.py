@@ -5,6 +5,13 @@ one action. ``jax.vmap`` gives batches. Two are provided:
 
 - ``Categorical``: output ``logits [A]``, action an int32 scalar (softmax policy).
 - ``DiagGaussian``: output ``(mean [D], log_std [D])``, action ``[D]`` float32.
+
+Besides ``sample(key, out)``, each draws from uniforms it is given:
+``sample_from_uniforms(out, u)`` and ``uniform_from_uniforms(u)`` take
+``u [num_uniforms]`` in [0, 1) and return a sample of the same distribution,
+so that a learner can draw all of a step's randomness in one PRNG call
+(``jax.random`` on CPU runs each call as a loop of its own, the dominant cost
+of a small learner's step: BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -57,6 +64,24 @@ class Categorical:
     def uniform_sample(self, key: chex.PRNGKey) -> jax.Array:
         return jax.random.randint(key, (), 0, self.num_actions, dtype=jnp.int32)
 
+    @property
+    def num_uniforms(self) -> int:
+        """Uniforms one sample takes in ``sample_from_uniforms`` and ``uniform_from_uniforms``."""
+        return 1
+
+    def sample_from_uniforms(self, logits: jax.Array, u: jax.Array) -> jax.Array:
+        """a ~ softmax(logits) by inverting the CDF at ``u [1]`` in [0, 1); returns an int32 ``[]``."""
+        chex.assert_shape(logits, (self.num_actions,))
+        chex.assert_shape(u, (1,))
+        # a = #{k < A-1 : P(a <= k) <= u}, so P(a = k) = p_k; never A when rounding leaves the CDF short of 1.
+        cdf = jnp.cumsum(jax.nn.softmax(logits))
+        return jnp.sum(cdf[:-1] <= u[0], dtype=jnp.int32)
+
+    def uniform_from_uniforms(self, u: jax.Array) -> jax.Array:
+        """a uniform over the actions from ``u [1]`` in [0, 1); returns an int32 ``[]``."""
+        chex.assert_shape(u, (1,))
+        return jnp.minimum(jnp.floor(u[0] * self.num_actions), self.num_actions - 1).astype(jnp.int32)
+
 
 @dataclasses.dataclass(frozen=True)
 class DiagGaussian:
@@ -102,6 +127,24 @@ class DiagGaussian:
 
     def uniform_sample(self, key: chex.PRNGKey) -> jax.Array:
         return jax.random.uniform(key, (self.action_dim,), minval=self.low, maxval=self.high)
+
+    @property
+    def num_uniforms(self) -> int:
+        """Uniforms one sample takes in ``sample_from_uniforms`` and ``uniform_from_uniforms``."""
+        return self.action_dim
+
+    def sample_from_uniforms(self, out: Any, u: jax.Array) -> jax.Array:
+        """a ~ N(mean, std^2) from ``u [D]`` in [0, 1) by the normal quantile, as ``jax.random.normal`` does."""
+        mean, log_std = self._split(out)
+        chex.assert_shape(u, (self.action_dim,))
+        # sqrt(2) erfinv(2u - 1) is the standard normal quantile; -1 (u = 0) is moved inside to keep it finite.
+        two_u_minus_1 = jnp.maximum(2.0 * u - 1.0, jnp.nextafter(jnp.float32(-1.0), jnp.float32(0.0)))
+        return mean + jnp.exp(log_std) * (math.sqrt(2.0) * jax.lax.erf_inv(two_u_minus_1))
+
+    def uniform_from_uniforms(self, u: jax.Array) -> jax.Array:
+        """a uniform on the box [low, high]^D from ``u [D]`` in [0, 1)."""
+        chex.assert_shape(u, (self.action_dim,))
+        return self.low + (self.high - self.low) * u
 
 
 Distribution = Categorical | DiagGaussian

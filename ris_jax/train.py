@@ -41,7 +41,7 @@ import optax
 
 import envs
 from ris_jax import behaviour as behaviour_lib
-from ris_jax import loop, losses, natural_gradient, networks, policies, weights
+from ris_jax import loop, losses, natural_gradient, networks, policies, rng, weights
 from ris_jax.config import HyperParams, TrainConfig
 from ris_jax.episodes import EpisodeTally, RecentReturns
 from ris_jax.evaluation import evaluate_policy
@@ -132,6 +132,38 @@ def _count_nonfinite(*trees: Any) -> jax.Array:
     return sum(jnp.sum(~jnp.isfinite(x), dtype=jnp.int32) for x in leaves)
 
 
+def _uniform_from_bits(bits: jax.Array) -> jax.Array:
+    """uint32 bits -> float32 in [0, 1), as ``jax.random.uniform`` converts them (23 mantissa bits)."""
+    mantissa = jax.lax.shift_right_logical(bits, jnp.uint32(32 - 23)) | jnp.uint32(0x3F800000)
+    return jax.lax.bitcast_convert_type(mantissa, jnp.float32) - 1.0
+
+
+def _step_randomness(key: chex.PRNGKey, num_envs: int, num_uniforms: int) -> tuple[chex.PRNGKey, chex.PRNGKey, jax.Array]:
+    """All of one update's randomness from ONE draw of bits: ``(next_key, env_keys [num_envs], uniforms [num_envs, num_uniforms])``.
+
+    Each ``jax.random`` call costs a rolled Threefry loop on CPU, and the
+    several of one step cost more than the learner's update (BENCHMARKS.md,
+    "Where RIS-off-PAC's time goes"); raw ``uint32`` keys (``jax.random.PRNGKey``)
+    and typed Threefry keys therefore draw through the fused ``rng.threefry_bits``,
+    other typed keys through ``jax.random.bits``. The keys are hash outputs on
+    distinct counters, as ``jax.random.split`` makes them.
+    """
+    typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
+    data = jax.random.key_data(key) if typed else key
+    key_width = data.shape[-1]
+    shape = (num_envs + 1, key_width + num_uniforms)
+    if data.shape == (2,) and (not typed or str(jax.random.key_impl(key)) == "threefry2x32"):
+        bits = rng.threefry_bits(data, shape)
+    else:
+        bits = jax.random.bits(key, shape, jnp.uint32)
+
+    def as_key(key_data):
+        return jax.random.wrap_key_data(key_data, impl=jax.random.key_impl(key)) if typed else key_data
+
+    next_key, env_keys = as_key(bits[num_envs, :key_width]), as_key(bits[:num_envs, :key_width])
+    return next_key, env_keys, _uniform_from_bits(bits[:num_envs, key_width:])
+
+
 def _actor_optimizer(config: TrainConfig, hyper: HyperParams) -> optax.GradientTransformation:
     """Optimizer of pi; ``hyper`` leaves are traced, so it is built inside the trace."""
     parts = []
@@ -170,6 +202,8 @@ def make_learner(config: TrainConfig) -> Learner:
     behaviour_net = policy_net(config.behaviour_hidden_sizes, config.behaviour_activation)
     critic = networks.ValueNetwork(config.hidden_sizes, config.activation)
     n = config.num_envs
+    # Uniforms one env's action takes: the mixture's coin, then the distribution's own.
+    num_uniforms = (behaviour_lib.MIXTURE_UNIFORMS if config.behaviour == "mixture" else 0) + dist.num_uniforms
     samples_per_chunk = float(config.updates_per_log * n)
 
     def importance(log_pi, log_b, beta):
@@ -219,10 +253,10 @@ def make_learner(config: TrainConfig) -> Learner:
         hyper = rs.hyper
         obs, actions = batch.obs, batch.actions
 
-        # 2.-3. TD error and critic step.
+        # 2.-3. TD error and critic step; V(s) and V(s') in one forward pass (the gradient flows through V(s) only).
         def critic_objective(critic_params):
-            v_tm1 = critic.apply(critic_params, obs)
-            v_t = critic.apply(critic_params, batch.boot_obs)
+            values = critic.apply(critic_params, jnp.concatenate([obs, batch.boot_obs]))
+            v_tm1, v_t = jnp.split(values, 2)
             per_env = jax.vmap(losses.critic_loss)(v_tm1, batch.reward, batch.discount, v_t)
             return jnp.mean(per_env), jax.vmap(losses.td_error)(v_tm1, batch.reward, batch.discount, v_t)
 
@@ -232,15 +266,14 @@ def make_learner(config: TrainConfig) -> Learner:
         )
         critic_params = optax.apply_updates(rs.critic_params, critic_updates)
 
-        # 4. Actor step with the RIS weight mu(pi, b).
-        log_pi = jax.vmap(dist.log_prob)(actor.apply(rs.actor_params, obs), actions)
-        mu = jax.lax.stop_gradient(importance(log_pi, batch.log_b, hyper.beta))
-
+        # 4. Actor step with the RIS weight mu(pi, b), held constant: mu comes from the
+        # same forward pass as the gradient, so pi's network runs once here.
         def actor_objective(actor_params):
-            lp = jax.vmap(log_pi_of, in_axes=(None, 0, 0))(actor_params, obs, actions)
-            return jnp.mean(jax.vmap(losses.weighted_policy_gradient_loss)(lp, mu, delta))
+            log_pi = jax.vmap(dist.log_prob)(actor.apply(actor_params, obs), actions)
+            mu = jax.lax.stop_gradient(importance(log_pi, batch.log_b, hyper.beta))
+            return jnp.mean(jax.vmap(losses.weighted_policy_gradient_loss)(log_pi, mu, delta)), mu
 
-        actor_loss, actor_grads = jax.value_and_grad(actor_objective)(rs.actor_params)
+        (actor_loss, mu), actor_grads = jax.value_and_grad(actor_objective, has_aux=True)(rs.actor_params)
         actor_tx = _actor_optimizer(config, hyper)
         if config.algo == "ris-off-pnac":
             scores = jax.vmap(jax.grad(log_pi_of), in_axes=(None, 0, 0))(rs.actor_params, obs, actions)
@@ -279,23 +312,22 @@ def make_learner(config: TrainConfig) -> Learner:
     def update_step(carry: tuple[RunState, _ChunkSums], _) -> tuple[tuple[RunState, _ChunkSums], None]:
         rs, sums = carry
         hyper = rs.hyper
-        key, act_key, env_key = jax.random.split(rs.key, 3)
-        act_keys, env_keys = jax.random.split(act_key, n), jax.random.split(env_key, n)
+        key, env_keys, uniforms = _step_randomness(rs.key, n, num_uniforms)
         normalize = (lambda o: rs.obs_stats.normalize(o)) if config.normalize_observations else (lambda o: o)
         obs = normalize(rs.obs)
 
         # 1. Act with the behaviour policy and step the environments.
-        pi_out = actor.apply(rs.actor_params, obs)
         if config.behaviour == "mixture":
-            actions = jax.vmap(behaviour_lib.mixture_sample, in_axes=(0, None, 0, None))(
-                act_keys, dist, pi_out, hyper.gap
+            pi_out = actor.apply(rs.actor_params, obs)
+            actions = jax.vmap(behaviour_lib.mixture_sample, in_axes=(None, 0, None, 0))(
+                dist, pi_out, hyper.gap, uniforms
             )
             log_b = jax.vmap(behaviour_lib.mixture_log_prob, in_axes=(None, 0, 0, None))(
                 dist, pi_out, actions, hyper.gap
             )
         else:
             b_out = behaviour_net.apply(rs.behaviour_params, obs)
-            actions = jax.vmap(dist.sample)(act_keys, b_out)
+            actions = jax.vmap(dist.sample_from_uniforms)(b_out, uniforms)
             log_b = jax.vmap(dist.log_prob)(b_out, actions)
         log_b = jax.lax.stop_gradient(log_b)
         next_obs, env_state, reward, terminated, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
