@@ -38,8 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-
 import throughput  # noqa: E402
+
 from ris_jax.config import TrainConfig  # noqa: E402
 from ris_jax.train import make_train  # noqa: E402
 
@@ -90,7 +90,9 @@ def _parse_hlo(text: str) -> tuple[dict[str, list[str]], dict[str, str]]:
 
     functions = {k: v.strip('"') for k, v in tables["FunctionNames"].items()}
     location_function = {k: functions.get(field(v, "function_name_id"), "") for k, v in tables["FileLocations"].items()}
-    frame_function = {k: location_function.get(field(v, "file_location_id"), "") for k, v in tables["StackFrames"].items()}
+    frame_function = {
+        k: location_function.get(field(v, "file_location_id"), "") for k, v in tables["StackFrames"].items()
+    }
     return computations, frame_function
 
 
@@ -242,7 +244,11 @@ def main(argv: list[str] | None = None) -> int:
         total_steps=args.steps_per_run,
     )
     batch = args.runs * args.num_envs
-    results = {"machine": throughput.machine(), "argv": sys.argv, "config": {"runs": args.runs, "num_envs": args.num_envs}}
+    results = {
+        "machine": throughput.machine(),
+        "argv": sys.argv,
+        "config": {"runs": args.runs, "num_envs": args.num_envs},
+    }
     train = jax.vmap(make_train(config))
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.runs))
     betas = jnp.linspace(0.0, 1.0, args.runs)
@@ -260,7 +266,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{label}: traced call {result['traced_call_s']:.3f} s, {result['thunks_per_update']} thunks per update")
         print(f"  {'piece':<36} {'share':>6} {'us/update':>10} {'thunks/update':>14}")
         for row in result["pieces"]:
-            print(f"  {row['piece']:<36} {100 * row['share']:5.1f}% {row['us_per_update']:10.1f} {row['thunks_per_update']:14d}")
+            print(
+                f"  {row['piece']:<36} {100 * row['share']:5.1f}% {row['us_per_update']:10.1f} {row['thunks_per_update']:14d}"
+            )
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))

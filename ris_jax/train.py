@@ -138,7 +138,9 @@ def _uniform_from_bits(bits: jax.Array) -> jax.Array:
     return jax.lax.bitcast_convert_type(mantissa, jnp.float32) - 1.0
 
 
-def _step_randomness(key: chex.PRNGKey, num_envs: int, num_uniforms: int) -> tuple[chex.PRNGKey, chex.PRNGKey, jax.Array]:
+def _step_randomness(
+    key: chex.PRNGKey, num_envs: int, num_uniforms: int
+) -> tuple[chex.PRNGKey, chex.PRNGKey, jax.Array]:
     """All of one update's randomness from ONE draw of bits: ``(next_key, env_keys [num_envs], uniforms [num_envs, num_uniforms])``.
 
     Each ``jax.random`` call costs a rolled Threefry loop on CPU, and the

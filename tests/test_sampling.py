@@ -1,0 +1,86 @@
+"""The learner's one-draw randomness: fused Threefry bits equal jax.random's, and sampling from given
+uniforms gives the distributions it claims (against NumPy float64 and SciPy)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from ris_jax import behaviour, rng
+from ris_jax.policies import Categorical, DiagGaussian
+from ris_jax.train import _step_randomness
+
+GRID = 4096  # uniforms (i + 1/2) / GRID: inverse-CDF frequencies are then exact to 1/GRID
+
+
+def _grid() -> jnp.ndarray:
+    return ((jnp.arange(GRID, dtype=jnp.float32) + 0.5) / GRID)[:, None]
+
+
+@pytest.mark.parametrize("seed, shape", [(0, (1,)), (1, (65, 4)), (123456789, (3, 5, 2))])
+def test_threefry_bits_equal_jax_random_bits(seed, shape):
+    key = jax.random.PRNGKey(seed)
+    np.testing.assert_array_equal(
+        np.asarray(rng.threefry_bits(key, shape)), np.asarray(jax.random.bits(key, shape, jnp.uint32))
+    )
+
+
+def test_threefry_bits_refuse_counts_beyond_32_bits():
+    with pytest.raises(ValueError, match="shape"):
+        rng.threefry_bits(jax.random.PRNGKey(0), (2**16, 2**16))
+
+
+def test_step_randomness_same_stream_for_raw_and_typed_threefry_keys_and_uniforms_in_unit_interval():
+    raw = _step_randomness(jax.random.PRNGKey(5), 8, 3)
+    typed = _step_randomness(jax.random.key(5), 8, 3)
+    np.testing.assert_array_equal(np.asarray(raw[0]), np.asarray(jax.random.key_data(typed[0])))
+    np.testing.assert_array_equal(np.asarray(raw[1]), np.asarray(jax.random.key_data(typed[1])))
+    np.testing.assert_array_equal(np.asarray(raw[2]), np.asarray(typed[2]))
+    assert raw[1].shape == (8, 2) and raw[2].shape == (8, 3)
+    assert float(jnp.min(raw[2])) >= 0.0 and float(jnp.max(raw[2])) < 1.0
+    # Another implementation (rbg) draws through jax.random and keeps its key type.
+    other = _step_randomness(jax.random.key(5, impl="rbg"), 8, 3)
+    assert jax.random.key_impl(other[0]) == jax.random.key_impl(jax.random.key(5, impl="rbg"))
+    assert other[1].shape == (8,) and other[2].shape == (8, 3)
+
+
+def test_categorical_inverse_cdf_frequencies_equal_softmax():
+    logits = jnp.array([0.3, -1.2, 2.0, 0.0], jnp.float32)
+    dist = Categorical(4)
+    actions = np.asarray(jax.vmap(dist.sample_from_uniforms, in_axes=(None, 0))(logits, _grid()))
+    expected = np.exp(np.float64(logits) - np.log(np.sum(np.exp(np.float64(logits)))))
+    np.testing.assert_allclose(np.bincount(actions, minlength=4) / GRID, expected, atol=1.0 / GRID)
+    uniform = np.asarray(jax.vmap(dist.uniform_from_uniforms)(_grid()))
+    np.testing.assert_array_equal(np.bincount(uniform, minlength=4), [GRID // 4] * 4)
+
+
+def test_categorical_mixture_sample_frequencies_equal_the_mixture():
+    logits = jnp.array([1.5, -0.5], jnp.float32)
+    dist, gap = Categorical(2), jnp.float32(0.3)
+    side = 512
+    u = (jnp.arange(side, dtype=jnp.float32) + 0.5) / side
+    coin, rest = jnp.meshgrid(u, u, indexing="ij")
+    uniforms = jnp.stack([coin.ravel(), rest.ravel()], axis=1)
+    actions = np.asarray(jax.vmap(behaviour.mixture_sample, in_axes=(None, None, None, 0))(dist, logits, gap, uniforms))
+    pi = np.exp(np.float64(logits)) / np.sum(np.exp(np.float64(logits)))
+    expected = 0.7 * pi + 0.3 * 0.5
+    np.testing.assert_allclose(np.bincount(actions, minlength=2) / side**2, expected, atol=2.0 / side)
+    # log b of the sampled actions is the mixture's, as the learner stores it.
+    log_b = jax.vmap(behaviour.mixture_log_prob, in_axes=(None, None, 0, None))(dist, logits, jnp.arange(2), gap)
+    np.testing.assert_allclose(np.exp(np.float64(log_b)), expected, rtol=1e-6)
+
+
+def test_gaussian_sample_from_uniforms_is_the_normal_quantile():
+    dist = DiagGaussian(3, low=-2.0, high=2.0)
+    mean = jnp.array([0.5, -1.0, 0.0], jnp.float32)
+    log_std = jnp.array([-0.5, 0.0, 0.7], jnp.float32)
+    u = jnp.array([[0.01, 0.5, 0.99], [0.2, 0.75, 0.4], [0.0, 1e-7, 1 - 2**-24]], jnp.float32)
+    got = np.asarray(jax.vmap(dist.sample_from_uniforms, in_axes=(None, 0))((mean, log_std), u))
+    expected = np.float64(mean) + np.exp(np.float64(log_std)) * stats.norm.ppf(np.float64(u[:2]))
+    np.testing.assert_allclose(got[:2], expected, rtol=1e-5, atol=1e-5)
+    assert np.all(np.isfinite(got))  # u = 0 is moved inside (0, 1), not sent to -inf
+    box = np.asarray(jax.vmap(dist.uniform_from_uniforms)(u))
+    np.testing.assert_allclose(box, -2.0 + 4.0 * np.float64(u), rtol=1e-6)
