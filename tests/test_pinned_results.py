@@ -4,7 +4,10 @@ public command lines, reproduce the numbers stored in tests/data/pinned/ bit for
 The references were written by the code of main before the orchestration redesign (issue 13), on the
 2-core CPU machine, with ``python tests/test_pinned_results.py --regenerate``; the RIS-off-PNAC rows were
 written again by that same pre-redesign code once the batched inverse-Fisher update (issue 14) had changed
-them on purpose (commit 0d1d56c), so the redesign is still checked against code it did not touch. Every numeric array the
+them on purpose (commit 0d1d56c), so the redesign is still checked against code it did not touch. The RIS
+rows (sweep, comparison, gap factor) were written again by branch pac-speed (issue 14), whose learner draws
+each update's randomness in one call and samples actions from uniforms by their CDF: the same distributions
+from other random numbers, so every RIS run follows another trajectory (SAC's references are unchanged). Every numeric array the
 commands save (``runs_*.npz``) and every CSV they write is compared; the only columns left out are the
 wall times (``wall_s``, ``compile_s``, ``run_s``, ``timing_*`` arrays), which differ between identical runs.
 """
