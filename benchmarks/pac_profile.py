@@ -258,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
             (jax.random.PRNGKey(0),),
             config.num_updates,
         ),
-        args.algo: (lambda k, b: train(k, b)[1], (keys, betas), config.updates_per_log),
+        args.algo: (lambda k, b: train(k, config.hyperparams(beta=b))[1], (keys, betas), config.updates_per_log),
     }
     for label, (fn, fn_args, per_loop) in programs.items():
         result = profile(fn, fn_args, per_loop, config.num_updates)
