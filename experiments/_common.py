@@ -18,10 +18,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
-import datetime
 import json
 import math
-import platform
 import sys
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -123,18 +121,16 @@ def write_markdown(path: str | Path, text: str) -> Path:
 
 
 def write_config(path: str | Path, config: Mapping[str, Any]) -> Path:
-    """Writes the run's configuration (seeds included) as JSON, with the command
-    line, the time and the library versions, so that a result can be redone."""
+    """Writes the run's configuration (seeds included) as JSON, with the command line, the time, the
+    package versions, the git commit and the code version (`ris_jax.provenance`), so that a result can be
+    redone and traced to the code that made it."""
     import jax
-    import numpy as np
+
+    from ris_jax.provenance import provenance
 
     record = {
         **config,
-        "argv": sys.argv,
-        "utc_time": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "numpy": np.__version__,
+        **provenance(),
         "jax_backend": jax.default_backend(),
         "jax_x64": bool(jax.config.read("jax_enable_x64")),
     }

@@ -94,6 +94,38 @@ def per_run_scores(metrics: dict[str, Any]) -> dict[str, Any]:
     return scores
 
 
+def save_per_run(path: Path, axis: str, values, sims: int, metrics: dict[str, Any]) -> Path:
+    """The per-run raw data behind every statistic of this script and stable_learning.py (compressed npz).
+
+    Arrays, one entry per run (`axis` value slowest, then simulation): `axis` (its
+    value), `sim`, the scalars of `per_run_scores` and `training_return` (the
+    behaviour return averaged over the chunks); curves `[runs, num_logs]`:
+    `eval_return_curve`, `episode_return_curve`, `weight_var_curve`, `weight_max_curve`;
+    `env_steps` `[num_logs]`.
+    """
+    import warnings
+
+    import numpy as np
+
+    scores = per_run_scores(metrics)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a run with no finished episode in any chunk: NaN
+        training = np.nanmean(metrics["episode_return"], axis=1)
+    arrays = {
+        axis: np.repeat(np.asarray(values, np.float64), sims),
+        "sim": np.tile(np.arange(sims), len(values)),
+        **{k: np.asarray(v) for k, v in scores.items()},
+        "training_return": training,
+        "eval_return_curve": metrics["eval_return"],
+        "episode_return_curve": metrics["episode_return"],
+        "weight_var_curve": metrics["weight_var"],
+        "weight_max_curve": metrics["weight_max"],
+        "env_steps": metrics["env_steps"][0],
+    }
+    np.savez_compressed(path, **arrays)
+    return Path(path)
+
+
 def group_stats(values, name: str) -> dict[str, float]:
     """Mean, Student-t 95% half-width and sample variance (ddof = 1) of the finite `values`."""
     import numpy as np
@@ -420,6 +452,7 @@ def main(argv=None) -> int:
             "behaviour_return_var": [scores["return_last100"][g][scores["finite"][g]] for g in range(len(gaps))],
         }
         verdicts[algo], text = findings(algo, rows, by_gap)
+        save_per_run(out / f"per_run_{algo}.npz", "gap", gaps, args.sims, metrics)
         texts.append(text)
         eval_curves = metrics["eval_return"].reshape(len(gaps), args.sims, -1)
         curves_by_algo[algo] = (metrics["env_steps"][0], eval_curves.mean(axis=1))
@@ -469,7 +502,9 @@ def main(argv=None) -> int:
         "## Table (95% CI over simulations; more columns in gap_factor.csv)\n\n" + table
     )
     _common.write_markdown(out / "summary.md", text)
-    finish(out, "gap_factor", "gap", gaps, args, configs, timings, elapsed, verdicts, "gap_factor.csv, gap_factor.png")
+    finish(
+        out, "gap_factor", "gap", gaps, args, configs, timings, elapsed, verdicts, "gap_factor.csv, gap_factor.png, per_run_*.npz"
+    )
     return 0
 
 

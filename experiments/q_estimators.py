@@ -364,7 +364,7 @@ def main(argv=None) -> int:
         f"alpha {args.alpha}, gamma {args.gamma}, seed {args.seed}",
         args.quiet,
     )
-    curve_rows, final_rows, md_sections, truncation = [], [], [], {}
+    curve_rows, final_rows, per_mdp_rows, md_sections, truncation = [], [], [], [], {}
     for behaviour in args.behaviours:
         start = time.time()
         errors, truncated, labels, mean_q_sq, mean_length = run(args, behaviour)
@@ -372,6 +372,11 @@ def main(argv=None) -> int:
         truncation[behaviour] = truncated
         mean_curve = moving_average(errors.mean(axis=0).T)  # [K, E]
         final = errors[:, -min(WINDOW, args.episodes) :, :].mean(axis=1)  # [M, K]
+        per_mdp_rows += [
+            {"behaviour": behaviour, "mdp": m, "estimator": label, "final_mse": float(final[m, k])}
+            for m in range(final.shape[0])
+            for k, label in enumerate(labels)
+        ]
         for k, label in enumerate(labels):
             for e in range(args.episodes):
                 curve_rows.append(
@@ -427,6 +432,7 @@ def main(argv=None) -> int:
         )
     _common.write_csv(out / "q_estimators_curves.csv", curve_rows)
     _common.write_csv(out / "q_estimators_final.csv", final_rows)
+    _common.write_csv(out / "q_estimators_per_mdp.csv", per_mdp_rows)  # the raw data of every final MSE
     elapsed = time.time() - wall_start
     header = (
         '# Off-policy Q estimators on random MDPs (paper section "Empirical Comparison with Q-Estimators")\n\n'

@@ -52,6 +52,7 @@ from gap_factor import (  # noqa: E402
     group_stats,
     nonfinite_lines,
     per_run_scores,
+    save_per_run,
     simulation_grids,
     spread_test,
     timing_text,
@@ -307,6 +308,7 @@ def main(argv=None) -> int:
         _common.progress(f"{algo}: writing", args.quiet)
         g = grouped(metrics, len(betas), args.sims)
         rows = summarise(algo, betas, g)
+        save_per_run(out / f"per_run_{algo}.npz", "beta", betas, args.sims, metrics)
         all_rows += rows
         verdicts[algo], text = findings(algo, rows, g)
         texts.append(text + f"\n![{algo}](stable_learning_{algo}.png)\n")
@@ -359,7 +361,7 @@ def main(argv=None) -> int:
         + table
     )
     _common.write_markdown(out / "summary.md", text)
-    files = "stable_learning.csv, stable_learning_*.png"
+    files = "stable_learning.csv, stable_learning_*.png, per_run_*.npz"
     finish(out, "stable_learning", "beta", betas, args, configs, timings, elapsed, verdicts, files)
     return 0
 

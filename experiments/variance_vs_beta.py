@@ -1,5 +1,5 @@
 """Variance of the RIS weight and of the RIS estimate of E_pi[R] versus beta,
-beside the closed form of the paper's Theorem 2 (section "Variance versus Beta").
+beside the closed form of the paper's Theorem 1 (section "Variance versus Beta").
 
 The paper: gamma = 0.99, 5 actions, random target and behaviour policies,
 1000 simulations per beta, "the mean variance for each beta". It does not say
@@ -14,7 +14,7 @@ what is sampled inside a simulation, so here, precisely:
     variance of the one-sample RIS estimate of E_pi[R] (an n-sample average
     has 1/n of it); its exact value sum_a b(a) (mu_a R_a)^2 - (sum_a b(a) mu_a R_a)^2
     is reported too, with the bias sum_a b(a) mu_a R_a - sum_a pi(a) R_a.
-  Theorem 2: V = 2 gamma (1 - gamma) (1 - beta) / [beta pi(A) + (1 - beta) b(A)]^2,
+  Theorem 1: V = 2 gamma (1 - gamma) (1 - beta) / [beta pi(A) + (1 - beta) b(A)]^2,
     averaged over the same A_j.
 Each quantity is averaged over the simulations ("mean variance"), with a
 Student-t 95% CI. mu_beta is `ris_weight` with form "paper" (eq. 4) and
@@ -52,7 +52,7 @@ def parse_args(argv=None):
     p.add_argument(
         "--betas", type=_common.unit_interval, nargs="+", default=list(DEFAULT_BETAS), help="beta values in [0, 1]"
     )
-    p.add_argument("--gamma", type=_common.unit_interval, default=0.99, help="discount in Theorem 2")
+    p.add_argument("--gamma", type=_common.unit_interval, default=0.99, help="discount in Theorem 1")
     p.add_argument(
         "--logit-scale",
         type=_common.nonnegative_float,
@@ -80,7 +80,7 @@ def simulate(key, betas, num_sims: int, num_samples: int, gamma: float, logit_sc
 
     Returns a dict of arrays: for each estimator in ESTIMATORS, "<est>/weight_var",
     "<est>/estimate_var", "<est>/exact_estimate_var", "<est>/bias" of shape
-    [B, N] ([1, N] for "is"), and "theorem2" [B, N].
+    "<est>/exact_second_moment" of shape [B, N] ([1, N] for "is"), and "theorem1" [B, N].
     """
     import jax
     import jax.numpy as jnp
@@ -105,6 +105,8 @@ def simulate(key, betas, num_sims: int, num_samples: int, gamma: float, logit_sc
                 "estimate_var": jnp.var(terms, ddof=1),
                 "exact_estimate_var": jnp.sum(b_all * (weight_per_action * rewards) ** 2) - mean_term**2,
                 "bias": mean_term - target_value,
+                # E_b[(mu R)^2], what the paper's Theorem 2 gives as the variance at beta = 0.
+                "exact_second_moment": jnp.sum(b_all * (weight_per_action * rewards) ** 2),
             }
 
         out = {}
@@ -114,7 +116,7 @@ def simulate(key, betas, num_sims: int, num_samples: int, gamma: float, logit_sc
         for name, value in statistics(is_weight(log_pi, log_b)).items():
             out[f"is/{name}"] = value
         mixture = beta * pi_all[actions] + (1.0 - beta) * b_all[actions]
-        out["theorem2"] = jnp.mean(2.0 * gamma * (1.0 - gamma) * (1.0 - beta) / mixture**2)
+        out["theorem1"] = jnp.mean(2.0 * gamma * (1.0 - gamma) * (1.0 - beta) / mixture**2)
         return out
 
     sim_keys = jax.random.split(key, num_sims)
@@ -129,16 +131,16 @@ def summarise(results, betas):
     from ris_jax.stats import mean_ci95
 
     rows = []
-    theorem_mean, theorem_ci = mean_ci95(results["theorem2"], axis=1)
+    theorem_mean, theorem_ci = mean_ci95(results["theorem1"], axis=1)
     for est in ESTIMATORS:
         est_betas = [None] if est == "is" else betas
         for i, beta in enumerate(est_betas):
             row = {"estimator": est, "beta": "" if beta is None else beta}
-            for name in ("weight_var", "estimate_var", "exact_estimate_var", "bias"):
+            for name in ("weight_var", "estimate_var", "exact_estimate_var", "exact_second_moment", "bias"):
                 mean, ci = mean_ci95(results[f"{est}/{name}"][i])
                 row[f"mean_{name}"], row[f"ci95_{name}"] = float(mean), float(ci)
-            row["mean_theorem2"] = "" if beta is None else float(theorem_mean[i])
-            row["ci95_theorem2"] = "" if beta is None else float(theorem_ci[i])
+            row["mean_theorem1"] = "" if beta is None else float(theorem_mean[i])
+            row["ci95_theorem1"] = "" if beta is None else float(theorem_ci[i])
             rows.append(row)
     return rows
 
@@ -152,7 +154,7 @@ def _series(rows, est, key):
 def plot(rows, betas, path):
     plt = _common.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    theorem = _series(rows, "ris-paper", "mean_theorem2")
+    theorem = _series(rows, "ris-paper", "mean_theorem1")
     for ax, key, title in (
         (axes[0], "weight_var", "variance of the weight mu_beta(A), A ~ b"),
         (axes[1], "estimate_var", "variance of the one-sample estimate mu_beta(A) R(A)"),
@@ -164,7 +166,7 @@ def plot(rows, betas, path):
             ax.fill_between(betas, mean - ci, mean + ci, alpha=0.2)
         is_mean = _series(rows, "is", f"mean_{key}")[0]
         ax.axhline(is_mean, color="grey", ls="--", label="measured, ordinary IS")
-        ax.plot(betas, theorem, "k^:", ms=3, label="Theorem 2 closed form")
+        ax.plot(betas, theorem, "k^:", ms=3, label="Theorem 1 closed form")
         ax.set_yscale("symlog", linthresh=1e-3)
         ax.set_xlabel("beta")
         ax.set_title(title, fontsize=10)
@@ -183,7 +185,7 @@ def findings(rows, betas) -> str:
     import numpy as np
 
     betas = np.asarray(betas, float)
-    theorem = _series(rows, "ris-paper", "mean_theorem2")
+    theorem = _series(rows, "ris-paper", "mean_theorem1")
     lines = []
     interior = betas < 1.0
     for est in ("ris-paper", "ris-exact"):
@@ -193,7 +195,7 @@ def findings(rows, betas) -> str:
         lines.append(f"**{est}**")
         if betas[-1] == 1.0:
             lines.append(
-                f"- beta = 1: Theorem 2 gives {_fmt(theorem[-1])}; measured weight variance "
+                f"- beta = 1: Theorem 1 gives {_fmt(theorem[-1])}; measured weight variance "
                 f"{_fmt(wv[-1])} ({'agrees: the weight is 1' if wv[-1] < 1e-8 else 'does not agree'}); "
                 f"measured estimate variance {_fmt(ev[-1])} "
                 f"({'agrees' if ev[-1] < 1e-8 else 'does NOT agree: mu = 1 leaves Var_b(R), not 0'})."
@@ -201,10 +203,10 @@ def findings(rows, betas) -> str:
         if interior.any():
             ratio = theorem[interior] / ev[interior]
             lines.append(
-                f"- magnitude for beta < 1: Theorem 2 / measured estimate variance ranges over "
+                f"- magnitude for beta < 1: Theorem 1 / measured estimate variance ranges over "
                 f"[{_fmt(ratio.min())}, {_fmt(ratio.max())}] "
                 f"({'within a factor 2 everywhere' if np.all((ratio > 0.5) & (ratio < 2)) else 'not within a factor 2'}); "
-                f"Theorem 2 / measured weight variance over "
+                f"Theorem 1 / measured weight variance over "
                 f"[{_fmt((theorem[interior] / wv[interior]).min())}, {_fmt((theorem[interior] / wv[interior]).max())}]."
             )
         for name, values, _ci in (("weight", wv, _series(rows, est, "ci95_weight_var")), ("estimate", ev, ev_ci)):
@@ -239,7 +241,7 @@ def findings(rows, betas) -> str:
                 f"({'equal: the exact form is pi/b at beta = 0' if abs(ev0 - is_ev) <= 1e-4 * max(is_ev, 1e-12) else 'different: this form is not IS at beta = 0'})."
             )
     lines.append(
-        f"- Theorem 2 at beta = {betas[0]:g}: {_fmt(theorem[0])}, against the IS estimate variance {_fmt(is_ev)}."
+        f"- Theorem 1 at beta = {betas[0]:g}: {_fmt(theorem[0])}, against the IS estimate variance {_fmt(is_ev)}."
     )
     bias_paper = _series(rows, "ris-paper", "mean_bias")
     bias_exact = _series(rows, "ris-exact", "mean_bias")
@@ -255,6 +257,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     out = _common.prepare_out(args.out)
     import jax
+    import numpy as np
 
     start = time.time()
     _common.progress(
@@ -266,10 +269,14 @@ def main(argv=None) -> int:
     _common.progress(f"simulated in {time.time() - start:.1f} s", args.quiet)
     rows = summarise(results, args.betas)
     _common.write_csv(out / "variance_vs_beta.csv", rows)
+    # The per-simulation statistics behind every mean of the CSV ([betas, sims], IS [1, sims]).
+    np.savez_compressed(
+        out / "per_simulation.npz", betas=np.asarray(args.betas), **{k.replace("/", "__"): v for k, v in results.items()}
+    )
     plot(rows, args.betas, out / "variance_vs_beta.png")
     elapsed = time.time() - start
     table = _common.markdown_table(
-        ["estimator", "beta", "weight var", "estimate var (sampled)", "estimate var (exact)", "bias", "Theorem 2"],
+        ["estimator", "beta", "weight var", "estimate var (sampled)", "estimate var (exact)", "bias", "Theorem 1"],
         [
             (
                 r["estimator"],
@@ -278,13 +285,13 @@ def main(argv=None) -> int:
                 r["mean_estimate_var"],
                 r["mean_exact_estimate_var"],
                 r["mean_bias"],
-                r["mean_theorem2"],
+                r["mean_theorem1"],
             )
             for r in rows
         ],
     )
     text = (
-        '# Variance versus beta (paper section "Variance versus Beta", Theorem 2)\n\n'
+        '# Variance versus beta (paper section "Variance versus Beta", Theorem 1)\n\n'
         f"{args.sims} simulations per beta, {NUM_ACTIONS} actions, {args.samples} actions A ~ b per simulation, "
         f"gamma = {args.gamma}, policy logits ~ N(0, {args.logit_scale}^2), R(a) ~ U[0, 1], seed {args.seed}. "
         "Variances are per simulation (over its samples), then averaged over simulations. "

@@ -7,8 +7,9 @@
   writes there; a second run in the same folder is refused, and the kernel drops
   the lock when a process dies.
 - **Fingerprints**: every saved file carries, under ``FINGERPRINT_KEY``, the JSON
-  text of what determines its contents. A file is only taken when its fingerprint
-  is the one asked for.
+  text of what determines its contents: the caller's config and the code version
+  (``ris_jax.provenance.code_version``). A file is only taken when its fingerprint
+  is the one asked for, so outputs of older code are recomputed, never reused.
 - **Damaged and foreign files** (``load_npz``, ``Checkpoints.load``): a file that is
   unreadable, of another fingerprint, or fails the caller's check is reported with
   ONE one-line message, ``ignoring <file>: <why>; recomputing <what>``, through the
@@ -40,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ris_jax.config import ConfigError
+from ris_jax.provenance import code_version
 
 FINGERPRINT_KEY = "sweep_fingerprint"
 """Key of the 0-d string array, in every npz the store writes, holding the fingerprint it belongs to."""
@@ -66,8 +68,12 @@ def discard(path: Path, problem: str, what: str) -> None:
 
 
 def fingerprint_text(obj: Any) -> str:
-    """The canonical JSON text of a fingerprint (sorted keys)."""
-    return json.dumps(obj, sort_keys=True)
+    """The canonical JSON text (sorted keys) of the fingerprint ``obj`` together with the code version.
+
+    The code version keys reuse on the code as well as the config: a run saved by
+    other source files of ``ris_jax``/``envs`` "belongs to another run".
+    """
+    return json.dumps({"code_version": code_version(), "spec": obj}, sort_keys=True)
 
 
 def differences(saved: Any, current: Any, prefix: str = "") -> list[str]:

@@ -54,10 +54,10 @@ def test_variance_vs_beta_small(tmp_path):
     assert [r["estimator"] for r in rows] == ["ris-paper"] * 3 + ["ris-exact"] * 3 + ["is"]
     assert [float(r["beta"]) for r in rows[:3]] == [0.0, 0.5, 1.0]  # sorted
     paper, exact, is_row = rows[:3], rows[3:6], rows[6]
-    # beta = 1: weight 1 (zero weight variance) and Theorem 2 gives 0.
+    # beta = 1: weight 1 (zero weight variance) and Theorem 1 gives 0.
     for r in (paper[2], exact[2]):
         assert float(r["mean_weight_var"]) == pytest.approx(0.0, abs=1e-10)
-        assert float(r["mean_theorem2"]) == 0.0
+        assert float(r["mean_theorem1"]) == 0.0
     # beta = 0: the exact form is the IS ratio, on the same samples.
     assert float(exact[0]["mean_estimate_var"]) == pytest.approx(float(is_row["mean_estimate_var"]), rel=1e-4)
     # Sampled and exact variances estimate the same thing.
@@ -66,7 +66,7 @@ def test_variance_vs_beta_small(tmp_path):
     config = json.loads((out / "config.json").read_text())
     assert config["seed"] == 3 and config["sims"] == 30 and config["betas"] == [0.0, 0.5, 1.0]
     summary = (out / "summary.md").read_text()
-    assert "Theorem 2" in summary and "beta = 1" in summary
+    assert "Theorem 1" in summary and "beta = 1" in summary
 
 
 def test_q_estimators_small(tmp_path):
