@@ -3,7 +3,8 @@
 Writes into ``--out``: Table 1 (mean return of the last 100 episodes with 95%
 CIs over seeds and over episodes; ``table1.csv/md``, and pi's final evaluation
 return, ``table1b_eval.md``), Table 2 (Kruskal-Wallis p-values;
-``table2.csv/md``), what the paper lacks (interquartile mean with a stratified
+``table2.csv/md``; after Holm's correction, beside the per-task probability of
+improvement, ``table2_holm.csv/md``), what the paper lacks (interquartile mean with a stratified
 bootstrap CI, ``iqm.csv/md``; probability of improvement,
 ``probability_of_improvement.csv/md``), ``report.md`` (all of them),
 learning curves ``curves_<task>.png``, raw per-seed arrays
@@ -35,7 +36,7 @@ sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
 
 import _common  # noqa: E402
 
-from ris_jax import compare  # noqa: E402
+from ris_jax import analysis, compare  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -218,18 +219,23 @@ def main(argv: list[str] | None = None) -> int:
     table2 = compare.table2_rows(results)
     iqm = compare.iqm_rows(results, reps=reps)
     poi = compare.probability_of_improvement_rows(results, reps=reps)
+    table2_holm = analysis.corrected_pair_rows(table2, poi, list(compare.SCORES))
     sections = {
         "table1": compare.table1_markdown(table1, results),
         "table1b_eval": compare.eval_markdown(table1, results),
         "table2": compare.table2_markdown(table2, results)
         if table2
         else "**Table 2.** No RIS learner with another algorithm on a task.\n",
+        "table2_holm": compare.table2_holm_markdown(table2_holm)
+        if table2_holm
+        else "**Table 2, corrected.** No tests to correct.\n",
         "iqm": compare.iqm_markdown(iqm, results),
         "probability_of_improvement": compare.probability_of_improvement_markdown(poi, results)
         if poi
         else "No pairs.\n",
     }
-    for name, rows in (("table1", table1), ("table2", table2), ("iqm", iqm), ("probability_of_improvement", poi)):
+    tables = (("table1", table1), ("table2", table2), ("table2_holm", table2_holm), ("iqm", iqm))
+    for name, rows in (*tables, ("probability_of_improvement", poi)):
         if rows:
             _common.write_csv(out / f"{name}.csv", rows)
     for name, text in sections.items():

@@ -502,9 +502,8 @@ def main(argv=None) -> int:
         "## Table (95% CI over simulations; more columns in gap_factor.csv)\n\n" + table
     )
     _common.write_markdown(out / "summary.md", text)
-    finish(
-        out, "gap_factor", "gap", gaps, args, configs, timings, elapsed, verdicts, "gap_factor.csv, gap_factor.png, per_run_*.npz"
-    )
+    files = "gap_factor.csv, gap_factor.png, per_run_*.npz"
+    finish(out, "gap_factor", "gap", gaps, args, configs, timings, elapsed, verdicts, files)
     return 0
 
 

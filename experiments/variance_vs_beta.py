@@ -271,7 +271,9 @@ def main(argv=None) -> int:
     _common.write_csv(out / "variance_vs_beta.csv", rows)
     # The per-simulation statistics behind every mean of the CSV ([betas, sims], IS [1, sims]).
     np.savez_compressed(
-        out / "per_simulation.npz", betas=np.asarray(args.betas), **{k.replace("/", "__"): v for k, v in results.items()}
+        out / "per_simulation.npz",
+        betas=np.asarray(args.betas),
+        **{k.replace("/", "__"): v for k, v in results.items()},
     )
     plot(rows, args.betas, out / "variance_vs_beta.png")
     elapsed = time.time() - start

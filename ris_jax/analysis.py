@@ -9,6 +9,8 @@ metrics (``[runs, ...]`` arrays as the learners return them).
   most recent 100 episodes", from the behaviour episodes a run recorded.
 - ``mean_ci``, ``mean_ci_columns``: mean and Student-t 95% half-width.
 - ``markdown_table``: the one markdown table writer.
+- ``corrected_pair_rows``: Table 2's tests with Holm-adjusted p-values and the
+  per-task probability of improvement beside them.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ris_jax.stats import mean_ci95
+from ris_jax.stats import holm, mean_ci95
 
 
 def diverged(metrics: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -108,3 +110,46 @@ def markdown_table(headers: Sequence[str], rows: Iterable[Sequence[Any]]) -> str
 def markdown_rows(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> str:
     """``markdown_table`` of dict rows, one column per name in ``columns`` (missing cells empty)."""
     return markdown_table(columns, [[row.get(c, "") for c in columns] for row in rows])
+
+
+CORRECTED_PAIR_COLUMNS = (
+    "task", "ris_algo", "baseline", "p_episodes", "p_episodes_holm", "p_seed_means", "p_seed_means_holm", "ris_higher",
+)  # fmt: skip
+"""The first columns of ``corrected_pair_rows``; then ``poi_<score>``, ``poi_<score>_low``, ``poi_<score>_high`` per score."""
+
+
+def corrected_pair_rows(
+    test_rows: Sequence[Mapping[str, Any]], poi_rows: Sequence[Mapping[str, Any]], scores: Sequence[str]
+) -> list[dict[str, Any]]:
+    """Each test of Table 2 with its Holm-adjusted p-values and the per-task probability of improvement.
+
+    The Holm family of a p-value column is every defined p-value of that column
+    in ``test_rows``: all tasks and pairs the table reports at once (undefined
+    tests, NaN, are not part of it and stay NaN). Beside each test: the
+    probability of improvement of the same task and pair for each of ``scores``
+    (rows of ``poi_rows``), with its bootstrap CI.
+
+    Args:
+      test_rows: Table 2 rows with ``task``, ``ris_algo``, ``baseline``, ``p_episodes``,
+        ``p_seed_means``, ``ris_higher``.
+      poi_rows: probability-of-improvement rows with ``task``, ``ris_algo``,
+        ``baseline``, ``score``, ``probability``, ``ci_low``, ``ci_high``.
+      scores: the ``score`` values of ``poi_rows`` to show.
+    Returns:
+      One dict per test row, keys ``CORRECTED_PAIR_COLUMNS`` and then, per score,
+      ``poi_<score>``, ``poi_<score>_low``, ``poi_<score>_high`` (NaN where none was computed).
+    """
+    adjusted = {key: holm([float(r[key]) for r in test_rows]) for key in ("p_episodes", "p_seed_means")}
+    poi = {(r["task"], r["ris_algo"], r["baseline"], r["score"]): r for r in poi_rows}
+    rows = []
+    for i, r in enumerate(test_rows):
+        row = {key: r[key] for key in ("task", "ris_algo", "baseline")}
+        for key in ("p_episodes", "p_seed_means"):
+            row[key], row[f"{key}_holm"] = float(r[key]), float(adjusted[key][i])
+        row["ris_higher"] = r["ris_higher"]
+        for score in scores:
+            match = poi.get((r["task"], r["ris_algo"], r["baseline"], score))
+            for suffix, field in (("", "probability"), ("_low", "ci_low"), ("_high", "ci_high")):
+                row[f"poi_{score}{suffix}"] = math.nan if match is None else float(match[field])
+        rows.append(row)
+    return rows

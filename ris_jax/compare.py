@@ -916,6 +916,41 @@ def table2_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
     return caption + "\n" + table("p_episodes", "pooled episodes") + "\n" + table("p_seed_means", "seed means")
 
 
+def table2_holm_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    """Table 2's tests after Holm's correction, with the per-task probability of improvement
+    (``analysis.corrected_pair_rows`` rows for the scores of ``SCORES``)."""
+    body = []
+    for r in rows:
+        pois = [
+            "--"
+            if math.isnan(r[f"poi_{score}"])
+            else f"{r[f'poi_{score}']:.2f} [{r[f'poi_{score}_low']:.2f}, {r[f'poi_{score}_high']:.2f}]"
+            for score in SCORES
+        ]
+        body.append(
+            [
+                r["task"],
+                f"{ALGORITHMS[r['ris_algo']].label} vs. {ALGORITHMS[r['baseline']].label}",
+                _p_cell(r["p_episodes_holm"], r["ris_higher"]),
+                _p_cell(r["p_seed_means_holm"], r["ris_higher"]),
+                *pois,
+            ]
+        )
+    m = {key: sum(not math.isnan(r[key]) for r in rows) for key in ("p_episodes", "p_seed_means")}
+    caption = (
+        "**Table 2, corrected (not in the paper).** Table 2's p-values after Holm's step-down correction "
+        f"(`ris_jax.stats.holm`) over every defined test of its column at once ({m['p_episodes']} pooled-episode "
+        f"tests, {m['p_seed_means']} seed-mean tests; an undefined test is not counted), so that a value below 0.05 "
+        "keeps the chance of any false difference in the whole table below 5%. Beside them, per task, the probability "
+        "of improvement P(RIS > other) over seeds with its stratified bootstrap 95% CI, for each score: "
+        + "; ".join(f"{score} = {label}" for score, label in SCORES.items())
+        + ".\n"
+    )
+    headers = ["task", "pair", "Holm p (pooled episodes)", "Holm p (seed means)"]
+    headers += [f"P(RIS > other), {score} [95% CI]" for score in SCORES]
+    return caption + "\n" + _markdown(headers, body)
+
+
 def iqm_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
     tasks = list(results)
     by = {(r["task"], r["algo"], r["score"]): r for r in rows}

@@ -8,6 +8,8 @@
   statistical precipice", rliable).
 - `probability_of_improvement`: P(X > Y) + P(X = Y) / 2, the Mann-Whitney U
   statistic over n m (rliable's probability of improvement).
+- `holm`: Holm's step-down adjustment of a family of p-values (family-wise
+  error rate), for tables that report many tests at once.
 
 These run on finished results, outside any compiled program; inputs are
 anything `np.asarray` accepts. NaNs are rejected with a ValueError, because
@@ -185,4 +187,37 @@ def probability_of_improvement(x, y) -> float:
     return float(np.mean(per_task))
 
 
-__all__ = ["iqm", "iqm_bootstrap_ci", "kruskal", "mean_ci95", "probability_of_improvement"]
+def holm(p_values) -> np.ndarray:
+    """Holm-adjusted p-values (Holm 1979): reject where the adjusted value is below alpha, at family-wise level alpha.
+
+    With the m defined p-values sorted ascending, p_(1) <= ... <= p_(m), the
+    adjusted value of p_(i) is min(1, max_{j <= i} (m - j + 1) p_(j)); the
+    running maximum keeps the order of the raw p-values. NaN entries (tests
+    that are undefined, e.g. all values identical) are not part of the family:
+    they stay NaN and do not count in m.
+
+    Args:
+      p_values: `[m]` p-values in [0, 1] (NaN allowed).
+    Returns:
+      `[m]` float64 adjusted p-values in the input order.
+    Raises:
+      ValueError: not 1-D, or a defined value outside [0, 1].
+    """
+    p = np.asarray(p_values, dtype=np.float64)
+    if p.ndim != 1:
+        raise ValueError(f"p_values must be 1-D; got shape {p.shape}")
+    defined = ~np.isnan(p)
+    if np.any((p[defined] < 0.0) | (p[defined] > 1.0)):
+        raise ValueError(f"p_values must lie in [0, 1]; got {p[defined][(p[defined] < 0) | (p[defined] > 1)]}")
+    adjusted = np.full_like(p, np.nan)
+    values = p[defined]
+    order = np.argsort(values, kind="stable")
+    m = values.size
+    stepped = np.maximum.accumulate((m - np.arange(m)) * values[order])
+    out = np.empty(m)
+    out[order] = np.minimum(stepped, 1.0)
+    adjusted[defined] = out
+    return adjusted
+
+
+__all__ = ["holm", "iqm", "iqm_bootstrap_ci", "kruskal", "mean_ci95", "probability_of_improvement"]

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from ris_jax import compare
+from ris_jax import analysis, compare
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "compare.py"
@@ -167,6 +167,35 @@ def test_iqm_and_probability_of_improvement_against_scipy(saved):
         np.testing.assert_allclose(row["probability"], np.mean(expected), rtol=1e-12)
         assert row["ci_low"] <= row["probability"] <= row["ci_high"]
     assert {r["task"] for r in rows} == {"CartPole-v0", "MountainCar-v0", "all"}
+
+
+def test_table2_holm_rows_adjust_the_whole_table_and_carry_the_per_task_probability(saved):
+    results = saved["results"]
+    tests = compare.table2_rows(results)
+    poi = compare.probability_of_improvement_rows(results, reps=200)
+    rows = analysis.corrected_pair_rows(tests, poi, list(compare.SCORES))
+    assert [(r["task"], r["ris_algo"], r["baseline"]) for r in rows] == [
+        (r["task"], r["ris_algo"], r["baseline"]) for r in tests
+    ]
+    for key in ("p_episodes", "p_seed_means"):
+        raw = np.array([r[key] for r in tests], np.float64)
+        defined = np.flatnonzero(~np.isnan(raw))
+        m = defined.size
+        for i in defined:  # Holm by its definition: max over the smaller-or-equal p of (m - rank) p, capped at 1
+            ranks = np.argsort(raw[defined], kind="stable")
+            position = int(np.flatnonzero(defined[ranks] == i)[0])
+            expected = min(1.0, max((m - j) * raw[defined][ranks][j] for j in range(position + 1)))
+            np.testing.assert_allclose(rows[i][f"{key}_holm"], expected, rtol=1e-12)
+    for row in rows:
+        for score in compare.SCORES:
+            x = compare.seed_scores(saved["raw"][(row["task"], row["ris_algo"])])[score]
+            y = compare.seed_scores(saved["raw"][(row["task"], row["baseline"])])[score]
+            expected = scipy.stats.mannwhitneyu(x, y).statistic / (x.size * y.size)
+            np.testing.assert_allclose(row[f"poi_{score}"], expected, rtol=1e-12)
+            assert row[f"poi_{score}_low"] <= row[f"poi_{score}"] <= row[f"poi_{score}_high"]
+    text = compare.table2_holm_markdown(rows)
+    defined = sum(not math.isnan(r["p_seed_means"]) for r in tests)
+    assert f"{defined} seed-mean tests" in text and text.count("| CartPole-v0 |") == 4
 
 
 def test_separation_p_value_is_the_papers_repeated_value():
@@ -350,7 +379,7 @@ def e2e(tmp_path_factory):
 
 
 def test_script_end_to_end(e2e):
-    for name in ("table1", "table2", "iqm", "probability_of_improvement"):
+    for name in ("table1", "table2", "table2_holm", "iqm", "probability_of_improvement"):
         assert (e2e / f"{name}.csv").is_file() and (e2e / f"{name}.md").is_file()
     for name in ("report.md", "table1b_eval.md", "config.json", "curves_CartPole-v0.png"):
         assert (e2e / name).is_file()

@@ -140,3 +140,44 @@ def test_probability_of_improvement_closed_forms():
     assert stats.probability_of_improvement(x, y) == 0.5
     with pytest.raises(ValueError, match="same number of tasks"):
         stats.probability_of_improvement(np.ones((2, 2)), np.ones((2, 3)))
+
+
+def _holm_step_down_rejections(p: np.ndarray, alpha: float) -> np.ndarray:
+    """Holm's procedure as stated (float64, loops): walk the sorted p-values, reject while p_(k) <= alpha / (m - k + 1)."""
+    order = np.argsort(p, kind="stable")
+    rejected = np.zeros(p.size, bool)
+    for k, i in enumerate(order):
+        if p[i] > alpha / (p.size - k):
+            break
+        rejected[i] = True
+    return rejected
+
+
+def test_holm_closed_form():
+    # By hand: sorted 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1 = 0.02, 0.03, 0.06, 0.04; running max 0.02, 0.03, 0.06, 0.06.
+    np.testing.assert_allclose(stats.holm([0.01, 0.04, 0.03, 0.005]), [0.03, 0.06, 0.06, 0.02], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(stats.holm([0.3]), [0.3])  # one test: no correction
+    np.testing.assert_array_equal(stats.holm([0.6, 0.7]), [1.0, 1.0])  # capped at 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    hnp.arrays(np.float64, st.integers(1, 12), elements=st.floats(0.0, 1.0)),
+    st.sampled_from([0.001, 0.01, 0.05, 0.1, 0.5]),
+)
+def test_holm_adjusted_values_reproduce_the_step_down_procedure(p, alpha):
+    adjusted = stats.holm(p)
+    np.testing.assert_array_equal(adjusted <= alpha, _holm_step_down_rejections(p, alpha))
+    assert np.all(adjusted >= p) and np.all(adjusted <= 1.0)
+    order = np.argsort(p, kind="stable")
+    assert np.all(np.diff(adjusted[order]) >= 0)  # monotone: a smaller raw p never gets a larger adjusted one
+
+
+def test_holm_leaves_undefined_tests_out_of_the_family_and_rejects_bad_input():
+    adjusted = stats.holm([0.01, np.nan, 0.04])
+    assert np.isnan(adjusted[1])
+    np.testing.assert_allclose(adjusted[[0, 2]], stats.holm([0.01, 0.04]), rtol=0, atol=0)  # m = 2, not 3
+    with pytest.raises(ValueError, match="1-D"):
+        stats.holm(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        stats.holm([0.5, 1.5])
