@@ -1,0 +1,685 @@
+"""Every table of docs/RESULTS.md, rebuilt from the raw data stored in docs/results/.
+
+Each table sits in RESULTS.md between ``<!-- table:NAME -->`` and ``<!-- /table:NAME -->``;
+``build_tables()`` recomputes all of them from the stored per-run / per-seed / per-MDP files
+(no training), and the verdict table from the same numbers, so no number in a table can
+drift from its data. ``tests/test_results_tables.py`` fails when a block differs.
+
+    python experiments/results_tables.py           # rewrite the blocks of docs/RESULTS.md
+    python experiments/results_tables.py --check   # exit 1 if any block differs
+
+The paper's statements are numbered as printed (the paper's Lemmas 1-3, Propositions 1-3,
+Theorems 1-4; its Lemmas share the Theorem counter, which is reset before Theorem 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.stats
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT)]
+
+from ris_jax.analysis import markdown_table  # noqa: E402
+from ris_jax.stats import holm, kruskal, mean_ci95  # noqa: E402
+
+RESULTS_MD = ROOT / "docs" / "RESULTS.md"
+DATA = ROOT / "docs" / "results"
+ALPHA = 0.05
+BLOCK = re.compile(r"<!-- table:(?P<name>[\w-]+) -->\n(?P<body>.*?)<!-- /table:(?P=name) -->", re.S)
+
+
+def _rel(path: Path) -> str:
+    return path.relative_to(ROOT / "docs").as_posix()
+
+
+def _config(folder: Path) -> dict[str, Any]:
+    return json.loads((folder / "config.json").read_text())
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _g(x: float, digits: int = 3) -> str:
+    return "--" if not math.isfinite(x) else f"{x:.{digits}g}"
+
+
+def _kendall(x, y) -> tuple[float, float]:
+    """Kendall's tau of y against x (Mann-Kendall trend) and its two-sided p-value."""
+    tau, p = scipy.stats.kendalltau(np.asarray(x, float), np.asarray(y, float))
+    return float(tau), float(p)
+
+
+def _trend_word(tau: float, p: float) -> str:
+    return ("rises" if tau > 0 else "falls") if p < ALPHA else "no trend"
+
+
+# --------------------------------------------------------------------------- variance versus beta
+
+
+def variance_vs_beta() -> tuple[str, list[dict[str, str]]]:
+    folder = DATA / "variance_vs_beta"
+    cfg = _config(folder)
+    with np.load(folder / "per_simulation.npz") as data:
+        raw = {k: np.asarray(data[k], np.float64) for k in data.files}
+    betas = raw["betas"]
+
+    def mean(est: str, name: str, b: int) -> float:
+        return float(raw[f"{est}__{name}"][b].mean())
+
+    picks: list[tuple[str, int]] = []
+    for est in ("ris-paper", "ris-exact"):
+        lowest = int(np.argmin(raw[f"{est}__estimate_var"].mean(axis=1)))
+        for b in sorted({0, int(np.argmin(np.abs(betas - 0.5))), lowest, len(betas) - 1}):
+            picks.append((est, b))
+    rows = []
+    for est, b in picks:
+        rows.append(
+            [
+                "eq. 4" if est == "ris-paper" else "exact",
+                f"{betas[b]:g}",
+                mean(est, "weight_var", b),
+                mean(est, "estimate_var", b),
+                mean(est, "bias", b),
+                float(raw["theorem1"][b].mean()),
+                mean(est, "exact_second_moment", b),
+            ]
+        )
+    rows.append(
+        [
+            "ordinary IS",
+            "",
+            mean("is", "weight_var", 0),
+            mean("is", "estimate_var", 0),
+            mean("is", "bias", 0),
+            "",
+            mean("is", "exact_second_moment", 0),
+        ]
+    )
+    table = markdown_table(["form", "beta", "weight var", "estimate var", "bias", "Theorem 1", "E_b[(mu R)^2]"], rows)
+    # Verdict numbers.
+    n = int(cfg["sims"])
+    source = f"`{_rel(folder / 'per_simulation.npz')}`"
+    budget = f"{n} simulations x {len(betas)} betas x {cfg['samples']} samples"
+    seeds = f"seed {cfg['seed']}"
+    below_one = betas < 1.0
+    ratios = {
+        est: raw["theorem1"][below_one].mean(axis=1) / raw[f"{est}__estimate_var"][below_one].mean(axis=1)
+        for est in ("ris-paper", "ris-exact")
+    }
+    ev = {est: raw[f"{est}__estimate_var"].mean(axis=1) for est in ("ris-paper", "ris-exact")}
+    wv = {est: raw[f"{est}__weight_var"].mean(axis=1) for est in ("ris-paper", "ris-exact")}
+    monotone_w = all(np.all(np.diff(wv[e]) <= 0) for e in wv)
+    monotone_e = {e: bool(np.all(np.diff(ev[e]) <= 0)) for e in ev}
+    is_ev, is_bias = mean("is", "estimate_var", 0), mean("is", "bias", 0)
+    exact0 = mean("ris-exact", "estimate_var", 0)
+    exact_var0 = mean("ris-exact", "exact_estimate_var", 0)
+    second0 = mean("ris-exact", "exact_second_moment", 0)
+    common = {"budget": budget, "seeds": seeds, "source": source}
+    verdicts = [
+        {
+            "claim": "Lemma 1 / Proposition 2: at beta = 0 the RIS estimator (gradient) is the IS one",
+            "verdict": "does not hold with eq. 4 as written; holds for the exact weight",
+            "evidence": f"eq. 4 at beta = 0: estimate variance {_g(mean('ris-paper', 'estimate_var', 0))}, bias "
+            f"{_g(mean('ris-paper', 'bias', 0))}; IS: {_g(is_ev)}, bias {_g(is_bias, 2)}; exact form at beta = 0: "
+            f"{_g(exact0)} (eq. 4 gives e^(pi - b), not pi / b: `tests/test_weights.py`)",
+            **common,
+        },
+        {
+            "claim": "Lemma 3: weight 1 at beta = 1",
+            "verdict": "holds",
+            "evidence": f"weight variance at beta = 1: {_g(wv['ris-paper'][-1])} (eq. 4), {_g(wv['ris-exact'][-1])} "
+            "(exact)",
+            **common,
+        },
+        {
+            "claim": "Theorem 1: V = 2 gamma (1 - gamma)(1 - beta) / [beta pi + (1 - beta) b]^2, falling to 0 at beta = 1",
+            "verdict": "does not hold",
+            "evidence": f"Theorem 1 / measured estimate variance, beta < 1: {_g(ratios['ris-paper'].min(), 2)}-"
+            f"{_g(ratios['ris-paper'].max(), 2)}x (eq. 4), {_g(ratios['ris-exact'].min(), 2)}-"
+            f"{_g(ratios['ris-exact'].max(), 2)}x (exact); at beta = 1 the estimate's variance is "
+            f"{_g(ev['ris-paper'][-1])} (Var_b R), not 0",
+            **common,
+        },
+        {
+            "claim": "Theorem 1, in words: the variance decreases as beta increases",
+            "verdict": "holds"
+            if monotone_w and all(monotone_e.values())
+            else "mixed"
+            if monotone_w or any(monotone_e.values())
+            else "does not hold",
+            "evidence": "the weight's variance "
+            + ("falls monotonically with beta in both forms" if monotone_w else "does not fall monotonically")
+            + "; the estimate's variance "
+            + ("falls monotonically in both forms" if all(monotone_e.values()) else "does not")
+            + f" (lowest at beta {betas[int(np.argmin(ev['ris-paper']))]:g} for eq. 4, "
+            f"{betas[int(np.argmin(ev['ris-exact']))]:g} for the exact form, rising after)",
+            **common,
+        },
+        {
+            "claim": "Theorem 2: at beta = 0 the variance is E_b[mu_b^2]",
+            "verdict": "does not hold (it is the second moment)",
+            "evidence": f"exact form, beta = 0: variance {_g(exact_var0)}, E_b[(mu R)^2] {_g(second0)}; they differ by "
+            "(E_pi R)^2, Var = E[X^2] - E[X]^2",
+            **common,
+        },
+        {
+            "claim": "Theorem 4: the variance of RIS is 0 at beta = 1",
+            "verdict": "holds for the weight, not for the estimator",
+            "evidence": f"weight variance {_g(wv['ris-paper'][-1])}; estimate variance {_g(ev['ris-paper'][-1])}",
+            **common,
+        },
+    ]
+    return table, verdicts
+
+
+# --------------------------------------------------------------------------- Q-estimators
+
+PAPER_SET = ("IS", "PDIS", "one-step TD", "tree backup")
+
+
+def q_estimators() -> tuple[str, list[dict[str, str]]]:
+    rows, tests, verdict_parts, sources, budgets = [], [], [], [], []
+    for alpha_folder in sorted((DATA / "q_estimators").iterdir()):
+        cfg = _config(alpha_folder)
+        per_mdp = _read_csv(alpha_folder / "q_estimators_per_mdp.csv")
+        sources.append(f"`{_rel(alpha_folder / 'q_estimators_per_mdp.csv')}`")
+        budgets.append(f"alpha {cfg['alpha']:g}")
+        for behaviour in dict.fromkeys(r["behaviour"] for r in per_mdp):
+            by_est: dict[str, list[float]] = {}
+            for r in per_mdp:
+                if r["behaviour"] == behaviour:
+                    by_est.setdefault(r["estimator"], []).append(float(r["final_mse"]))
+            final = {k: np.asarray(v) for k, v in by_est.items()}
+            ris = [k for k in final if k.startswith("RIS")]
+            best = min(ris, key=lambda k: final[k].mean())
+            in_set = {k: final[k].mean() for k in (*PAPER_SET, best)}
+            rank = sorted(in_set, key=in_set.get).index(best) + 1
+            for rival in PAPER_SET:
+                p = float(scipy.stats.wilcoxon(final[best], final[rival]).pvalue)
+                tests.append((cfg["alpha"], behaviour, rival, p))
+            rows.append(
+                [
+                    f"{cfg['alpha']:g}",
+                    behaviour,
+                    f"{best.removeprefix('RIS ')}: {final[best].mean():.4g}",
+                    *(f"{final[k].mean():.4g}" for k in PAPER_SET),
+                    f"{rank} of 5",
+                    f"{final['WIS'].mean():.4g}",
+                ]
+            )
+            verdict_parts.append((cfg["alpha"], behaviour, rank))
+    adjusted = holm([t[3] for t in tests])
+    significant = {}
+    for (alpha, behaviour, rival, _), p in zip(tests, adjusted, strict=True):
+        significant.setdefault((alpha, behaviour), []).append(f"{rival} {_g(p, 2)}")
+    for row, (alpha, behaviour, _) in zip(rows, verdict_parts, strict=True):
+        row.insert(-1, "; ".join(significant[(alpha, behaviour)]))
+    table = markdown_table(
+        [
+            "alpha",
+            "behaviour",
+            "best Q^RIS (of 20): final MSE",
+            *PAPER_SET,
+            "rank of best Q^RIS in the paper's set",
+            "Holm p, best Q^RIS vs (paired Wilcoxon over MDPs)",
+            "WIS (no step size; apart)",
+        ],
+        rows,
+    )
+    cfg = _config(next((DATA / "q_estimators").iterdir()))
+    all_first = all(rank == 1 for *_, rank in verdict_parts)
+    all_sig = all(p < ALPHA for p in adjusted)
+    verdicts = [
+        {
+            "claim": '"Q^RIS has lower MSE than all but tree backup" (within the paper\'s set: IS, PDIS, TD, tree '
+            "backup, Q^RIS)",
+            "verdict": "partly holds" if all_first else "mixed",
+            "evidence": f"the best Q^RIS variant is first of 5 in {sum(r == 1 for *_, r in verdict_parts)} of "
+            f"{len(verdict_parts)} settings (both behaviours, both alphas), below IS, PDIS and TD as claimed, but "
+            f"also below tree backup, which the claim puts first; Holm-adjusted paired tests all < 0.05: {all_sig}; "
+            "the best of 20 variants is picked on the same MDPs. WIS (not in the paper's set) has no step size and is "
+            "shown apart",
+            "budget": f"{cfg['mdps']} MDPs x {cfg['episodes']} episodes, {' and '.join(budgets)}",
+            "seeds": f"seed {cfg['seed']} (MDPs, starts, episodes)",
+            "source": ", ".join(sources),
+        }
+    ]
+    return table, verdicts
+
+
+# --------------------------------------------------------------------------- gap factor and stable learning
+
+
+def _per_run(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path) as data:
+        return {k: np.asarray(data[k]) for k in data.files}
+
+
+def _forms(experiment: str) -> list[tuple[str, Path]]:
+    return [(form, DATA / experiment / form) for form in ("paper", "exact") if (DATA / experiment / form).is_dir()]
+
+
+def _form_label(form: str) -> str:
+    return "eq. 4" if form == "paper" else "exact"
+
+
+NOT_TESTABLE = "not testable with eq. 4 as written"
+"""The verdict of a claim about the weight's variance, measured with eq. 4: its weight lies in [1/e, e] for any
+probabilities, so its variance stays small (the measured maximum is in the evidence) and beta barely changes the update;
+what the measures do there says nothing about the mechanism. The exact weight's rows test it."""
+
+
+def gap_factor() -> tuple[str, list[dict[str, str]]]:
+    rows, verdicts = [], []
+    for form, folder in _forms("gap_factor"):
+        cfg = _config(folder)
+        for algo in cfg["algos"]:
+            runs = _per_run(folder / f"per_run_{algo}.npz")
+            gaps = np.unique(runs["gap"])
+            ok = runs["finite"].astype(bool)
+            per_gap = {}
+            for gap in gaps:
+                sel = (runs["gap"] == gap) & ok
+                per_gap[float(gap)] = {
+                    "eval": runs["eval_return"][sel].astype(np.float64),
+                    "behaviour": runs["return_last100"][sel].astype(np.float64),
+                    "within": runs["within_run_var"][sel].astype(np.float64),
+                    "weight": runs["weight_var"][sel].astype(np.float64),
+                }
+            for gap, v in per_gap.items():
+                if gap in (0.0, 0.3, 0.6, 1.0):
+                    m, h = mean_ci95(v["eval"])
+                    rows.append(
+                        [
+                            _form_label(form),
+                            f"{gap:g}",
+                            v["eval"].size,
+                            f"{m:.1f} ± {h:.1f}",
+                            float(np.var(v["eval"], ddof=1)),
+                            float(np.var(v["behaviour"], ddof=1)),
+                            float(np.nanmean(v["within"])),
+                            float(v["weight"].mean()),
+                        ]
+                    )
+            gx = list(per_gap)
+            trends = {
+                "Var pi eval": _kendall(gx, [np.var(v["eval"], ddof=1) for v in per_gap.values()]),
+                "Var behaviour": _kendall(gx, [np.var(v["behaviour"], ddof=1) for v in per_gap.values()]),
+                "within-run var": _kendall(gx, [np.nanmean(v["within"]) for v in per_gap.values()]),
+            }
+            max_weight_var = max(float(v["weight"].mean()) for v in per_gap.values())
+            rising = sum(t[0] > 0 and t[1] < ALPHA for t in trends.values())
+            verdict = (
+                NOT_TESTABLE
+                if form == "paper"
+                else "holds"
+                if rising == len(trends)
+                else "does not hold"
+                if rising == 0
+                else "mixed"
+            )
+            verdicts.append(
+                {
+                    "claim": f'"larger gap, larger variance" (CartPole-v1, {_form_label(form)} weight)',
+                    "verdict": verdict,
+                    "evidence": f"weight variance at most {_g(max_weight_var, 2)}; trends against the gap: "
+                    + ", ".join(f"{k} {_trend_word(*t)} (tau {t[0]:.2f}, p {_g(t[1], 2)})" for k, t in trends.items()),
+                    "budget": f"{cfg['env_steps_per_run']:,} env steps per run, {cfg['sims']} simulations x "
+                    f"{len(gaps)} gaps",
+                    "seeds": f"simulation i = key i of split(PRNGKey({cfg['seed']}), {cfg['sims']})",
+                    "source": f"`{_rel(folder / f'per_run_{algo}.npz')}`",
+                }
+            )
+    table = markdown_table(
+        ["weight", "gap", "sims", "pi eval ± 95% CI", "Var pi eval", "Var behaviour", "Var within run", "Var weight"],
+        rows,
+    )
+    return table, verdicts
+
+
+def stable_learning() -> tuple[str, list[dict[str, str]]]:
+    rows, verdicts = [], []
+    for form, folder in _forms("stable_learning"):
+        cfg = _config(folder)
+        for algo in cfg["algos"]:
+            runs = _per_run(folder / f"per_run_{algo}.npz")
+            betas = np.unique(runs["beta"])
+            ok = runs["finite"].astype(bool)
+            groups = {
+                "behaviour": [runs["return_last100"][(runs["beta"] == b) & ok].astype(np.float64) for b in betas],
+                "eval": [runs["eval_return"][(runs["beta"] == b) & ok].astype(np.float64) for b in betas],
+                "weight": [runs["weight_var"][(runs["beta"] == b) & ok].astype(np.float64) for b in betas],
+            }
+            for i, beta in enumerate(betas):
+                mb, hb = mean_ci95(groups["behaviour"][i])
+                me, he = mean_ci95(groups["eval"][i])
+                rows.append(
+                    [
+                        _form_label(form),
+                        algo,
+                        f"{beta:g}",
+                        groups["eval"][i].size,
+                        f"{mb:.1f} ± {hb:.1f}",
+                        f"{me:.1f} ± {he:.1f}",
+                        float(np.var(groups["behaviour"][i], ddof=1)),
+                        float(np.var(groups["eval"][i], ddof=1)),
+                        float(groups["weight"][i].mean()),
+                    ]
+                )
+            p_stable = {k: kruskal(*groups[k])[1] for k in ("behaviour", "eval")}
+            var_trends = {k: _kendall(betas, [np.var(g, ddof=1) for g in groups[k]]) for k in ("behaviour", "eval")}
+            max_weight_var = max(float(g.mean()) for g in groups["weight"])
+            stable = all(p >= ALPHA for p in p_stable.values())
+            falling = sum(t[0] < 0 and t[1] < ALPHA for t in var_trends.values())
+            verdict = (
+                NOT_TESTABLE
+                if form == "paper"
+                else "holds"
+                if stable and falling == len(var_trends)
+                else "does not hold"
+                if falling == 0
+                else "mixed"
+            )
+            verdicts.append(
+                {
+                    "claim": f'"stable reward, falling variance as beta grows" (Pendulum, {algo}, '
+                    f"{_form_label(form)} weight)",
+                    "verdict": verdict,
+                    "evidence": f"weight variance at most {_g(max_weight_var, 2)}; Kruskal-Wallis across betas: "
+                    f"behaviour p {_g(p_stable['behaviour'], 2)}, pi p {_g(p_stable['eval'], 2)}; variance across "
+                    "sims against beta: "
+                    + ", ".join(f"{k} {_trend_word(*t)} (p {_g(t[1], 2)})" for k, t in var_trends.items()),
+                    "budget": f"{cfg['env_steps_per_run']:,} env steps per run, {cfg['sims']} simulations x "
+                    f"{len(betas)} betas",
+                    "seeds": f"simulation i = key i of split(PRNGKey({cfg['seed']}), {cfg['sims']})",
+                    "source": f"`{_rel(folder / f'per_run_{algo}.npz')}`",
+                }
+            )
+    table = markdown_table(
+        [
+            "weight",
+            "algo",
+            "beta",
+            "sims",
+            "behaviour last-100",
+            "pi eval",
+            "Var behaviour",
+            "Var pi eval",
+            "Var weight",
+        ],
+        rows,
+    )
+    return table, verdicts
+
+
+# --------------------------------------------------------------------------- CartPole-v1 sweeps
+
+
+def _sweep_runs(folder: Path, algo: str) -> dict[str, np.ndarray]:
+    with np.load(folder / f"runs_{algo}.npz") as data:
+        return {k: np.asarray(data[k]) for k in data.files if k != "sweep_fingerprint"}
+
+
+def _finite(runs: dict[str, np.ndarray]) -> np.ndarray:
+    ok = np.isfinite(runs["eval_return"]).all(axis=1) & (runs["first_nonfinite"] < 0)
+    return ok & (runs["nonfinite"].sum(axis=1) == 0)
+
+
+def cartpole_sweeps() -> tuple[str, list[dict[str, str]]]:
+    rows, verdicts = [], []
+    for name, label in (("sweep_default", "mixture g 0.3, exact weight"), ("preset_paper", "--preset paper")):
+        folder = DATA / name
+        spec = json.loads((folder / "sweep_spec.json").read_text())
+        for algo in spec["algos"]:
+            runs = _sweep_runs(folder, algo)
+            ok = _finite(runs)
+            betas = np.unique(runs["beta"])
+            evals = [runs["eval_return"][(runs["beta"] == b) & ok, -1].astype(np.float64) for b in betas]
+            recent = runs["recent_returns"].astype(np.float64)
+            behaviour = np.nanmean(np.where(np.isfinite(recent), recent, np.nan), axis=1)
+            behaviour_by_beta = [behaviour[(runs["beta"] == b) & ok] for b in betas]
+            means = [float(e.mean()) if e.size else math.nan for e in evals]
+            defined = [e for e in evals if e.size]
+            rows.append(
+                [
+                    label,
+                    algo,
+                    f"{int(ok.sum())} of {ok.size}",
+                    " / ".join(_g(m, 3) for m in means),
+                    _g(float(np.nanmean(np.concatenate(behaviour_by_beta))), 3) if ok.any() else "--",
+                ]
+            )
+            if name == "sweep_default":
+                p = kruskal(*defined)[1] if len(defined) >= 2 else math.nan
+                tau, p_trend = _kendall(betas, means)
+                verdicts.append(
+                    {
+                        "claim": f'"performance improves as beta grows" (CartPole-v1, {algo})',
+                        "verdict": "not detectable at this budget" if p >= ALPHA and p_trend >= ALPHA else "mixed",
+                        "evidence": f"pi's final evaluation per beta {means[0]:.0f} (beta 0) to {means[-1]:.0f} "
+                        f"(beta 1); Kruskal-Wallis across betas p {_g(p, 2)}; Kendall tau {tau:.2f} (p "
+                        f"{_g(p_trend, 2)})",
+                        "budget": f"{spec['config']['total_steps']:,} env steps per run, {label}",
+                        "seeds": f"seeds 0-{spec['seeds'] - 1} per beta",
+                        "source": f"`{_rel(folder / f'runs_{algo}.npz')}`",
+                    }
+                )
+            elif algo == "ris-off-pac":
+                verdicts.append(
+                    {
+                        "claim": '"RIS-off-PAC learns well" with the paper\'s architecture (learned CReLU behaviour '
+                        "network, eq. 4)",
+                        "verdict": "does not hold for pi",
+                        "evidence": f"pi's final evaluation {min(means):.0f}-{max(means):.0f} over the betas (a random "
+                        f"policy gets about 22) while the behaviour network's last-100 episodes average "
+                        f"{float(np.nanmean(np.concatenate(behaviour_by_beta))):.0f}",
+                        "budget": f"{spec['config']['total_steps']:,} env steps per run",
+                        "seeds": f"seeds 0-{spec['seeds'] - 1} per beta",
+                        "source": f"`{_rel(folder / f'runs_{algo}.npz')}`",
+                    }
+                )
+    table = markdown_table(
+        ["setting", "algo", "finite runs", "pi's final eval per beta (mean over seeds)", "behaviour last-100"], rows
+    )
+    return table, verdicts
+
+
+# --------------------------------------------------------------------------- the stored comparison
+
+
+def _p_values(md: str, heading: str) -> list[tuple[str, str, float]]:
+    """``(pair, task, p)`` of one p-value table of the stored table2.md (3 significant digits as stored)."""
+    lines = md.split(f"| p-value ({heading})", 1)[1].splitlines()
+    tasks = [c.strip() for c in lines[0].split("|")[1:-1]]
+    out = []
+    for line in lines[2:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.split("|")[1:-1]]
+        for task, cell in zip(tasks, cells[1:], strict=True):
+            number = re.match(r"\d[\d.]*(e[-+]?\d+)?", cell)
+            if number:
+                out.append((cells[0], task, float(number.group())))
+    return out
+
+
+def _poi_cells(md: str, score_line: str) -> dict[tuple[str, str], tuple[float, float, float]]:
+    """``{(pair, task): (P, low, high)}`` of one table of the stored probability_of_improvement.md."""
+    lines = md.split(score_line, 1)[1].strip().splitlines()
+    tasks = [c.strip() for c in lines[0].split("|")[1:-1]][1:]
+    out = {}
+    for line in lines[2:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.split("|")[1:-1]]
+        for task, cell in zip(tasks, cells[1:], strict=True):
+            match = re.fullmatch(r"([\d.]+) \[([\d.]+), ([\d.]+)\]", cell)
+            if match:
+                out[(cells[0].replace(" > ", " vs. "), task)] = tuple(float(x) for x in match.groups())
+    return out
+
+
+def comparison_holm() -> tuple[str, list[dict[str, str]]]:
+    path = DATA / "compare" / "table2.md"
+    poi_path = DATA / "compare" / "probability_of_improvement.md"
+    md, poi_md = path.read_text(), poi_path.read_text()
+    poi = {
+        "behaviour": _poi_cells(poi_md, "Score: mean return of the last 100 behaviour episodes."),
+        "pi": _poi_cells(poi_md, "Score: final evaluation return of pi."),
+    }
+    counts = {}
+    for heading in ("pooled episodes", "seed means"):
+        tests = _p_values(md, heading)
+        adjusted = holm([p for *_, p in tests])
+        counts[heading] = (sum(p < ALPHA for *_, p in tests), sum(p < ALPHA for p in adjusted), len(tests))
+    tests = _p_values(md, "seed means")
+    rows = []
+    for (pair, task, p), q in zip(tests, holm([p for *_, p in tests]), strict=True):
+        cells = [f"{c[0]:.2f} [{c[1]:.2f}, {c[2]:.2f}]" if c else "--" for c in (poi[k].get((pair, task)) for k in poi)]
+        rows.append([pair, task, p, float(q), *cells])
+    table = markdown_table(
+        [
+            "pair",
+            "task",
+            "p (seed means, as stored)",
+            "Holm-adjusted",
+            "P(RIS > other), behaviour",
+            "P(RIS > other), pi",
+        ],
+        rows,
+    )
+    per_task = {k: {key: c for key, c in v.items() if key[1] != "all"} for k, v in poi.items()}
+    for_ris = {
+        k: [f"{p} on {t} {c[0]:.2f} [{c[1]:.2f}, {c[2]:.2f}]" for (p, t), c in v.items() if c[1] > 0.5]
+        for k, v in per_task.items()
+    }
+    against = {k: sum(c[2] < 0.5 for c in v.values()) for k, v in per_task.items()}
+    raw, corrected, m = counts["seed means"]
+    verdicts = [
+        {
+            "claim": '"RIS-off-PAC/PNAC beat A3C, PPO, PG" (Tables 1, 2)',
+            "verdict": "not supported at these budgets (old comparison; superseded)",
+            "evidence": f"seed-level tests below 0.05: {raw} of {m} raw, {corrected} after Holm; RIS's mean is the lower "
+            f"one in {md.count('(RIS lower)')} of {md.count('(RIS lower)') + md.count('(RIS higher)')} defined cells of "
+            "Table 2. Per task, of {len(per_task['pi'])} probability-of-improvement 95% "
+            f"CIs (each uncorrected): on behaviour episodes {against['behaviour']} exclude 0.5 against RIS and "
+            f"{len(for_ris['behaviour'])} for it; on pi {against['pi']} against RIS and {len(for_ris['pi'])} for it "
+            f"({'; '.join(for_ris['pi']) or 'none'}). Per-seed arrays of this run were not stored, and it mixed "
+            "outputs of older code",
+            "budget": "CartPole-v0 60,000, Pendulum 20,000, MountainCar-v0 20,000 env steps per run",
+            "seeds": "seeds 0-4",
+            "source": f"`{_rel(path)}`, `{_rel(poi_path)}` (aggregates only)",
+        }
+    ]
+    return table, verdicts
+
+
+# --------------------------------------------------------------------------- derived verdicts and the verdict table
+
+DERIVED = [
+    {
+        "claim": "Proposition 1: mu_beta <= 1/beta",
+        "verdict": "holds (derived)",
+        "evidence": "eq. 4 is 1/(beta + (1 - beta) e^(b - pi)) and the exact weight 1/(beta + (1 - beta) b/pi); the "
+        "second term is >= 0 in both (`tests/test_weights.py` checks the bound for any finite input)",
+    },
+    {
+        "claim": "Lemma 2: at beta = 1 the RIS estimator is 1/(1 - gamma)",
+        "verdict": "does not hold (derived)",
+        "evidence": "at beta = 1 the weight is 1 (Lemma 3), so the estimator is the plain average of R under b, "
+        "E_b[R]; it equals 1/(1 - gamma) only when every R is the discounted return of a reward of 1 per step",
+    },
+    {
+        "claim": "Proposition 3: at beta = 1 the RIS off-policy gradient is the on-policy gradient",
+        "verdict": "holds as a formula; as an estimate of the gradient only when b = pi (derived)",
+        "evidence": "with weight 1 the update is the on-policy actor-critic step applied to actions of b: "
+        "E_b[grad log pi delta], the uncorrected estimator, biased unless b = pi",
+    },
+    {
+        "claim": "Theorem 3: at beta = 1 the variance is -2 gamma / ((1 - gamma^2)(1 - gamma))",
+        "verdict": "does not hold (derived)",
+        "evidence": "the expression is negative for every gamma in (0, 1) (-9950 at gamma = 0.99), and a variance "
+        "cannot be; it also contradicts Theorem 4 (0 at beta = 1)",
+    },
+]
+
+
+PRINTED_ORDER = ("Proposition 1", "Lemma 1", "Lemma 2", "Lemma 3", "Proposition 3", "Theorem 1", "Theorem 2",
+                 "Theorem 3", "Theorem 4")  # fmt: skip
+"""The paper's statements in the order printed; the experiments' claims follow them."""
+
+
+def _printed_rank(claim: str) -> int:
+    return next((i for i, name in enumerate(PRINTED_ORDER) if claim.startswith(name)), len(PRINTED_ORDER))
+
+
+def verdict_table(verdicts: list[dict[str, str]]) -> str:
+    derived = [{**v, "budget": "--", "seeds": "--", "source": "--"} for v in DERIVED]
+    ordered = sorted([*verdicts, *derived], key=lambda v: _printed_rank(v["claim"]))
+    rows = [[v["claim"], f"**{v['verdict']}**", v["budget"], v["seeds"], v["source"], v["evidence"]] for v in ordered]
+    return markdown_table(["paper statement", "verdict", "budget", "seeds", "stored data", "evidence"], rows)
+
+
+SECTIONS: dict[str, Callable[[], tuple[str, list[dict[str, str]]]]] = {
+    "variance_vs_beta": variance_vs_beta,
+    "q_estimators": q_estimators,
+    "gap_factor": gap_factor,
+    "stable_learning": stable_learning,
+    "cartpole_sweeps": cartpole_sweeps,
+    "comparison_holm": comparison_holm,
+}
+
+
+def build_tables() -> dict[str, str]:
+    """``{block name: markdown}`` for every generated block of RESULTS.md, the verdict table included."""
+    tables, verdicts = {}, []
+    for name, section in SECTIONS.items():
+        tables[name], rows = section()
+        verdicts += rows
+    tables["verdicts"] = verdict_table(verdicts)
+    return tables
+
+
+def blocks(text: str) -> dict[str, str]:
+    """The generated blocks of a RESULTS.md text, ``{name: body}``."""
+    return {m["name"]: m["body"] for m in BLOCK.finditer(text)}
+
+
+def rewrite(text: str, tables: dict[str, str]) -> str:
+    """``text`` with the body of each block replaced by ``tables[name]``; a block without a table is an error."""
+    missing = sorted(set(blocks(text)) - set(tables))
+    if missing:
+        raise KeyError(f"RESULTS.md has blocks that no builder makes: {missing}")
+    return BLOCK.sub(lambda m: f"<!-- table:{m['name']} -->\n{tables[m['name']]}<!-- /table:{m['name']} -->", text)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 if a block of RESULTS.md differs")
+    args = parser.parse_args(argv)
+    text = RESULTS_MD.read_text()
+    new = rewrite(text, build_tables())
+    if args.check:
+        if new != text:
+            print("docs/RESULTS.md differs from the tables rebuilt from docs/results/", file=sys.stderr)
+            return 1
+        return 0
+    RESULTS_MD.write_text(new)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,47 @@
+"""Provenance: the code version keys reuse of saved runs; config.json's git commit and package versions."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+
+import jax
+import numpy as np
+
+from ris_jax import provenance, store
+
+
+def _tree(root, files):
+    for name, text in files.items():
+        path = root / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+
+
+def test_code_version_is_the_sha256_of_the_sorted_sources_and_follows_every_edit(tmp_path, monkeypatch):
+    files = {"ris_jax/a.py": "x = 1\n", "ris_jax/sub/b.py": "y = 2\n", "envs/c.py": "z = 3\n", "ris_jax/notes.txt": "-"}
+    _tree(tmp_path, files)
+    monkeypatch.setattr(provenance, "REPO_ROOT", tmp_path)
+    digest = hashlib.sha256()
+    for name in ("ris_jax/a.py", "ris_jax/sub/b.py", "envs/c.py"):  # per package, sorted paths; .txt is no source
+        digest.update(name.encode() + b"\0" + files[name].encode() + b"\0")
+    assert provenance.code_version.__wrapped__() == digest.hexdigest()[:16]
+    (tmp_path / "envs/c.py").write_text("z = 4\n")
+    assert provenance.code_version.__wrapped__() != digest.hexdigest()[:16]
+
+
+def test_saved_result_of_another_code_version_is_recomputed_not_reused(tmp_path, monkeypatch, caplog):
+    path = tmp_path / "runs.npz"
+    spec = {"config": {"beta": 0.5}, "seeds": 2}
+    store.save_result(path, {"x": np.arange(3)}, store.fingerprint_text(spec))
+    np.testing.assert_array_equal(store.load_npz(path, store.fingerprint_text(spec), "runs")["x"], np.arange(3))
+    monkeypatch.setattr(store, "code_version", lambda: "0" * 16)  # the same config under changed code
+    assert store.load_npz(path, store.fingerprint_text(spec), "runs") is None
+    assert "belongs to another run" in caplog.text and not path.exists()
+
+
+def test_provenance_names_the_commit_and_the_installed_versions():
+    record = provenance.provenance()
+    assert re.fullmatch(r"[0-9a-f]{40}", record["git"]["commit"]) and isinstance(record["git"]["dirty"], bool)
+    assert record["packages"]["jax"] == jax.__version__ and record["packages"]["numpy"] == np.__version__
+    assert record["code_version"] == provenance.code_version() and record["argv"]
