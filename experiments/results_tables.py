@@ -248,8 +248,14 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
             "backup, Q^RIS)",
             "verdict": "partly holds" if all_first else "mixed",
             "evidence": f"the best Q^RIS variant is first of 5 in {sum(r == 1 for *_, r in verdict_parts)} of "
-            f"{len(verdict_parts)} settings (both behaviours, both alphas), below IS, PDIS and TD as claimed, but "
-            f"also below tree backup, which the claim puts first; Holm-adjusted paired tests all < 0.05: {all_sig}; "
+            f"{len(verdict_parts)} settings (both behaviours, both alphas)"
+            + (
+                ": below IS, PDIS and TD as claimed, but also below tree backup, which the claim puts first; "
+                if all_first
+                else "; "
+            )
+            + ("every Holm-adjusted paired test < 0.05" if all_sig else "not every Holm-adjusted paired test < 0.05")
+            + "; "
             "the best of 20 variants is picked on the same MDPs. WIS (not in the paper's set) has no step size and is "
             "shown apart",
             "budget": f"{cfg['mdps']} MDPs x {cfg['episodes']} episodes, {' and '.join(budgets)}",
@@ -483,8 +489,7 @@ def cartpole_sweeps() -> tuple[str, list[dict[str, str]]]:
                         "claim": '"RIS-off-PAC learns well" with the paper\'s architecture (learned CReLU behaviour '
                         "network, eq. 4)",
                         "verdict": "does not hold for pi",
-                        "evidence": f"pi's final evaluation {min(means):.0f}-{max(means):.0f} over the betas (a random "
-                        f"policy gets about 22) while the behaviour network's last-100 episodes average "
+                        "evidence": f"pi's final evaluation {min(means):.0f}-{max(means):.0f} over the betas while the behaviour network's last-100 episodes average "
                         f"{float(np.nanmean(np.concatenate(behaviour_by_beta))):.0f}",
                         "budget": f"{spec['config']['total_steps']:,} env steps per run",
                         "seeds": f"seeds 0-{spec['seeds'] - 1} per beta",
@@ -574,7 +579,7 @@ def comparison_holm() -> tuple[str, list[dict[str, str]]]:
             "verdict": "not supported at these budgets (old comparison; superseded)",
             "evidence": f"seed-level tests below 0.05: {raw} of {m} raw, {corrected} after Holm; RIS's mean is the lower "
             f"one in {md.count('(RIS lower)')} of {md.count('(RIS lower)') + md.count('(RIS higher)')} defined cells of "
-            "Table 2. Per task, of {len(per_task['pi'])} probability-of-improvement 95% "
+            f"Table 2. Per task, of {len(per_task['pi'])} probability-of-improvement 95% "
             f"CIs (each uncorrected): on behaviour episodes {against['behaviour']} exclude 0.5 against RIS and "
             f"{len(for_ris['behaviour'])} for it; on pi {against['pi']} against RIS and {len(for_ris['pi'])} for it "
             f"({'; '.join(for_ris['pi']) or 'none'}). Per-seed arrays of this run were not stored, and it mixed "
