@@ -1,8 +1,9 @@
 """Helpers shared by the experiment scripts: argument checks, output files, figures.
 
 Scripts run as ``python experiments/<name>.py``, so this module imports as
-``import _common`` (its folder is first on ``sys.path``); from elsewhere use
-``from experiments import _common`` with the repository root on the path.
+``import _common`` (Python puts the script's folder first on ``sys.path``;
+the tests name the folder in pytest's ``pythonpath``). ``ris_jax`` and
+``envs`` come from the installed project (``make venv`` installs it editable).
 
 - `fail`, `check`, `positive_int`, `unit_interval`, `nonnegative_float`:
   validate options; a bad one exits with status 2 and ONE readable line.
@@ -157,6 +158,15 @@ def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
     return path
 
 
+def save_panels(fig: Any, axes: Iterable[Any], path: str | Path) -> Path:
+    """Grid lines and a small legend on every panel, a tight layout, then `save_figure`."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def progress(message: str, quiet: bool = False) -> None:
     """One progress line on stderr (flushed), unless `quiet`."""
     if not quiet:
@@ -224,6 +234,7 @@ def saving_in(out: Path) -> Iterator[Path]:
 
 __all__ = [
     "ArgumentParser",
+    "add_quiet_option",
     "check",
     "fail",
     "markdown_table",
@@ -235,6 +246,7 @@ __all__ = [
     "saving_in",
     "pyplot",
     "save_figure",
+    "save_panels",
     "unit_interval",
     "write_config",
     "write_csv",
@@ -242,9 +254,6 @@ __all__ = [
 ]
 
 
-def add_simulation_options(p: argparse.ArgumentParser, default: int, paper: int, per: str) -> None:
-    """``--sims`` (alias ``--seeds``): simulations per ``per`` value; ``--full``: the paper's ``paper`` of them."""
-    p.add_argument(
-        "--sims", "--seeds", dest="sims", type=positive_int, default=default, help=f"simulations (seeds) per {per}"
-    )
-    p.add_argument("--full", action="store_true", help=f"the paper's {paper} simulations per {per}")
+def add_quiet_option(p: argparse.ArgumentParser) -> None:
+    """``--quiet``: no progress output (the same flag in every script)."""
+    p.add_argument("--quiet", action="store_true", help="no progress output")

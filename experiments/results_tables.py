@@ -27,11 +27,10 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT)]
+from ris_jax.analysis import markdown_table
+from ris_jax.stats import holm, kruskal, mean_ci95
 
-from ris_jax.analysis import markdown_table  # noqa: E402
-from ris_jax.stats import holm, kruskal, mean_ci95  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 RESULTS_MD = ROOT / "docs" / "RESULTS.md"
 DATA = ROOT / "docs" / "results"
@@ -45,6 +44,16 @@ def _rel(path: Path) -> str:
 
 def _config(folder: Path) -> dict[str, Any]:
     return json.loads((folder / "config.json").read_text())
+
+
+def _count(cfg: dict[str, Any]) -> int:
+    """Simulations per grid point: ``sims`` in config.json files written before the generated CLI, ``seeds`` after."""
+    return int(cfg["sims"] if "sims" in cfg else cfg["seeds"])
+
+
+def _key_seed(cfg: dict[str, Any]) -> int:
+    """The PRNG seed: ``seed`` before the generated CLI, ``key_seed`` after."""
+    return int(cfg["seed"] if "seed" in cfg else cfg["key_seed"])
 
 
 def _read_csv(path: Path) -> list[dict[str, str]]:
@@ -110,10 +119,10 @@ def variance_vs_beta() -> tuple[str, list[dict[str, str]]]:
     )
     table = markdown_table(["form", "beta", "weight var", "estimate var", "bias", "Theorem 1", "E_b[(mu R)^2]"], rows)
     # Verdict numbers.
-    n = int(cfg["sims"])
+    n = int(_count(cfg))
     source = f"`{_rel(folder / 'per_simulation.npz')}`"
     budget = f"{n} simulations x {len(betas)} betas x {cfg['samples']} samples"
-    seeds = f"seed {cfg['seed']}"
+    seeds = f"seed {_key_seed(cfg)}"
     below_one = betas < 1.0
     ratios = {
         est: raw["theorem1"][below_one].mean(axis=1) / raw[f"{est}__estimate_var"][below_one].mean(axis=1)
@@ -259,7 +268,7 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
             "the best of 20 variants is picked on the same MDPs. WIS (not in the paper's set) has no step size and is "
             "shown apart",
             "budget": f"{cfg['mdps']} MDPs x {cfg['episodes']} episodes, {' and '.join(budgets)}",
-            "seeds": f"seed {cfg['seed']} (MDPs, starts, episodes)",
+            "seeds": f"seed {_key_seed(cfg)} (MDPs, starts, episodes)",
             "source": ", ".join(sources),
         }
     ]
@@ -343,9 +352,9 @@ def gap_factor() -> tuple[str, list[dict[str, str]]]:
                     "verdict": verdict,
                     "evidence": f"weight variance at most {_g(max_weight_var, 2)}; trends against the gap: "
                     + ", ".join(f"{k} {_trend_word(*t)} (tau {t[0]:.2f}, p {_g(t[1], 2)})" for k, t in trends.items()),
-                    "budget": f"{cfg['env_steps_per_run']:,} env steps per run, {cfg['sims']} simulations x "
+                    "budget": f"{cfg['env_steps_per_run']:,} env steps per run, {_count(cfg)} simulations x "
                     f"{len(gaps)} gaps",
-                    "seeds": f"simulation i = key i of split(PRNGKey({cfg['seed']}), {cfg['sims']})",
+                    "seeds": f"simulation i = key i of split(PRNGKey({_key_seed(cfg)}), {_count(cfg)})",
                     "source": f"`{_rel(folder / f'per_run_{algo}.npz')}`",
                 }
             )
@@ -408,9 +417,9 @@ def stable_learning() -> tuple[str, list[dict[str, str]]]:
                     f"behaviour p {_g(p_stable['behaviour'], 2)}, pi p {_g(p_stable['eval'], 2)}; variance across "
                     "sims against beta: "
                     + ", ".join(f"{k} {_trend_word(*t)} (p {_g(t[1], 2)})" for k, t in var_trends.items()),
-                    "budget": f"{cfg['env_steps_per_run']:,} env steps per run, {cfg['sims']} simulations x "
+                    "budget": f"{cfg['env_steps_per_run']:,} env steps per run, {_count(cfg)} simulations x "
                     f"{len(betas)} betas",
-                    "seeds": f"simulation i = key i of split(PRNGKey({cfg['seed']}), {cfg['sims']})",
+                    "seeds": f"simulation i = key i of split(PRNGKey({_key_seed(cfg)}), {_count(cfg)})",
                     "source": f"`{_rel(folder / f'per_run_{algo}.npz')}`",
                 }
             )

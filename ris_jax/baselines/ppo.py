@@ -30,17 +30,15 @@ episode end.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 import chex
-import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import loop, losses
+from ris_jax import fields, losses
 from ris_jax.baselines import common
-from ris_jax.normalization import RunningMeanStd
+from ris_jax.fields import RunFields, redefault
 
 
 def generalized_advantage_estimation(
@@ -74,77 +72,47 @@ def generalized_advantage_estimation(
     chex.assert_rank([rewards, values, next_values, terminated, done], 1)
     chex.assert_equal_shape([rewards, values, next_values, terminated, done])
     deltas = jax.vmap(losses.td_error)(values, rewards, losses.discount_from_flags(terminated, gamma), next_values)
-    continues = gamma * lam * (1.0 - done.astype(rewards.dtype))
-
-    def backwards(advantage_next, xs):
-        delta, cont = xs
-        advantage = delta + cont * advantage_next
-        return advantage, advantage
-
-    _, advantages = jax.lax.scan(backwards, jnp.zeros((), rewards.dtype), (deltas, continues), reverse=True)
-    return advantages
+    return common.reverse_discounted_sum(deltas, gamma * lam * (1.0 - done.astype(rewards.dtype)))
 
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig(common.RolloutConfig):
     """PPO hyperparameters (defaults: PureJaxRL / CleanRL CartPole; see the module docstring).
 
-    Attributes:
-      env, env_overrides: an ``envs`` name and ``((field, value), ...)`` for its params.
-      total_steps: env steps of the run, summed over envs (rounded down to whole chunks).
-      num_envs, rollout_length: parallel envs and steps per env per update.
+    Attributes (besides those of ``common.RolloutConfig``):
       update_epochs, num_minibatches: passes over each batch, and minibatches per pass.
       learning_rate: Adam step size; ``anneal_lr`` decays it linearly to 0 over the updates.
       adam_eps: Adam epsilon.
-      gamma, gae_lambda: discount and GAE lambda.
+      gae_lambda: the GAE lambda.
       clip_eps: PPO ratio clipping (also the value clipping range).
       clip_value: clip the value loss around the old values.
-      entropy_coef, value_coef: loss weights.
-      max_grad_norm: global-norm gradient clipping, 0 for none.
-      normalize_advantages: per-minibatch advantage normalisation.
-      normalize_observations: running mean/std normalisation of observations
-        (PureJaxRL's continuous-control setting; statistics frozen within an update).
-      hidden_sizes, activation: both MLPs.
-      num_logs, eval_episodes, recent_episodes: logging chunks, evaluation episodes
-        per chunk, size of the recent-episodes record.
+
+    ``normalize_advantages`` normalises per minibatch; ``normalize_observations`` is
+    PureJaxRL's continuous-control setting.
     """
 
-    env: str = "CartPole-v1"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    total_steps: int = 500_000
-    num_envs: int = 4
-    rollout_length: int = 128
+    total_steps: int = redefault(RunFields, "total_steps", 500_000)
+    num_envs: int = redefault(RunFields, "num_envs", 4)
+    rollout_length: int = redefault(common.RolloutConfig, "rollout_length", 128)
+    learning_rate: float = redefault(common.RolloutConfig, "learning_rate", 2.5e-4)
+    normalize_advantages: bool = redefault(common.RolloutConfig, "normalize_advantages", True)
     update_epochs: int = 4
     num_minibatches: int = 4
-    learning_rate: float = 2.5e-4
     anneal_lr: bool = True
     adam_eps: float = 1e-5
-    gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     clip_value: bool = True
-    entropy_coef: float = 0.01
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    normalize_advantages: bool = True
-    normalize_observations: bool = False
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    num_logs: int = 20
-    eval_episodes: int = 10
-    recent_episodes: int = 100
 
     def __post_init__(self):
         common.check_common_fields(self)
-        for field in ("rollout_length", "update_epochs", "num_minibatches"):
-            common.check_positive(field, getattr(self, field), integer=True)
-        for field in ("learning_rate", "adam_eps", "clip_eps"):
-            common.check_positive(field, getattr(self, field))
-        common.check_unit_interval("gae_lambda", self.gae_lambda)
-        for field in ("anneal_lr", "clip_value", "normalize_advantages", "normalize_observations"):
-            common.check_flag(field, getattr(self, field))
-        for field in ("entropy_coef", "value_coef", "max_grad_norm"):
-            common.check_non_negative(field, getattr(self, field))
+        for field in ("update_epochs", "num_minibatches"):
+            fields.check_positive(field, getattr(self, field), integer=True)
+        for field in ("adam_eps", "clip_eps"):
+            fields.check_positive(field, getattr(self, field))
+        fields.check_unit_interval("gae_lambda", self.gae_lambda)
+        for field in ("anneal_lr", "clip_value"):
+            fields.check_flag(field, getattr(self, field))
         if self.batch_size % self.num_minibatches:
             raise common.ConfigError(
                 f"num_minibatches={self.num_minibatches} is not allowed: it must divide the batch "
@@ -157,24 +125,14 @@ class PPOConfig(common.RolloutConfig):
         return self.updates_per_chunk * self.num_logs
 
 
-@flax.struct.dataclass
-class PPOState:
-    params: Any
-    opt_state: Any
-    env_state: Any
-    obs: jax.Array
-    obs_stats: RunningMeanStd
-
-
 def make_agent(config: PPOConfig) -> common.Agent:
     """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
 
-    ``train(key) -> (PPOState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
+    ``train(key) -> (common.ActorCriticState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``approx_kl``, ``clip_fraction``, ``grad_norm`` (+ ``_max``).
     """
-    config.validate()
     spec = common.make_environment(config.env, config.env_overrides)
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     minibatch_size = config.batch_size // config.num_minibatches
@@ -230,7 +188,7 @@ def make_agent(config: PPOConfig) -> common.Agent:
         )
         return jax.lax.scan(minibatch_step, carry, minibatches)
 
-    def update(state: PPOState, key: chex.PRNGKey, index: jax.Array):
+    def update(state: common.ActorCriticState, key: chex.PRNGKey, index: jax.Array):
         del index
         rollout_key, epoch_key = jax.random.split(key)
         params = state.params
@@ -271,20 +229,11 @@ def make_agent(config: PPOConfig) -> common.Agent:
             jax.random.split(epoch_key, config.update_epochs),
         )
         stats = {name: (jnp.sum(v) if name == "nonfinite" else jnp.mean(v)) for name, v in stats.items()}
-        obs_stats = common.updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
-        new_state = PPOState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, obs_stats=obs_stats)
-        return new_state, common.FinishedEpisodes.of(trajectory), stats
+        new_state, finished = common.actor_critic_next(config, state, params, opt_state, env_state, obs, trajectory)
+        return new_state, finished, stats
 
-    evaluate = common.actor_critic_evaluate(config, spec, model)
-    init_state = common.actor_critic_init(config, spec, model, optimizer, PPOState)
-
-    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
-    return common.Agent(
-        learner,
-        update,
-        evaluate,
-        {"model": model, "optimizer": optimizer, "loss_fn": loss_fn, "minibatch_step": minibatch_step, "epoch": epoch},
-    )
+    pieces = {"model": model, "optimizer": optimizer, "loss_fn": loss_fn, "minibatch_step": minibatch_step}
+    return common.actor_critic_agent(config, spec, model, optimizer, update, {**pieces, "epoch": epoch})
 
 
 def make_train(config: PPOConfig):
