@@ -3,8 +3,7 @@
 Writes into ``--out``: Table 1 (mean return of the last 100 episodes with 95%
 CIs over seeds and over episodes; ``table1.csv/md``, and pi's final evaluation
 return, ``table1b_eval.md``), Table 2 (Kruskal-Wallis p-values;
-``table2.csv/md``; after Holm's correction, beside the per-task probability of
-improvement, ``table2_holm.csv/md``), what the paper lacks (interquartile mean with a stratified
+``table2.csv/md``), what the paper lacks (interquartile mean with a stratified
 bootstrap CI, ``iqm.csv/md``; probability of improvement,
 ``probability_of_improvement.csv/md``), ``report.md`` (all of them),
 learning curves ``curves_<task>.png``, raw per-seed arrays
@@ -15,10 +14,14 @@ runs again; ``--fresh`` recomputes.
 
 Budgets are episodes, as in the paper, and become ``episodes x time limit``
 environment steps (an upper bound on what that many episodes take; see
-``ris_jax.compare``).
+``ris_jax.compare``). With ``--tune on`` (the default of ``--preset paper``)
+every learner first runs the same step-size multipliers on tuning seeds
+100.. (``tune_<task>_<algo>.npz``, ``tuning.csv/md``) and the reported seeds
+then run at the best one; ``settings.csv/md`` lists every row's settings.
 
     python experiments/compare.py                                  # fast CPU preset (3 classic tasks)
-    python experiments/compare.py --preset paper                   # the paper's budgets (300/100/1000)
+    python experiments/compare.py --preset paper                   # the paper's budgets (300/100/1000), tuned
+    python experiments/compare.py --preset paper --no-time-limit   # ... episodes without a time limit
     python experiments/compare.py --envs Humanoid --preset paper   # Humanoid, 5000 episodes (GPU)
     python experiments/compare.py --beta-from results/sweep_beta/CartPole-v1/summary.csv
 """
@@ -29,6 +32,7 @@ import argparse
 import dataclasses
 import sys
 import time
+from pathlib import Path
 
 import _common
 
@@ -87,6 +91,33 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=[],
         metavar="ALGO.FIELD=VALUE[@TASK]",
         help="change a config field of an algorithm ('ris' = every RIS learner), optionally on one task only",
+    )
+    p.add_argument(
+        "--no-time-limit",
+        dest="time_limit",
+        action="store_false",
+        help="episodes without a time limit (step cap: episodes x 1,000 steps; PG and Pendulum cannot run so)",
+    )
+    p.add_argument(
+        "--tune",
+        choices=("on", "off"),
+        default=None,
+        help="tuning grid: every learner's step-size multipliers on the tuning seeds, the best one reported "
+        "(default: on with --preset paper, off with fast)",
+    )
+    p.add_argument(
+        "--tune-scales",
+        nargs="+",
+        type=float,
+        default=list(compare.Tuning.step_scales),
+        metavar="MULTIPLIER",
+        help="multipliers of each learner's default actor and critic step sizes",
+    )
+    p.add_argument(
+        "--tune-seeds",
+        type=_common.positive_int,
+        default=len(compare.Tuning.seeds),
+        help=f"tuning seeds ({compare.Tuning.seeds[0]}.. on; disjoint from the reported seeds)",
     )
     p.add_argument("--num-logs", type=_common.positive_int, default=20, help="learning-curve points per run (at most)")
     p.add_argument("--eval-episodes", type=_common.positive_int, default=10, help="evaluation episodes of pi per point")
@@ -157,6 +188,10 @@ def build_spec(args: argparse.Namespace) -> compare.ComparisonSpec:
     if args.preset == "fast":  # before the user's --set, which wins
         overrides = compare.FAST_OVERRIDES + overrides
     _common.check(args.seed_offset >= 0, f"--seed-offset must be >= 0, got {args.seed_offset}")
+    tuning = None
+    if (args.tune or ("on" if args.preset == "paper" else "off")) == "on":
+        first = compare.Tuning.seeds[0]
+        tuning = compare.Tuning(tuple(args.tune_scales), tuple(range(first, first + args.tune_seeds)))
     return compare.ComparisonSpec(
         tasks=tuple(dict.fromkeys(args.envs)),
         algos=None if args.algos is None else tuple(dict.fromkeys(args.algos)),
@@ -167,7 +202,24 @@ def build_spec(args: argparse.Namespace) -> compare.ComparisonSpec:
         num_logs=args.num_logs,
         eval_episodes=args.eval_episodes,
         overrides=overrides,
+        time_limit=args.time_limit,
+        tuning=tuning,
     )
+
+
+def _git_commit() -> str:
+    """The checkout's commit (with ``-dirty`` when files differ from it), or ``unknown`` outside git."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -188,27 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     for task, algo, why in spec.skipped():
         say(f"  skipped {algo} on {task}: {why}")
-    results: dict[str, dict[str, compare.Result]] = {}
-    reused = 0
     with _common.saving_in(out):
-        for i, run in enumerate(runs, 1):
-            path = out / f"runs_{run.task}_{run.algo}.npz"
-            if args.fresh:
-                path.unlink(missing_ok=True)
-            loaded = compare.load_result(path, run, spec.seeds)
-            if loaded is None:
-                say(
-                    f"[{i}/{len(runs)}] {run.task} {run.algo} on {run.env}: {run.planned_env_steps:,} steps x "
-                    f"{len(spec.seeds)} seeds ..."
-                )
-                metrics, timing = compare.run_entry(run, spec.seeds)
-                compare.save_result(path, run, spec.seeds, metrics, timing)
-                say(f"        compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.1f} s")
-            else:
-                metrics, timing = loaded
-                reused += 1
-                say(f"[{i}/{len(runs)}] {run.task} {run.algo}: reusing {path.name}")
-            results.setdefault(run.task, {})[run.algo] = compare.Result(run, metrics, timing)
+        results, tuning_rows, reused = compare.run_comparison(spec, runs, out, args.fresh, say)
+    programs = len(runs) * (1 if spec.tuning is None else 2)
 
     reps = args.bootstrap_reps
     table1 = compare.table1_rows(results)
@@ -230,8 +264,14 @@ def main(argv: list[str] | None = None) -> int:
         if poi
         else "No pairs.\n",
     }
-    tables = (("table1", table1), ("table2", table2), ("table2_holm", table2_holm), ("iqm", iqm))
-    for name, rows in (*tables, ("probability_of_improvement", poi)):
+    settings = compare.settings_rows(results)
+    sections["settings"] = compare.settings_markdown(settings)
+    if spec.tuning is not None:
+        sections["tuning"] = compare.tuning_markdown(tuning_rows, spec.tuning)
+    tables = [("table1", table1), ("table2", table2), ("table2_holm", table2_holm), ("iqm", iqm)]
+    tables += [("probability_of_improvement", poi)]
+    tables += [("settings", settings), ("tuning", tuning_rows)]
+    for name, rows in tables:
         if rows:
             _common.write_csv(out / f"{name}.csv", rows)
     for name, text in sections.items():
@@ -255,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     header = (
         f"# Comparison: RIS-off-PAC / RIS-off-PNAC against the baselines\n\n"
         f"Seeds {list(spec.seeds)}; every algorithm's seeds ran as one compiled program on {jax.devices()[0].platform}. "
-        f"Wall time of this invocation {wall:.0f} s ({reused} of {len(runs)} programs reused from earlier runs in this "
+        f"Wall time of this invocation {wall:.0f} s ({reused} of {programs} programs reused from earlier runs in this "
         f"folder); the programs took {compile_s:.0f} s to compile and {run_s:.0f} s to run when they ran (per program "
         "in table1.csv).\n\n"
         f"Betas:\n{beta_lines}\nWhat the comparison changed in the algorithms' defaults:\n{notes}\n"
@@ -275,7 +315,14 @@ def main(argv: list[str] | None = None) -> int:
             "eval_episodes": spec.eval_episodes,
             "bootstrap_reps": reps,
             "overrides": [dataclasses.asdict(o) for o in spec.overrides],
-            "budget_rule": "step budget = episodes x time limit (an upper bound on the steps of that many episodes)",
+            "time_limit": spec.time_limit,
+            "budget_rule": "step budget = episodes x time limit (an upper bound on the steps of that many episodes)"
+            if spec.time_limit
+            else "step cap = episodes x unlimited_episode_steps; max_steps_in_episode raised to the cap",
+            "tuning": None
+            if spec.tuning is None
+            else {**dataclasses.asdict(spec.tuning), "score": compare.TUNING_SCORE},
+            "git_commit": _git_commit(),
             "skipped": [list(s) for s in spec.skipped()],
             "runs": [
                 {
@@ -286,6 +333,8 @@ def main(argv: list[str] | None = None) -> int:
                     "planned_env_steps": r.planned_env_steps,
                     "notes": list(r.notes),
                     "timing": dict(results[r.task][r.algo].timing),
+                    "step_scale": results[r.task][r.algo].run.step_scale,
+                    "step_sizes": results[r.task][r.algo].run.step_sizes(),
                 }
                 for r in runs
             ],

@@ -15,10 +15,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import os
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
 
 import _common
@@ -29,9 +29,10 @@ from ris_jax.sweep import SweepSpec
 
 # What this script writes into --out besides the sweep's own files (ris_jax.sweep); --fresh removes them too.
 REPORT_FILES = (
-    "summary.csv", "summary.md", "nonfinite.csv", "config.json",
+    "summary.csv", "summary.md", "nonfinite.csv", "config.json", "curves.csv",
     "learning_curves.png", "return_vs_beta.png", "weight_variance_vs_beta.png",
 )  # fmt: skip
+STREAM_FOLDERS = ("tensorboard", "wandb")  # what --tensorboard and --wandb write into --out; --fresh removes them
 
 # The default sweep (README, "The default sweep"): the library's defaults with the exact weight form
 # (with the default mixture behaviour eq. 4 keeps every weight within about 20% of 1, so beta barely
@@ -49,7 +50,7 @@ PRESETS: dict[str, dict[str, object]] = {
 
 
 class StopRequested(KeyboardInterrupt):
-    """SIGINT or SIGTERM: stop once the segment being computed is saved (a second signal: now)."""
+    """A second SIGINT or SIGTERM: stop now, keeping what is saved (the first stops once the current chunk is saved)."""
 
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
@@ -59,6 +60,23 @@ class StopRequested(KeyboardInterrupt):
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The options: every field of ``TrainConfig`` but ``algo`` and ``beta``, and of ``SweepSpec``."""
     p = _common.ArgumentParser(prog="sweep_beta.py", description=__doc__.split("\n\n")[0])
+    p.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="stream every chunk's metrics to TensorBoard event files in <out>/tensorboard (the tensorboard extra)",
+    )
+    p.add_argument(
+        "--wandb",
+        action="store_true",
+        help="stream every chunk's metrics to Weights & Biases, one W&B run per run (the wandb extra)",
+    )
+    p.add_argument("--wandb-project", default="ris-jax", help="W&B project of --wandb")
+    p.add_argument(
+        "--wandb-mode",
+        choices=("offline", "online"),
+        default="offline",
+        help="offline: W&B files in <out>/wandb, no network (upload later with `wandb sync`); online: upload as it runs",
+    )
     p.add_argument(
         "--preset",
         choices=tuple(PRESETS),
@@ -116,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
             raise StopRequested(signum)
         stop.append(signum)
         print(
-            f"sweep_beta.py: {signal.Signals(signum).name}: stopping once the current segment is saved "
+            f"sweep_beta.py: {signal.Signals(signum).name}: stopping once the current chunk is saved "
             "(send it again to stop now)",
             file=sys.stderr,
             flush=True,
@@ -129,8 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args, spec, out, stop)
     except StopRequested as err:
         print(
-            f"sweep_beta.py: stopped by {err}; the finished segments are saved in {out}; "
-            "run the same command to resume",
+            f"sweep_beta.py: stopped by {err}; what was saved before is kept in {out}; run the same command to resume",
             file=sys.stderr,
             flush=True,
         )
@@ -143,42 +160,62 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
-    import jax
-    from tqdm import tqdm
+    import shutil
 
-    from ris_jax import report
+    import jax
+
+    from ris_jax import grid as grid_lib
+    from ris_jax import live, report
     from ris_jax.sweep import config_to_dict, run_sweep, save_json
 
+    # Sinks are made before anything compiles, so that a missing extra fails at once.
+    curves = live.CurvesCSV(out / "curves.csv")
+    sinks: list = [curves]
+    try:
+        if args.tensorboard:
+            sinks.append(live.TensorBoard(out / "tensorboard"))
+        if args.wandb:
+            sinks.append(live.Wandb(args.wandb_project, args.wandb_mode, out / "wandb", config_to_dict(spec.config)))
+    except ConfigError as err:
+        return _error(str(err))
     if args.fresh:
         for name in REPORT_FILES:
             (out / name).unlink(missing_ok=True)
-    bar = tqdm(total=len(spec.algos) * spec.segments, desc="sweep", unit="segment", disable=args.quiet, file=sys.stderr)
-    started: dict[str, float] = {}
-    shown: dict[str, int] = {}
-    wall: dict[str, float] = {}
-
-    def on_segment(algo: str, done: int, segments: int) -> None:
-        started.setdefault(algo, time.perf_counter())
-        bar.update(done - shown.get(algo, 0))
-        shown[algo] = done
-        bar.set_postfix_str(f"{algo} {done}/{segments}")
-        if done == segments:
-            wall[algo] = time.perf_counter() - started[algo]
-        elif stop:  # everything finished so far is saved: a clean place to stop
-            raise StopRequested(stop[0])
-
+        for name in STREAM_FOLDERS:
+            shutil.rmtree(out / name, ignore_errors=True)
     print(
         f"{spec.config.env}: {len(spec.algos)} algorithms x {len(spec.betas)} betas x {spec.seeds} seeds, "
         f"{spec.config.env_steps:,} env steps per run, {spec.num_runs} runs per compiled program "
-        f"on {len(jax.devices())} {jax.devices()[0].platform} device(s)",
+        f"on {len(jax.devices())} {jax.devices()[0].platform} device(s), {spec.config.num_logs} chunks per run",
         file=sys.stderr,
+        flush=True,
     )
+    bar = _common.ChunkProgress({algo: spec.config.num_logs for algo in spec.algos}, quiet=args.quiet)
+    wall: dict[str, float] = {}
+
+    def on_chunk(progress: grid_lib.Progress) -> None:
+        # An algorithm's wall time is its compilation and its chunks (the algorithms' chunks interleave at the start).
+        wall[progress.name] = wall.get(progress.name, 0.0) + progress.seconds
+
     try:
-        results = run_sweep(spec, out, fresh=args.fresh, on_segment=on_segment)
+        results = run_sweep(
+            spec, out, fresh=args.fresh, on_chunk=live.fan_out(on_chunk, bar, *sinks), should_stop=lambda: bool(stop)
+        )
     except ConfigError as err:  # the library names its argument fresh=True; here it is the flag
         return _error(str(err).replace("(fresh=True)", "with --fresh"))
+    except grid_lib.Stopped as err:
+        signame = signal.Signals(stop[0]).name
+        print(
+            f"sweep_beta.py: stopped by {signame} after chunk {err.done} of {err.total} of {err.name}; "
+            f"the finished chunks are saved in {out}; run the same command to resume",
+            file=sys.stderr,
+            flush=True,
+        )
+        return 128 + stop[0]
     finally:
         bar.close()
+        for sink in sinks:
+            sink.close()
 
     rows = report.summary_rows(spec.config.env, results, spec.config.env_steps, wall)
     report.write_csv(out / "summary.csv", rows, report.SUMMARY_COLUMNS)
@@ -246,4 +283,11 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    status = main()
+    if status > 128:
+        # Stopped by a signal with everything to keep saved; a second signal leaves a chunk computing on the
+        # device, and the interpreter's teardown would wait for it (as long as a chunk takes): exit at once.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import fields, losses
+from ris_jax import fields, loop, losses
 from ris_jax.baselines import common
 from ris_jax.fields import RunFields, redefault
 
@@ -145,7 +145,7 @@ def make_agent(config: PPOConfig) -> common.Agent:
         return config.learning_rate * (1.0 - (count // steps_per_update) / config.num_updates)
 
     clip = [optax.clip_by_global_norm(config.max_grad_norm)] if config.max_grad_norm > 0 else []
-    optimizer = optax.chain(*clip, optax.adam(learning_rate, eps=config.adam_eps))
+    optimizer = loop.step_scaled(optax.chain(*clip, optax.adam(learning_rate, eps=config.adam_eps)))
 
     def loss_fn(params, batch):
         log_prob, entropy = model.log_prob_and_entropy(params, batch["obs"], batch["action"])
