@@ -36,7 +36,7 @@ from pathlib import Path
 
 import _common
 
-from ris_jax import compare
+from ris_jax import analysis, compare
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -249,12 +249,16 @@ def main(argv: list[str] | None = None) -> int:
     table2 = compare.table2_rows(results)
     iqm = compare.iqm_rows(results, reps=reps)
     poi = compare.probability_of_improvement_rows(results, reps=reps)
+    table2_holm = analysis.corrected_pair_rows(table2, poi, list(compare.SCORES))
     sections = {
         "table1": compare.table1_markdown(table1, results),
         "table1b_eval": compare.eval_markdown(table1, results),
         "table2": compare.table2_markdown(table2, results)
         if table2
         else "**Table 2.** No RIS learner with another algorithm on a task.\n",
+        "table2_holm": compare.table2_holm_markdown(table2_holm)
+        if table2_holm
+        else "**Table 2, corrected.** No tests to correct.\n",
         "iqm": compare.iqm_markdown(iqm, results),
         "probability_of_improvement": compare.probability_of_improvement_markdown(poi, results)
         if poi
@@ -264,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     sections["settings"] = compare.settings_markdown(settings)
     if spec.tuning is not None:
         sections["tuning"] = compare.tuning_markdown(tuning_rows, spec.tuning)
-    tables = [("table1", table1), ("table2", table2), ("iqm", iqm), ("probability_of_improvement", poi)]
+    tables = [("table1", table1), ("table2", table2), ("table2_holm", table2_holm), ("iqm", iqm)]
+    tables += [("probability_of_improvement", poi)]
     tables += [("settings", settings), ("tuning", tuning_rows)]
     for name, rows in tables:
         if rows:

@@ -50,6 +50,7 @@ from gap_factor import (
     parse_simulation_args,
     per_run_scores,
     run_simulations,
+    save_per_run,
     spread_test,
     timing_text,
     trend,
@@ -250,6 +251,7 @@ def main(argv=None) -> int:
         _common.progress(f"{algo}: writing", args.quiet)
         g = grouped(metrics, len(betas), args.seeds)
         rows = summarise(algo, betas, g)
+        save_per_run(out / f"per_run_{algo}.npz", "beta", betas, args.seeds, metrics)
         all_rows += rows
         verdicts[algo], text = findings(algo, rows, g)
         texts.append(text + f"\n![{algo}](stable_learning_{algo}.png)\n")
@@ -302,7 +304,7 @@ def main(argv=None) -> int:
         + table
     )
     _common.write_markdown(out / "summary.md", text)
-    files = "stable_learning.csv, stable_learning_*.png"
+    files = "stable_learning.csv, stable_learning_*.png, per_run_*.npz"
     finish(out, "stable_learning", "beta", betas, args, grids, timings, elapsed, verdicts, files)
     return 0
 

@@ -226,7 +226,7 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
     save_json(
         out / "config.json",
         {
-            **provenance.run_record(),
+            **provenance.provenance(),
             "sweep": {
                 "algos": list(spec.algos),
                 "betas": list(spec.betas),

@@ -1,36 +1,76 @@
-"""What a result was made by: the command line, the package versions, the git commit, the machine.
+"""Where a result came from: the code version, the git commit and the package versions.
 
-``run_record()`` is the part of every ``config.json`` that says how to redo a
-result besides its configuration.
+- ``code_version()``: a hash of the source files that compute results (the
+  ``ris_jax`` and ``envs`` packages). The store puts it into every fingerprint
+  (``ris_jax.store.fingerprint_text``), so saved runs are reused only by the
+  code that made them: a changed learner, environment or statistic recomputes
+  instead of mixing outputs of older code with newer ones.
+- ``git_commit()``: the checkout's commit and whether tracked files differ from it.
+- ``package_versions()``: the installed versions of the packages results depend on.
+- ``provenance()``: all of these plus the command line and the time, for a
+  result folder's ``config.json``.
 """
 
 from __future__ import annotations
 
 import datetime
+import functools
+import hashlib
 import importlib.metadata
 import platform
-import re
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["git_commit", "package_versions", "run_record"]
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SOURCE_PACKAGES = ("ris_jax", "envs")
+"""Folders under the repository root whose ``.py`` files make up the code version."""
 
-_REPOSITORY = Path(__file__).resolve().parents[1]
+PACKAGES = ("jax", "jaxlib", "numpy", "scipy", "flax", "optax", "chex", "gymnasium", "brax", "mujoco", "mujoco-mjx")
+"""The installed packages whose versions a ``config.json`` records."""
 
 
-def package_versions() -> dict[str, str | None]:
-    """``{distribution: installed version}`` of ris-jax, each of its dependencies and jaxlib (None: not installed)."""
-    names = ["ris-jax", "jaxlib"]
+@functools.cache
+def code_version() -> str:
+    """16 hex digits of the SHA-256 over the relative path and bytes of every source file (sorted).
+
+    Computed once per process: a run's saved files carry the version of the
+    code it imported, even if files change while it runs.
+    """
+    digest = hashlib.sha256()
+    for package in SOURCE_PACKAGES:
+        for path in sorted((REPO_ROOT / package).rglob("*.py")):
+            digest.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0")
+            digest.update(path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+def git_commit(root: Path = REPO_ROOT) -> dict[str, Any]:
+    """``{"commit": sha or None, "dirty": bool or None}``: HEAD of ``root`` and whether tracked files differ.
+
+    None values when ``root`` is no git checkout or git is missing (an installed copy).
+    """
     try:
-        requirements = importlib.metadata.requires("ris-jax") or []
-    except importlib.metadata.PackageNotFoundError:  # running from a checkout that was never installed
-        requirements = []
-    # The project's own dependencies; the extras (test, lint, ...) are not what produced a result.
-    names += [re.match(r"[A-Za-z0-9_.\-]+", r).group(0) for r in requirements if "extra ==" not in r]
-    versions = {}
-    for name in dict.fromkeys(names):
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=30
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=30,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit, "dirty": bool(status.strip())}
+
+
+def package_versions(names: tuple[str, ...] = PACKAGES) -> dict[str, str | None]:
+    """``{name: installed version}`` (None for a package that is not installed)."""
+    versions: dict[str, str | None] = {}
+    for name in names:
         try:
             versions[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
@@ -38,41 +78,21 @@ def package_versions() -> dict[str, str | None]:
     return versions
 
 
-def git_commit() -> dict[str, Any]:
-    """``{"commit": sha or None, "dirty": bool or None}`` of the checkout this package was imported from.
-
-    ``dirty`` is True when tracked files differ from the commit (the result is then
-    not exactly that commit's); both are None outside a git checkout or without git.
-    """
-
-    def git(*args: str) -> str | None:
-        try:
-            done = subprocess.run(
-                ["git", "-C", str(_REPOSITORY), *args], capture_output=True, text=True, timeout=10, check=True
-            )
-        except (OSError, subprocess.SubprocessError):
-            return None
-        return done.stdout.strip()
-
-    commit = git("rev-parse", "HEAD")
-    if commit is None:
-        return {"commit": None, "dirty": None}
-    status = git("status", "--porcelain", "--untracked-files=no")
-    return {"commit": commit, "dirty": None if status is None else bool(status)}
-
-
-def run_record(argv: list[str] | None = None) -> dict[str, Any]:
-    """The command line (``sys.argv`` unless given), the UTC time, Python, the package versions, the git
-    commit, the JAX backend and devices: JSON-ready."""
+def provenance() -> dict[str, Any]:
+    """The command line, UTC time, Python, platform, package versions, git commit, code version, JAX devices."""
     import jax
 
     return {
-        "argv": list(sys.argv if argv is None else argv),
+        "argv": list(sys.argv),
         "utc_time": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "python": platform.python_version(),
         "platform": platform.platform(),
         "packages": package_versions(),
         "git": git_commit(),
+        "code_version": code_version(),
         "jax_backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
     }
+
+
+__all__ = ["PACKAGES", "SOURCE_PACKAGES", "code_version", "git_commit", "package_versions", "provenance"]
