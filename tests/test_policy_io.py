@@ -36,9 +36,8 @@ def final_states(sweep):
     grid = SPEC.grid("ris-off-pac")
     program, inputs = grid_lib.grid_program(grid)
     state = program.init(*inputs)
-    chunks = CONFIG.num_logs // grid.segments
-    for done in range(grid.segments):
-        state, _ = program.run_segment(state, jnp.asarray(done * chunks, jnp.int32))
+    for chunk in range(CONFIG.num_logs):
+        state, _ = program.run_chunk(state, jnp.asarray(chunk, jnp.int32))
     return jax.tree.map(lambda leaf: leaf[: grid.num_runs], state)
 
 

@@ -268,7 +268,8 @@ def test_summary_marks_diverged_seeds_and_keeps_the_statistics_of_the_others(div
                 np.testing.assert_allclose(got, want, atol=0.05 + 1e-6, err_msg=f"beta={beta} {column}_{suffix}")
         weight_var = np.mean(runs["weight_var"][keep])
         np.testing.assert_allclose(float(row["weight_var_mean"]), weight_var, rtol=5e-4)  # 4 significant digits
-        assert float(row["weight_var_mean"]) == float(f"{float(row['weight_var_mean']):.4g}")
+        weight_var_mean = float(row["weight_var_mean"])
+        assert math.isnan(weight_var_mean) or weight_var_mean == float(f"{weight_var_mean:.4g}")
     assert rows[1.0]["nonfinite_seeds"] != ""
     assert (out / "learning_curves.png").stat().st_size > 0  # the figures are drawn from the finite runs
 

@@ -27,14 +27,14 @@ def runs(tmp_path_factory):
     grown to 3, and the same 2-seed folder grown after its results file was damaged."""
     base = tmp_path_factory.mktemp("grow")
     computed: list[int] = []
-    original = grid_lib.run_segments
+    original = grid_lib.GridRun.__init__
 
-    def spy(grid, *args, **kwargs):
+    def spy(self, grid, *args, **kwargs):
         computed.append(grid.num_runs)
-        return original(grid, *args, **kwargs)
+        original(self, grid, *args, **kwargs)
 
     patch = pytest.MonkeyPatch()
-    patch.setattr(grid_lib, "run_segments", spy)
+    patch.setattr(grid_lib.GridRun, "__init__", spy)
     try:
         out = {}
         out["fresh"] = (base / "fresh", sweep.run_sweep(GROWN, base / "fresh"), computed[:])
