@@ -98,10 +98,11 @@ def env_limit(env_name: str, batch: int, steps: int) -> dict[str, float]:
 
 def training(config: TrainConfig, runs: int) -> dict[str, float]:
     """Env steps/s of ``runs`` vmapped training runs of ``config`` (one compiled program)."""
-    train = jax.vmap(make_train(config))
+    train = make_train(config)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(runs))
     betas = jnp.linspace(0.0, 1.0, runs)
-    t = timed(lambda k, b: train(k, config.hyperparams(beta=b))[1]["eval_return"], keys, betas)
+    sweep = jax.vmap(lambda k, b: train(k, config.hyperparams(beta=b))[1]["eval_return"])
+    t = timed(sweep, keys, betas)
     steps = runs * config.env_steps
     return {**t, "env_steps": steps, "steps_per_s": steps / t["run_s"]}
 
