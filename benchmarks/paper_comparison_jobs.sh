@@ -10,8 +10,11 @@
 #
 # PATTERN (a grep -E pattern over "MODE TASK ALGO") picks some of the jobs, e.g. "^limit MountainCar".
 #
-# SAC (Pendulum-v1 only) runs on the accelerator when one is visible, everything else on the CPU
-# (JAX_PLATFORMS=cpu): small networks, one environment step at a time.
+# SAC and every Humanoid job run on the accelerator when one is visible, everything else on the CPU
+# (JAX_PLATFORMS=cpu): small networks, one environment step at a time. The Humanoid jobs (pattern
+# "Humanoid") run each learner's multipliers on the tuning and reported seeds as one program
+# (--tune-joint: one MJX compile per learner) at HUMANOID_EPISODES episodes (default: the paper's 5,000)
+# with HUMANOID_TUNE_SEEDS tuning seeds (default 3), all of them at once on the one accelerator.
 set -uo pipefail
 root=${1:?usage: paper_comparison_jobs.sh ROOT [PARALLEL]}
 parallel=${2:-8}
@@ -20,6 +23,8 @@ here=$(cd "$(dirname "$0")/.." && pwd)
 mkdir -p "$root"
 
 jobs=()
+# the paper's Humanoid set first: the longest programs, all on the one accelerator at once
+for algo in ris-off-pnac ris-off-pac ppo sac a3c; do jobs+=("limit Humanoid $algo"); done
 for task in Pendulum-v1 CartPole-v0 MountainCar-v0; do  # the longest (Pendulum, 200k steps) first
   algos="ris-off-pac ris-off-pnac ris-off-pac-64x64 a3c ppo pg"
   [ "$task" = Pendulum-v1 ] && algos="sac $algos"
@@ -36,6 +41,10 @@ run_one() {
   [ "$mode" = nolimit ] && flags+=(--no-time-limit)
   platform=cpu
   [ "$algo" = sac ] && platform=""
+  if [ "$task" = Humanoid ]; then
+    platform=""
+    flags+=(--budget "Humanoid=${HUMANOID_EPISODES:-5000}" --tune-seeds "${HUMANOID_TUNE_SEEDS:-3}" --tune-joint)
+  fi
   mkdir -p "$out"
   start=$(date +%s)
   JAX_PLATFORMS=$platform XLA_PYTHON_CLIENT_PREALLOCATE=false ${PYTHON:-python3} "$here/experiments/compare.py" \

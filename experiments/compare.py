@@ -119,6 +119,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=len(compare.Tuning.seeds),
         help=f"tuning seeds ({compare.Tuning.seeds[0]}.. on; disjoint from the reported seeds)",
     )
+    p.add_argument(
+        "--tune-joint",
+        action="store_true",
+        help="run the reported seeds inside the tuning program (one compile per learner instead of two; the "
+        "multiplier is still picked on the tuning seeds alone)",
+    )
     p.add_argument("--num-logs", type=_common.positive_int, default=20, help="learning-curve points per run (at most)")
     p.add_argument("--eval-episodes", type=_common.positive_int, default=10, help="evaluation episodes of pi per point")
     p.add_argument("--bootstrap-reps", type=_common.positive_int, default=2000, help="bootstrap replicates of the CIs")
@@ -191,7 +197,10 @@ def build_spec(args: argparse.Namespace) -> compare.ComparisonSpec:
     tuning = None
     if (args.tune or ("on" if args.preset == "paper" else "off")) == "on":
         first = compare.Tuning.seeds[0]
-        tuning = compare.Tuning(tuple(args.tune_scales), tuple(range(first, first + args.tune_seeds)))
+        tuning = compare.Tuning(
+            tuple(args.tune_scales), tuple(range(first, first + args.tune_seeds)), joint=args.tune_joint
+        )
+    _common.check(tuning is not None or not args.tune_joint, "--tune-joint needs the tuning grid (--tune on)")
     return compare.ComparisonSpec(
         tasks=tuple(dict.fromkeys(args.envs)),
         algos=None if args.algos is None else tuple(dict.fromkeys(args.algos)),
@@ -242,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         say(f"  skipped {algo} on {task}: {why}")
     with _common.saving_in(out):
         results, tuning_rows, reused = compare.run_comparison(spec, runs, out, args.fresh, say)
-    programs = len(runs) * (1 if spec.tuning is None else 2)
+    programs = len(runs) * (1 if spec.tuning is None or spec.tuning.joint else 2)
 
     reps = args.bootstrap_reps
     table1 = compare.table1_rows(results)
@@ -331,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
                     "time_limit": r.time_limit,
                     "step_budget": r.step_budget,
                     "planned_env_steps": r.planned_env_steps,
-                    "notes": list(r.notes),
+                    "notes": list(results[r.task][r.algo].run.notes),
                     "timing": dict(results[r.task][r.algo].timing),
                     "step_scale": results[r.task][r.algo].run.step_scale,
                     "step_sizes": results[r.task][r.algo].run.step_sizes(),

@@ -84,8 +84,8 @@ from ris_jax.comparison_tasks import (  # noqa: F401  (the comparison's data, re
     ALGORITHMS,
     FAST_PRESET,
     FAST_TASKS,
-    HUMANOID_NUM_ENVS,
-    HUMANOID_RIS,
+    HUMANOID_COMMON,
+    HUMANOID_SETTINGS,
     PAPER_BASELINES,
     RIS_ALGOS,
     TASKS,
@@ -200,10 +200,20 @@ class Tuning:
       step_scales: multipliers of each learner's default actor and critic step
         sizes (PPO, A2C and PG: of their one optimizer's; SAC: not of the temperature's).
       seeds: the tuning seeds, disjoint from the reported ones.
+      joint: run the reported seeds in the tuning program too (every multiplier),
+        then report those at the multiplier picked on the tuning seeds alone: one
+        compile per learner and task instead of two, for where compiling costs
+        more than the extra runs (Humanoid's MJX programs on a GPU). The pick is
+        the same function of the tuning seeds as without ``joint``.
     """
 
     step_scales: tuple[float, ...] = (0.3, 1.0, 3.0)
     seeds: tuple[int, ...] = (100, 101, 102, 103, 104)
+    joint: bool = False
+
+    def program_seeds(self, reported_seeds: Sequence[int]) -> tuple[int, ...]:
+        """The seeds of the tuning program: the tuning seeds, then (``joint``) the reported ones."""
+        return tuple(self.seeds) + (tuple(int(s) for s in reported_seeds) if self.joint else ())
 
     def validate(self, reported_seeds: Sequence[int]) -> Tuning:
         scales = self.step_scales
@@ -213,6 +223,8 @@ class Tuning:
             raise ConfigError(f"step_scales={list(scales)!r}: each multiplier once")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
             raise ConfigError(f"tuning seeds={list(self.seeds)!r}: give distinct non-negative seeds")
+        if not isinstance(self.joint, bool):
+            raise ConfigError(f"joint={self.joint!r}: give True or False")
         shared = sorted(set(self.seeds) & set(reported_seeds))
         if shared:
             raise ConfigError(
@@ -340,6 +352,7 @@ class Run:
     time_limited: bool = True
     episode_steps: int | None = None
     step_scale: float | None = None
+    in_tuning_program: bool = False
 
     @property
     def step_budget(self) -> int:
@@ -363,6 +376,8 @@ class Run:
             out["step_scale"] = float(self.step_scale)
         if step_scales is not None:
             out["step_scales"] = [float(x) for x in step_scales]
+        if self.in_tuning_program:  # the same runs, but compiled in a larger batch: other low bits
+            out["in_tuning_program"] = True
         return out
 
     def step_sizes(self) -> dict[str, float]:
@@ -393,18 +408,19 @@ def _defaults_for(algo: str, task: Task, env: str, step_budget: int, cls: type) 
         if continuous:  # densities make the paper's form unit dependent (docs/DESIGN.md, "Weight forms")
             values["form"] = "exact"
             notes.append("RIS weight form exact (continuous actions)")
-        if task.name == "Humanoid":
-            values.update(HUMANOID_RIS)
-            notes.append(
-                "Humanoid settings of benchmarks/throughput.py: "
-                + ", ".join(f"{k}={v}" for k, v in HUMANOID_RIS.items())
-            )
-            if algo == "ris-off-pnac":
-                values["fisher_structure"] = "unit"
-                notes.append("per-unit block inverse Fisher (a full one over the Humanoid actor is 160 MB per run)")
-    elif task.name == "Humanoid" and algo in HUMANOID_NUM_ENVS:
-        values["num_envs"] = HUMANOID_NUM_ENVS[algo]
-        notes.append(f"num_envs={HUMANOID_NUM_ENVS[algo]} on Humanoid (GPU throughput)")
+        if task.name == "Humanoid" and algo == "ris-off-pnac":
+            values["fisher_structure"] = "unit"
+            notes.append("per-unit block inverse Fisher (a full one over the Humanoid actor is 160 MB per run)")
+    if task.name == "Humanoid":
+        settings = {
+            **HUMANOID_COMMON,
+            **HUMANOID_SETTINGS.get(algo, HUMANOID_SETTINGS.get(ALGORITHMS[algo].family, {})),
+        }
+        values.update(settings)
+        notes.append(
+            "Humanoid settings (comparison_tasks.HUMANOID_SETTINGS): "
+            + ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in settings.items())
+        )
     if algo == "pg":
         values["rollout_length"] = 2 * time_limit
         notes.append(f"rollout_length = 2 x time limit = {2 * time_limit}")
@@ -760,19 +776,33 @@ def run_comparison(
     for i, run in enumerate(runs, 1):
         head = f"[{i}/{len(runs)}] {run.task} {run.algo} on {run.env}"
         if tuning is not None:
-            n = len(tuning.step_scales) * len(tuning.seeds)
+            program_seeds = tuning.program_seeds(spec.seeds)
+            n = len(tuning.step_scales) * len(program_seeds)
             say(f"{head}: tuning, {run.planned_env_steps:,} steps x {n} runs ...")
             metrics, timing, was_reused = run_or_load(
-                out / f"tune_{run.task}_{run.algo}.npz", run, tuning.seeds, tuning.step_scales, fresh
+                out / f"tune_{run.task}_{run.algo}.npz", run, program_seeds, tuning.step_scales, fresh
             )
             reused += was_reused
             say(_timing_line(timing, was_reused))
-            scores = tuning_scores(metrics, len(tuning.step_scales))
+            by_scale = {
+                k: v.reshape(len(tuning.step_scales), len(program_seeds), *v.shape[1:]) for k, v in metrics.items()
+            }
+            tuned = {k: v[:, : len(tuning.seeds)].reshape(-1, *v.shape[2:]) for k, v in by_scale.items()}
+            scores = tuning_scores(tuned, len(tuning.step_scales))
             picked = pick_step_scale(scores, tuning.step_scales)
             rows += tuning_rows(run, scores, tuning.step_scales, picked)
-            run = dataclasses.replace(
-                run, step_scale=picked, notes=(*run.notes, f"step-size multiplier {picked:g} (tuned)")
-            )
+            notes = (*run.notes, f"step-size multiplier {picked:g} (tuned)")
+            if tuning.joint:
+                notes += ("reported seeds run in the tuning program (joint tuning), at every multiplier",)
+            run = dataclasses.replace(run, step_scale=picked, notes=notes, in_tuning_program=tuning.joint)
+            if tuning.joint:
+                row = [float(x) for x in tuning.step_scales].index(picked)
+                reported = {k: v[row, len(tuning.seeds) :] for k, v in by_scale.items()}
+                path = out / f"runs_{run.task}_{run.algo}.npz"
+                if load_result(path, run, spec.seeds) is None:
+                    save_result(path, run, spec.seeds, reported, timing)
+                results.setdefault(run.task, {})[run.algo] = Result(run, reported, timing)
+                continue
         say(f"{head}: {run.planned_env_steps:,} steps x {len(spec.seeds)} seeds ...")
         metrics, timing, was_reused = run_or_load(out / f"runs_{run.task}_{run.algo}.npz", run, spec.seeds, fresh=fresh)
         reused += was_reused

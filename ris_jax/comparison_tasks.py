@@ -154,10 +154,20 @@ TASKS: dict[str, Task] = {
 FAST_TASKS = ("CartPole-v0", "Pendulum-v1", "MountainCar-v0")
 
 
-# Humanoid (GPU): the RIS learners' settings of benchmarks/throughput.py, and the
-# baselines' parallel environments for GPU throughput.
-HUMANOID_RIS = {"num_envs": 256, "normalize_observations": True, "actor_lr": 3e-4, "critic_lr": 1e-3}
-HUMANOID_NUM_ENVS = {"a3c": 256, "ppo": 64}
+# Humanoid (GPU). Every learner normalises its observations (running mean and
+# std; MJX Humanoid's 244 inputs span orders of magnitude) and gets the same
+# step-size grid. Beyond that: the RIS learners' step sizes of
+# benchmarks/throughput.py (the MuJoCo defaults of CleanRL's SAC, which SAC
+# keeps too); parallel environments for GPU throughput; and SAC at 8 gradient
+# steps per 128 env steps (replay ratio 1/16, where CleanRL's is 1), or its
+# 1M sequential gradient steps per run would not fit the GPU time.
+HUMANOID_COMMON = {"normalize_observations": True}
+HUMANOID_SETTINGS = {
+    "ris": {"num_envs": 256, "actor_lr": 3e-4, "critic_lr": 1e-3},
+    "a3c": {"num_envs": 256},
+    "ppo": {"num_envs": 64},
+    "sac": {"num_envs": 128, "utd_ratio": 1 / 16},
+}
 
 
 # The fast CPU preset's SAC: CleanRL's (256, 256) networks with 256-transition

@@ -218,6 +218,34 @@ def test_replay_buffer_is_a_ring():
     assert set(np.asarray(batch.reward).tolist()) <= set(reference)
 
 
+def test_sac_gradient_step_normalises_its_minibatch_with_the_running_statistics():
+    """With normalisation, a gradient step on raw transitions is the step without it on normalised ones."""
+    rng = np.random.default_rng(3)
+    small = dict(total_steps=40, num_logs=1, learning_starts=8, hidden_sizes=(8,), batch_size=6)
+    normalised, plain = (sac.make_agent(SACConfig(**small, normalize_observations=flag)) for flag in (True, False))
+    state = jax.jit(normalised.learner.init)(jax.random.PRNGKey(0)).learner
+    stats = sac.RunningMeanStd.create(3).update(jnp.asarray(rng.normal(2.0, 3.0, size=(50, 3)), jnp.float32))
+    capacity = 10
+    raw = sac.ReplayBuffer(
+        obs=jnp.asarray(rng.normal(2.0, 3.0, size=(capacity, 3)), jnp.float32),
+        action=jnp.asarray(rng.uniform(-2, 2, size=(capacity, 1)), jnp.float32),
+        reward=jnp.asarray(rng.normal(size=capacity), jnp.float32),
+        terminated=jnp.zeros(capacity, bool),
+        next_obs=jnp.asarray(rng.normal(2.0, 3.0, size=(capacity, 3)), jnp.float32),
+    )
+    scaled = raw.replace(obs=stats.normalize(raw.obs), next_obs=stats.normalize(raw.next_obs))
+    key, size = jax.random.PRNGKey(1), jnp.int32(capacity)
+    unused_stats = sac.RunningMeanStd.create(3)
+    (params, *_), stats_out = jax.jit(normalised.gradient_step)((state.params, state.opt_states, raw, size, stats), key)
+    (expected, *_), expected_stats = jax.jit(plain.gradient_step)(
+        (state.params, state.opt_states, scaled, size, unused_stats), key
+    )
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), params, expected)
+    np.testing.assert_allclose(stats_out["critic_loss"], expected_stats["critic_loss"], rtol=1e-5)
+    # and the normalisation is not the identity here
+    assert not np.allclose(np.asarray(scaled.obs), np.asarray(raw.obs), atol=0.1)
+
+
 # --------------------------------------------------------------------------- configuration errors
 
 
@@ -241,6 +269,7 @@ def test_replay_buffer_is_a_ring():
         (lambda: SACConfig(tau=0.0), "tau"),
         (lambda: SACConfig(learning_starts=-1), "learning_starts"),
         (lambda: SACConfig(total_steps=1000, learning_starts=5000), "learning_starts"),
+        (lambda: SACConfig(normalize_observations=1), "normalize_observations"),
     ],
 )
 def test_bad_field_values_are_rejected(make, field):
@@ -331,7 +360,7 @@ def test_metrics_have_the_documented_shapes(learning_run):
 
 # --------------------------------------------------------------------------- vmap over seeds == one by one
 
-# PPO runs its Gaussian head here (Pendulum), PPO and A2C their observation normalisation.
+# PPO runs its Gaussian head here (Pendulum), PPO, A2C and SAC their observation normalisation.
 TINY = {
     "ppo": PPOConfig(
         env="Pendulum-v1",
@@ -345,7 +374,13 @@ TINY = {
     "a3c": A2CConfig(total_steps=2 * 8 * 5 * 20, num_logs=2, eval_episodes=2, normalize_observations=True),
     "pg": PGConfig(total_steps=2 * 2 * 500, num_envs=2, rollout_length=500, num_logs=2, eval_episodes=2),
     "sac": SACConfig(
-        total_steps=200, num_logs=2, eval_episodes=2, learning_starts=100, hidden_sizes=(32, 32), batch_size=32
+        total_steps=200,
+        num_logs=2,
+        eval_episodes=2,
+        learning_starts=100,
+        hidden_sizes=(32, 32),
+        batch_size=32,
+        normalize_observations=True,
     ),
 }
 # Batched and unbatched matrix products may round differently; the differences

@@ -200,3 +200,27 @@ def test_tuned_reported_run_equals_a_run_with_the_step_sizes_set_directly(tuned)
     (direct,) = [r for r in compare.plan_runs(spec) if r.algo == "a3c"]
     metrics, _ = compare.run_entry(direct, spec.seeds)
     np.testing.assert_allclose(metrics["eval_return"], tuned_returns, rtol=1e-5)
+
+
+def test_joint_tuning_reports_its_own_runs_at_the_multiplier_picked_on_the_tuning_seeds(tmp_path):
+    """--tune-joint: one program runs every multiplier on tuning + reported seeds; the pick sees the tuning seeds only."""
+    args = [*TUNED_ARGS, "--out", str(tmp_path)]
+    args[args.index("ris-off-pac")] = "a3c"  # one learner: one compile
+    args.remove("a3c")
+    script = _load_script()
+    assert script.main([*args, "--tune-joint"]) == 0
+    config = json.loads((tmp_path / "config.json").read_text())
+    (entry,) = config["runs"]
+    with np.load(tmp_path / "tune_CartPole-v0_a3c.npz") as tune, np.load(tmp_path / "runs_CartPole-v0_a3c.npz") as runs:
+        assert list(tune["seed"]) == [100, 101, 0, 1] * 2 and list(tune["step_scale"]) == [0.5] * 4 + [2.0] * 4
+        evals = tune["eval_return"].astype(np.float64).reshape(2, 4, -1)
+        finite = np.all(tune["nonfinite"] == 0, axis=1).reshape(2, 4)
+        on_tuning_seeds = np.where(finite[:, :2], evals[:, :2, -1], -np.inf).mean(axis=1)
+        row = int(np.argmax(on_tuning_seeds))
+        assert entry["step_scale"] == [0.5, 2.0][row]
+        assert list(runs["seed"]) == [0, 1]
+        np.testing.assert_array_equal(runs["eval_return"], tune["eval_return"][4 * row + 2 : 4 * row + 4])
+    assert any("joint" in note for note in entry["notes"])
+    # A second call reuses the one program.
+    assert script.main([*args, "--tune-joint"]) == 0
+    assert json.loads((tmp_path / "config.json").read_text())["programs_reused"] == 1

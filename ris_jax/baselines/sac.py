@@ -24,6 +24,13 @@ Transitions store ``final_observation`` as ``s'`` and only ``terminated``
 cuts the bootstrap: time-limit truncation (Pendulum's only ending) is
 bootstrapped through. Evaluation uses the mean action ``c + s tanh(mu(s))``.
 
+With ``normalize_observations`` the buffer keeps raw observations and every
+network sees them normalised by the running statistics of all observations
+so far (folded in once per iteration, before its gradient steps), as
+Stable-Baselines3 samples a replay buffer under ``VecNormalize``: a stored
+transition is renormalised each time it is drawn, so old and new ones share
+one scale.
+
 Defaults are CleanRL's ``sac_continuous_action.py``: buffer 1e6 (capped at
 ``total_steps``), batch 256, gamma 0.99, tau 0.005, actor lr 3e-4, critic and
 temperature lr 1e-3 (Adam), initial alpha 1, 5000 random steps, one gradient
@@ -50,6 +57,7 @@ import optax
 from ris_jax import fields, loop, losses, networks, policies
 from ris_jax.baselines import common
 from ris_jax.fields import RunFields, redefault
+from ris_jax.normalization import RunningMeanStd
 
 LOG_STD_MIN = policies.LOG_STD_MIN
 LOG_STD_MAX = policies.LOG_STD_MAX
@@ -138,6 +146,7 @@ class SACConfig(RunFields):
       initial_alpha: initial temperature.
       autotune_alpha: learn the temperature (SAC v2); False keeps ``initial_alpha``.
       target_entropy: temperature target; None means ``-action_dim``.
+      normalize_observations: running mean/std normalisation of every network's input (module docstring).
     """
 
     env: str = redefault(RunFields, "env", "Pendulum-v1")
@@ -155,6 +164,7 @@ class SACConfig(RunFields):
     initial_alpha: float = 1.0
     autotune_alpha: bool = True
     target_entropy: float | None = None
+    normalize_observations: bool = False
 
     def __post_init__(self):
         spec = common.check_common_fields(self)
@@ -172,6 +182,7 @@ class SACConfig(RunFields):
             fields.check_positive(field, getattr(self, field))
         fields.check_unit_interval("tau", self.tau, open_left=True)
         fields.check_flag("autotune_alpha", self.autotune_alpha)
+        fields.check_flag("normalize_observations", self.normalize_observations)
         if self.target_entropy is not None and not fields.is_finite_number(self.target_entropy):
             raise common.ConfigError(
                 f"target_entropy={self.target_entropy!r} is not allowed; it must be a finite number or None"
@@ -261,7 +272,8 @@ class SACState:
     opt_states: Any  # {"actor", "critic", "alpha"}
     buffer: ReplayBuffer
     env_state: Any
-    obs: jax.Array
+    obs: jax.Array  # raw
+    obs_stats: RunningMeanStd
 
 
 def make_agent(config: SACConfig) -> common.Agent:
@@ -319,9 +331,11 @@ def make_agent(config: SACConfig) -> common.Agent:
         return jnp.mean(-jnp.exp(log_alpha) * (jax.lax.stop_gradient(log_prob) + target_entropy))
 
     def gradient_step(carry, key):
-        params, opt_states, buffer, size = carry
+        params, opt_states, buffer, size, obs_stats = carry
         sample_key, critic_key, actor_key = jax.random.split(key, 3)
         batch = buffer.sample(sample_key, size, config.batch_size)
+        preprocess = common.observation_preprocessor(config.normalize_observations, obs_stats)
+        batch = batch.replace(obs=preprocess(batch.obs), next_obs=preprocess(batch.next_obs))
 
         (critic_loss, q_mean), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
             params["critic"], params, batch, critic_key
@@ -355,7 +369,7 @@ def make_agent(config: SACConfig) -> common.Agent:
             "nonfinite": common.count_nonfinite(critic_loss, actor_loss, alpha_loss, critic_grads, actor_grads),
         }
         opt_states = {"critic": critic_opt, "actor": actor_opt, "alpha": alpha_opt}
-        return (params, opt_states, buffer, size), stats
+        return (params, opt_states, buffer, size, obs_stats), stats
 
     no_learning_stats = {
         name: jnp.full((), jnp.nan)
@@ -374,9 +388,14 @@ def make_agent(config: SACConfig) -> common.Agent:
     def update(state: SACState, key: chex.PRNGKey, index: jax.Array):
         act_key, env_key, learn_key = jax.random.split(key, 3)
         params = state.params
+        if config.normalize_observations:
+            obs_stats = state.obs_stats.update(state.obs)
+        else:
+            obs_stats = state.obs_stats
+        preprocess = common.observation_preprocessor(config.normalize_observations, obs_stats)
 
         def policy(k):
-            return sample_actions(k, params["actor"], state.obs)[0]
+            return sample_actions(k, params["actor"], preprocess(state.obs))[0]
 
         def uniform(k):
             return jax.random.uniform(k, (n, action_dim), minval=low, maxval=high)
@@ -390,9 +409,9 @@ def make_agent(config: SACConfig) -> common.Agent:
 
         def learn(operand):
             params, opt_states = operand
-            (params, opt_states, _, _), stats = jax.lax.scan(
+            (params, opt_states, _, _, _), stats = jax.lax.scan(
                 gradient_step,
-                (params, opt_states, buffer, size),
+                (params, opt_states, buffer, size, obs_stats),
                 jax.random.split(learn_key, config.gradient_steps_per_iteration),
             )
             stats = {name: (jnp.sum(v) if name == "nonfinite" else jnp.mean(v)) for name, v in stats.items()}
@@ -406,15 +425,16 @@ def make_agent(config: SACConfig) -> common.Agent:
             (index + 1) * n >= config.learning_starts, learn, wait, (params, state.opt_states)
         )
         finished = common.FinishedEpisodes(info["episode_done"], info["episode_return"], info["episode_length"])
-        new_state = SACState(params=params, opt_states=opt_states, buffer=buffer, env_state=env_state, obs=next_obs)
+        new_state = SACState(params, opt_states, buffer, env_state, next_obs, obs_stats)
         return new_state, finished, stats
 
     def evaluate(state: SACState, key: chex.PRNGKey):
         actor_params = state.params["actor"]
+        preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
 
         def act(k, obs):
             del k
-            mean, _ = actor.apply(actor_params, obs)
+            mean, _ = actor.apply(actor_params, preprocess(obs))
             return centre + scale * jnp.tanh(mean)
 
         return common.evaluate_with(spec, act, config.eval_episodes, key)
@@ -444,7 +464,7 @@ def make_agent(config: SACConfig) -> common.Agent:
         }
         obs, env_state = common.reset_all(env_key, spec, n)
         buffer = ReplayBuffer.create(config.capacity, spec.obs_dim, action_dim)
-        return SACState(params, opt_states, buffer, env_state, obs), loop_key
+        return SACState(params, opt_states, buffer, env_state, obs, RunningMeanStd.create(spec.obs_dim)), loop_key
 
     learner = loop.chunked(config, init_state, update, evaluate, n)
     pieces = {"actor": actor, "critic": critic, "gradient_step": gradient_step, "init_params": init_params}
