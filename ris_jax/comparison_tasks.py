@@ -160,13 +160,15 @@ FAST_TASKS = ("CartPole-v0", "Pendulum-v1", "MountainCar-v0")
 # benchmarks/throughput.py (the MuJoCo defaults of CleanRL's SAC, which SAC
 # keeps too); parallel environments for GPU throughput; and SAC at 8 gradient
 # steps per 128 env steps (replay ratio 1/16, where CleanRL's is 1), or its
-# 1M sequential gradient steps per run would not fit the GPU time.
+# 1M sequential gradient steps per run would not fit the GPU time, and a
+# replay buffer of 300k transitions (CleanRL: 1M; 24 runs of 1M Humanoid
+# transitions would take 48 GB of GPU memory).
 HUMANOID_COMMON = {"normalize_observations": True}
 HUMANOID_SETTINGS = {
     "ris": {"num_envs": 256, "actor_lr": 3e-4, "critic_lr": 1e-3},
     "a3c": {"num_envs": 256},
     "ppo": {"num_envs": 64},
-    "sac": {"num_envs": 128, "utd_ratio": 1 / 16},
+    "sac": {"num_envs": 128, "utd_ratio": 1 / 16, "buffer_size": 300_000},
 }
 
 
