@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import re
@@ -278,15 +279,6 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
 # --------------------------------------------------------------------------- gap factor and stable learning
 
 
-def _per_run(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path) as data:
-        return {k: np.asarray(data[k]) for k in data.files}
-
-
-def _forms(experiment: str) -> list[tuple[str, Path]]:
-    return [(form, DATA / experiment / form) for form in ("paper", "exact") if (DATA / experiment / form).is_dir()]
-
-
 def _form_label(form: str) -> str:
     return "eq. 4" if form == "paper" else "exact"
 
@@ -296,68 +288,115 @@ NOT_TESTABLE = "not testable with eq. 4 as written"
 probabilities, so its variance stays small (the measured maximum is in the evidence) and beta barely changes the update;
 what the measures do there says nothing about the mechanism. The exact weight's rows test it."""
 
+PER_RUN_MEASURES = {
+    "eval": "eval_return",
+    "behaviour": "return_last100",
+    "within": "within_run_var",
+    "weight": "weight_var",
+}
+"""The per-run columns of ``per_run_<algo>.npz`` the gap-factor and stable-learning tables use, by short name."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GridGroups:
+    """One (weight form, algorithm) of a per-run experiment (``per_run_<algo>.npz``), grouped by its grid axis.
+
+    Attributes:
+      form: ``paper`` (eq. 4) or ``exact``.
+      algo: the learner.
+      source: the per-run file.
+      cfg: the experiment's config.json.
+      axis: the grid values ``[A]`` (sorted: gaps or betas).
+      groups: ``{measure: [A] arrays}``, the float64 values of the finite runs at each grid value
+        (``PER_RUN_MEASURES``).
+    """
+
+    form: str
+    algo: str
+    source: Path
+    cfg: dict[str, Any]
+    axis: np.ndarray
+    groups: dict[str, list[np.ndarray]]
+
+    def max_weight_var(self) -> float:
+        return max(float(g.mean()) for g in self.groups["weight"])
+
+    def verdict_row(self, claim: str, verdict: str, evidence: str, axis_name: str) -> dict[str, str]:
+        """A verdict row with this experiment's budget, seeds and stored file."""
+        n = _count(self.cfg)
+        return {
+            "claim": claim,
+            "verdict": NOT_TESTABLE if self.form == "paper" else verdict,
+            "evidence": f"weight variance at most {_g(self.max_weight_var(), 2)}; {evidence}",
+            "budget": f"{self.cfg['env_steps_per_run']:,} env steps per run, {n} simulations x {len(self.axis)} "
+            f"{axis_name}",
+            "seeds": f"simulation i = key i of split(PRNGKey({_key_seed(self.cfg)}), {n})",
+            "source": f"`{_rel(self.source)}`",
+        }
+
+
+def grid_groups(experiment: str, axis: str) -> list[GridGroups]:
+    """Every stored (form, algorithm) of ``docs/results/<experiment>/{paper,exact}/``, grouped by ``axis``."""
+    out = []
+    for form in ("paper", "exact"):
+        folder = DATA / experiment / form
+        if not folder.is_dir():
+            continue
+        cfg = _config(folder)
+        for algo in cfg["algos"]:
+            source = folder / f"per_run_{algo}.npz"
+            with np.load(source) as data:
+                runs = {k: np.asarray(data[k]) for k in data.files}
+            values = np.unique(runs[axis])
+            ok = runs["finite"].astype(bool)
+            groups = {
+                name: [runs[key][(runs[axis] == v) & ok].astype(np.float64) for v in values]
+                for name, key in PER_RUN_MEASURES.items()
+            }
+            out.append(GridGroups(form, algo, source, cfg, values, groups))
+    return out
+
+
+def _all_none_or_mixed(hits: int, total: int, also: bool = True) -> str:
+    """``holds`` when every one of ``total`` measures goes the claimed way (and ``also``), ``does not hold`` when none
+    does, else ``mixed``."""
+    return "holds" if hits == total and also else "does not hold" if hits == 0 else "mixed"
+
 
 def gap_factor() -> tuple[str, list[dict[str, str]]]:
     rows, verdicts = [], []
-    for form, folder in _forms("gap_factor"):
-        cfg = _config(folder)
-        for algo in cfg["algos"]:
-            runs = _per_run(folder / f"per_run_{algo}.npz")
-            gaps = np.unique(runs["gap"])
-            ok = runs["finite"].astype(bool)
-            per_gap = {}
-            for gap in gaps:
-                sel = (runs["gap"] == gap) & ok
-                per_gap[float(gap)] = {
-                    "eval": runs["eval_return"][sel].astype(np.float64),
-                    "behaviour": runs["return_last100"][sel].astype(np.float64),
-                    "within": runs["within_run_var"][sel].astype(np.float64),
-                    "weight": runs["weight_var"][sel].astype(np.float64),
-                }
-            for gap, v in per_gap.items():
-                if gap in (0.0, 0.3, 0.6, 1.0):
-                    m, h = mean_ci95(v["eval"])
-                    rows.append(
-                        [
-                            _form_label(form),
-                            f"{gap:g}",
-                            v["eval"].size,
-                            f"{m:.1f} ± {h:.1f}",
-                            float(np.var(v["eval"], ddof=1)),
-                            float(np.var(v["behaviour"], ddof=1)),
-                            float(np.nanmean(v["within"])),
-                            float(v["weight"].mean()),
-                        ]
-                    )
-            gx = list(per_gap)
-            trends = {
-                "Var pi eval": _kendall(gx, [np.var(v["eval"], ddof=1) for v in per_gap.values()]),
-                "Var behaviour": _kendall(gx, [np.var(v["behaviour"], ddof=1) for v in per_gap.values()]),
-                "within-run var": _kendall(gx, [np.nanmean(v["within"]) for v in per_gap.values()]),
-            }
-            max_weight_var = max(float(v["weight"].mean()) for v in per_gap.values())
-            rising = sum(t[0] > 0 and t[1] < ALPHA for t in trends.values())
-            verdict = (
-                NOT_TESTABLE
-                if form == "paper"
-                else "holds"
-                if rising == len(trends)
-                else "does not hold"
-                if rising == 0
-                else "mixed"
+    for grid in grid_groups("gap_factor", "gap"):
+        g = grid.groups
+        for i, gap in enumerate(grid.axis):
+            if float(gap) in (0.0, 0.3, 0.6, 1.0):
+                m, h = mean_ci95(g["eval"][i])
+                rows.append(
+                    [
+                        _form_label(grid.form),
+                        f"{gap:g}",
+                        g["eval"][i].size,
+                        f"{m:.1f} ± {h:.1f}",
+                        float(np.var(g["eval"][i], ddof=1)),
+                        float(np.var(g["behaviour"][i], ddof=1)),
+                        float(np.nanmean(g["within"][i])),
+                        float(g["weight"][i].mean()),
+                    ]
+                )
+        trends = {
+            "Var pi eval": _kendall(grid.axis, [np.var(v, ddof=1) for v in g["eval"]]),
+            "Var behaviour": _kendall(grid.axis, [np.var(v, ddof=1) for v in g["behaviour"]]),
+            "within-run var": _kendall(grid.axis, [np.nanmean(v) for v in g["within"]]),
+        }
+        rising = sum(t[0] > 0 and t[1] < ALPHA for t in trends.values())
+        verdicts.append(
+            grid.verdict_row(
+                f'"larger gap, larger variance" (CartPole-v1, {_form_label(grid.form)} weight)',
+                _all_none_or_mixed(rising, len(trends)),
+                "trends against the gap: "
+                + ", ".join(f"{k} {_trend_word(*t)} (tau {t[0]:.2f}, p {_g(t[1], 2)})" for k, t in trends.items()),
+                "gaps",
             )
-            verdicts.append(
-                {
-                    "claim": f'"larger gap, larger variance" (CartPole-v1, {_form_label(form)} weight)',
-                    "verdict": verdict,
-                    "evidence": f"weight variance at most {_g(max_weight_var, 2)}; trends against the gap: "
-                    + ", ".join(f"{k} {_trend_word(*t)} (tau {t[0]:.2f}, p {_g(t[1], 2)})" for k, t in trends.items()),
-                    "budget": f"{cfg['env_steps_per_run']:,} env steps per run, {_count(cfg)} simulations x "
-                    f"{len(gaps)} gaps",
-                    "seeds": f"simulation i = key i of split(PRNGKey({_key_seed(cfg)}), {_count(cfg)})",
-                    "source": f"`{_rel(folder / f'per_run_{algo}.npz')}`",
-                }
-            )
+        )
     table = markdown_table(
         ["weight", "gap", "sims", "pi eval ± 95% CI", "Var pi eval", "Var behaviour", "Var within run", "Var weight"],
         rows,
@@ -367,62 +406,38 @@ def gap_factor() -> tuple[str, list[dict[str, str]]]:
 
 def stable_learning() -> tuple[str, list[dict[str, str]]]:
     rows, verdicts = [], []
-    for form, folder in _forms("stable_learning"):
-        cfg = _config(folder)
-        for algo in cfg["algos"]:
-            runs = _per_run(folder / f"per_run_{algo}.npz")
-            betas = np.unique(runs["beta"])
-            ok = runs["finite"].astype(bool)
-            groups = {
-                "behaviour": [runs["return_last100"][(runs["beta"] == b) & ok].astype(np.float64) for b in betas],
-                "eval": [runs["eval_return"][(runs["beta"] == b) & ok].astype(np.float64) for b in betas],
-                "weight": [runs["weight_var"][(runs["beta"] == b) & ok].astype(np.float64) for b in betas],
-            }
-            for i, beta in enumerate(betas):
-                mb, hb = mean_ci95(groups["behaviour"][i])
-                me, he = mean_ci95(groups["eval"][i])
-                rows.append(
-                    [
-                        _form_label(form),
-                        algo,
-                        f"{beta:g}",
-                        groups["eval"][i].size,
-                        f"{mb:.1f} ± {hb:.1f}",
-                        f"{me:.1f} ± {he:.1f}",
-                        float(np.var(groups["behaviour"][i], ddof=1)),
-                        float(np.var(groups["eval"][i], ddof=1)),
-                        float(groups["weight"][i].mean()),
-                    ]
-                )
-            p_stable = {k: kruskal(*groups[k])[1] for k in ("behaviour", "eval")}
-            var_trends = {k: _kendall(betas, [np.var(g, ddof=1) for g in groups[k]]) for k in ("behaviour", "eval")}
-            max_weight_var = max(float(g.mean()) for g in groups["weight"])
-            stable = all(p >= ALPHA for p in p_stable.values())
-            falling = sum(t[0] < 0 and t[1] < ALPHA for t in var_trends.values())
-            verdict = (
-                NOT_TESTABLE
-                if form == "paper"
-                else "holds"
-                if stable and falling == len(var_trends)
-                else "does not hold"
-                if falling == 0
-                else "mixed"
+    for grid in grid_groups("stable_learning", "beta"):
+        g = grid.groups
+        for i, beta in enumerate(grid.axis):
+            mb, hb = mean_ci95(g["behaviour"][i])
+            me, he = mean_ci95(g["eval"][i])
+            rows.append(
+                [
+                    _form_label(grid.form),
+                    grid.algo,
+                    f"{beta:g}",
+                    g["eval"][i].size,
+                    f"{mb:.1f} ± {hb:.1f}",
+                    f"{me:.1f} ± {he:.1f}",
+                    float(np.var(g["behaviour"][i], ddof=1)),
+                    float(np.var(g["eval"][i], ddof=1)),
+                    float(g["weight"][i].mean()),
+                ]
             )
-            verdicts.append(
-                {
-                    "claim": f'"stable reward, falling variance as beta grows" (Pendulum, {algo}, '
-                    f"{_form_label(form)} weight)",
-                    "verdict": verdict,
-                    "evidence": f"weight variance at most {_g(max_weight_var, 2)}; Kruskal-Wallis across betas: "
-                    f"behaviour p {_g(p_stable['behaviour'], 2)}, pi p {_g(p_stable['eval'], 2)}; variance across "
-                    "sims against beta: "
-                    + ", ".join(f"{k} {_trend_word(*t)} (p {_g(t[1], 2)})" for k, t in var_trends.items()),
-                    "budget": f"{cfg['env_steps_per_run']:,} env steps per run, {_count(cfg)} simulations x "
-                    f"{len(betas)} betas",
-                    "seeds": f"simulation i = key i of split(PRNGKey({_key_seed(cfg)}), {_count(cfg)})",
-                    "source": f"`{_rel(folder / f'per_run_{algo}.npz')}`",
-                }
+        p_stable = {k: kruskal(*g[k])[1] for k in ("behaviour", "eval")}
+        var_trends = {k: _kendall(grid.axis, [np.var(v, ddof=1) for v in g[k]]) for k in ("behaviour", "eval")}
+        falling = sum(t[0] < 0 and t[1] < ALPHA for t in var_trends.values())
+        verdicts.append(
+            grid.verdict_row(
+                f'"stable reward, falling variance as beta grows" (Pendulum, {grid.algo}, '
+                f"{_form_label(grid.form)} weight)",
+                _all_none_or_mixed(falling, len(var_trends), also=all(p >= ALPHA for p in p_stable.values())),
+                f"Kruskal-Wallis across betas: behaviour p {_g(p_stable['behaviour'], 2)}, pi p "
+                f"{_g(p_stable['eval'], 2)}; variance across sims against beta: "
+                + ", ".join(f"{k} {_trend_word(*t)} (p {_g(t[1], 2)})" for k, t in var_trends.items()),
+                "betas",
             )
+        )
     table = markdown_table(
         [
             "weight",
