@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import functools
 import json
 import math
 import re
@@ -28,6 +29,7 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
+from ris_jax import analysis, compare, store
 from ris_jax.analysis import markdown_table
 from ris_jax.stats import holm, kruskal, mean_ci95
 
@@ -616,6 +618,390 @@ def comparison_holm() -> tuple[str, list[dict[str, str]]]:
     return table, verdicts
 
 
+# --------------------------------------------------------------------------- the comparison at the paper's budgets
+
+PAPER_LEARNERS = ("ris-off-pac", "ris-off-pnac")
+"""The paper's two learners: the verdicts on its Tables 1 and 2 count their tests (the matched-capacity row is ours)."""
+
+PAPER_TABLE1_RANGE = {
+    "CartPole-v0": (1386.66, 1386.66),
+    "MountainCar-v0": (-66613.0, -1089.0),
+    "Pendulum-v1": (-3.78, -3.78),
+}
+"""The lowest and highest of the paper's Table 1 values per task, as printed (CartPole 1386.66; MountainCar -1089,
+-6448 and -66613; Pendulum -3.78)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StoredComparison:
+    """One stored run of ``experiments/compare.py`` rebuilt from its per-seed files, no training.
+
+    Attributes:
+      folder: the folder (``config.json``, ``runs_<task>_<algo>.npz``, ``tune_<task>_<algo>.npz``).
+      cfg: its ``config.json``.
+      results: ``{task: {algo: compare.Result}}`` of the reported seeds.
+      tuning: ``{(task, algo): scores [multipliers, tuning seeds]}`` (``compare.tuning_scores``); empty without tuning.
+    """
+
+    folder: Path
+    cfg: dict[str, Any]
+    results: dict[str, dict[str, compare.Result]]
+    tuning: dict[tuple[str, str], np.ndarray]
+
+    @property
+    def time_limited(self) -> bool:
+        return bool(self.cfg["time_limit"])
+
+    def limit_text(self, run: compare.Run) -> str:
+        return f"{run.time_limit} steps" if self.time_limited else f"none (step cap {run.step_budget:,})"
+
+
+def comparison_folders() -> list[Path]:
+    """Every stored comparison with per-seed arrays, in path order: each folder under ``docs/results/compare_*/`` (the
+    folder itself or a subfolder: ``compare_paper/limit``, ``compare_paper/nolimit``, ``compare_humanoid``, ...) with a
+    ``config.json`` and ``runs_*.npz``. (``docs/results/compare/`` has aggregates only: ``comparison_holm`` reads it.)"""
+    return sorted({p.parent for p in DATA.glob("compare_*/**/config.json") if any(p.parent.glob("runs_*.npz"))})
+
+
+def _stored_program(path: Path, fingerprint: dict[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """``(metrics, timing)`` of a saved program whose fingerprint is ``fingerprint``; a file of another run is an
+    error (it is never removed here: these are the stored results)."""
+    with np.load(path) as data:
+        arrays = {k: np.asarray(data[k]) for k in data.files}
+    saved = json.loads(str(arrays.pop("sweep_fingerprint")))
+    saved = saved.get("spec", saved) if "code_version" in saved else saved  # newer files carry the code version
+    if saved != json.loads(json.dumps(fingerprint)):
+        raise ValueError(
+            f"{_rel(path)} holds another run than config.json records: {store.differences(saved, fingerprint)}"
+        )
+    timing = {k.removeprefix("timing_"): float(arrays.pop(k)) for k in list(arrays) if k.startswith("timing_")}
+    arrays.pop("seed")
+    arrays.pop("step_scale", None)
+    return arrays, timing
+
+
+def load_comparison(folder: Path) -> StoredComparison:
+    """The comparison stored in ``folder``; the multiplier each reported run used must be the one its tuning program's
+    stored scores pick (``compare.pick_step_scale``)."""
+    cfg = _config(folder)
+    results: dict[str, dict[str, compare.Result]] = {}
+    tuning = {}
+    for record in cfg["runs"]:
+        run = compare.stored_run(record, cfg["time_limit"])
+        name = f"{run.task}_{run.algo}.npz"
+        if cfg["tuning"] is not None:
+            scales, seeds = cfg["tuning"]["step_scales"], cfg["tuning"]["seeds"]
+            untuned = dataclasses.replace(run, step_scale=None)
+            metrics, _ = _stored_program(folder / f"tune_{name}", untuned.fingerprint(seeds, scales))
+            scores = compare.tuning_scores(metrics, len(scales))
+            if compare.pick_step_scale(scores, scales) != run.step_scale:
+                raise ValueError(
+                    f"{_rel(folder)} {run.task} {run.algo}: the tuning scores do not pick {run.step_scale}"
+                )
+            tuning[(run.task, run.algo)] = scores
+        metrics, timing = _stored_program(folder / f"runs_{name}", run.fingerprint(record["seeds"]))
+        results.setdefault(run.task, {})[run.algo] = compare.Result(run, metrics, timing)
+    return StoredComparison(folder, cfg, results, tuning)
+
+
+def _task_order(item: tuple[StoredComparison, str]) -> tuple[bool, int]:
+    comparison, task = item
+    return not comparison.time_limited, list(compare.TASKS).index(task)
+
+
+def _paper_tasks(comparisons: list[StoredComparison]) -> list[tuple[StoredComparison, str]]:
+    """Every (comparison, task), time-limited readings first, tasks in the paper's order."""
+    return sorted(((c, task) for c in comparisons for task in c.results), key=_task_order)
+
+
+def _seed_list(seeds: list[int]) -> str:
+    contiguous = seeds == list(range(seeds[0], seeds[0] + len(seeds)))
+    return f"{seeds[0]}-{seeds[-1]}" if contiguous and len(seeds) > 1 else ", ".join(map(str, seeds))
+
+
+def _interval(p: float, low: float, high: float) -> str:
+    return "--" if math.isnan(p) else f"{p:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def _pm(mean: float, half: float) -> str:
+    return "--" if math.isnan(mean) else f"{mean:.1f} ± {half:.1f}"
+
+
+def paper_table1(comparisons: list[StoredComparison]) -> str:
+    """Table 1 and 1b at the paper's budgets, one row per (time-limit reading, task, algorithm), with the tuning."""
+    rows = []
+    for comparison, task in _paper_tasks(comparisons):
+        by_algo = comparison.results[task]
+        stats_rows = {r["algo"]: r for r in compare.table1_rows({task: by_algo})}
+        for algo in (a for a in compare.ALGORITHMS if a in by_algo):
+            run, r = by_algo[algo].run, stats_rows[algo]
+            scores = comparison.tuning.get((task, algo))
+            if scores is None:
+                tuned = "--"
+            else:
+                means = scores.mean(axis=1)
+                tuned = " / ".join(
+                    f"**{_g(m, 4)}**" if scale == run.step_scale else _g(m, 4)
+                    for m, scale in zip(means, comparison.cfg["tuning"]["step_scales"], strict=True)
+                )
+            step = "default" if run.step_scale is None else f"{run.step_scale:g}"
+            sizes = " ".join(f"{k}={v:.3g}" for k, v in run.step_sizes().items())
+            rows.append(
+                [
+                    comparison.limit_text(run),
+                    f"{task}: {run.episodes:,} episodes ({run.step_budget:,} steps)",
+                    compare.ALGORITHMS[algo].label,
+                    tuned,
+                    f"{step}: {sizes}",
+                    _pm(r["last100_mean"], r["last100_ci95_seeds"]),
+                    _pm(r["final_eval_mean"], r["final_eval_ci95_seeds"]),
+                    f"{r['n_seeds']} of {len(by_algo[algo].good)}",
+                ]
+            )
+    headers = [
+        "time limit",
+        "task: budget",
+        "algorithm",
+        "tuning score per multiplier (picked in bold)",
+        "picked multiplier: step sizes",
+        "Table 1: behaviour last-100 ± 95% CI",
+        "Table 1b: pi's final evaluation ± 95% CI",
+        "finite seeds",
+    ]
+    return markdown_table(headers, rows)
+
+
+def _corrected_tests(comparisons: list[StoredComparison]) -> list[tuple[StoredComparison, str, dict[str, Any]]]:
+    """Every Table 2 test at the paper's budgets, Holm-adjusted over all of them at once (every reading and task);
+    ``(comparison, task, analysis.corrected_pair_rows row)``."""
+    tests, poi, where = [], [], []
+    for i, (comparison, task) in enumerate(_paper_tasks(comparisons)):
+        results = {task: comparison.results[task]}
+        reps = int(comparison.cfg["bootstrap_reps"])
+        # corrected_pair_rows matches tests and probabilities by task: key each by its place in this list.
+        for r in compare.table2_rows(results):
+            tests.append({**r, "task": i})
+            where.append((comparison, task))
+        poi += [{**r, "task": i} for r in compare.probability_of_improvement_rows(results, reps=reps)]
+    rows = analysis.corrected_pair_rows(tests, poi, list(compare.SCORES))
+    return [(comparison, task, row) for (comparison, task), row in zip(where, rows, strict=True)]
+
+
+def _p_cells(row: dict[str, Any], key: str) -> str:
+    if math.isnan(row[key]):
+        return "n/a (all values equal)" if row["ris_higher"] == "equal" else "--"
+    direction = {"yes": "RIS higher", "no": "RIS lower", "equal": "equal means"}[row["ris_higher"]]
+    return f"{_g(row[key], 3)} / {_g(row[f'{key}_holm'], 3)} ({direction})"
+
+
+def paper_table2(corrected: list[tuple[StoredComparison, str, dict[str, Any]]]) -> str:
+    """Table 2 at the paper's budgets: each test of ``_corrected_tests``, raw and Holm-adjusted, with the per-task
+    probability of improvement."""
+    rows = []
+    for comparison, task, r in corrected:
+        run = comparison.results[task][r["ris_algo"]].run
+        rows.append(
+            [
+                comparison.limit_text(run),
+                task,
+                f"{compare.ALGORITHMS[r['ris_algo']].label} vs. {compare.ALGORITHMS[r['baseline']].label}",
+                _p_cells(r, "p_episodes"),
+                _p_cells(r, "p_seed_means"),
+                *(_interval(r[f"poi_{s}"], r[f"poi_{s}_low"], r[f"poi_{s}_high"]) for s in compare.SCORES),
+            ]
+        )
+    headers = [
+        "time limit",
+        "task",
+        "pair",
+        "p, pooled episodes: raw / Holm",
+        "p, seed means: raw / Holm",
+        "P(RIS > other), behaviour last-100 [95% CI]",
+        "P(RIS > other), pi's final evaluation [95% CI]",
+    ]
+    return markdown_table(headers, rows)
+
+
+def _budget_text(comparison: StoredComparison) -> str:
+    runs = [next(iter(by_algo.values())).run for by_algo in comparison.results.values()]
+    budgets = ", ".join(f"{r.task} {r.episodes:,} episodes ({r.step_budget:,} steps)" for r in runs)
+    limit = (
+        "Gymnasium's time limits"
+        if comparison.time_limited
+        else "no time limit (each step cap: episodes x "
+        + ", ".join(f"{r.step_budget // r.episodes:,}" for r in runs)
+        + ")"
+    )
+    tuning = comparison.cfg["tuning"]
+    tuned = (
+        "untuned"
+        if tuning is None
+        else "step sizes x " + "/".join(f"{s:g}" for s in tuning["step_scales"]) + " tuned per learner"
+    )
+    return f"{budgets}; {limit}; {tuned}"
+
+
+def _seeds_text(comparison: StoredComparison) -> str:
+    tuning = comparison.cfg["tuning"]
+    tuned = "" if tuning is None else f" (tuning: seeds {_seed_list(tuning['seeds'])})"
+    return f"seeds {_seed_list(comparison.cfg['seeds'])} per learner{tuned}"
+
+
+def _source_text(comparison: StoredComparison) -> str:
+    patterns = ["runs_*.npz"] + (["tune_*.npz"] if comparison.tuning else []) + ["config.json"]
+    return ", ".join(f"`{_rel(comparison.folder / p)}`" for p in patterns)
+
+
+def _beat_verdict(for_ris: int, against: int, defined: int) -> str:
+    if for_ris == 0 and against == 0:
+        return "not supported at these budgets"
+    if against == 0:
+        return "holds at these budgets" if for_ris == defined else "partly holds at these budgets"
+    return "does not hold at these budgets" if for_ris == 0 else "mixed at these budgets"
+
+
+def paper_verdicts(
+    comparisons: list[StoredComparison], corrected: list[tuple[StoredComparison, str, dict[str, Any]]]
+) -> list[dict[str, str]]:
+    """Per stored comparison (time-limit reading): the paper's Tables 1 and 2 claim, and its Table 1 magnitudes."""
+    verdicts = []
+    for comparison in comparisons:
+        reading = "Gymnasium's time limit" if comparison.time_limited else "no time limit"
+        common = {
+            "budget": _budget_text(comparison),
+            "seeds": _seeds_text(comparison),
+            "source": _source_text(comparison),
+        }
+        rows = [
+            r
+            for c, _, r in corrected
+            if c is comparison and r["ris_algo"] in PAPER_LEARNERS and r["baseline"] in compare.PAPER_BASELINES
+        ]
+        counts = {}
+        for key in ("p_episodes", "p_seed_means"):
+            defined = [r for r in rows if not math.isnan(r[key])]
+            counts[key] = {
+                "defined": len(defined),
+                "raw": sum(r[key] < ALPHA for r in defined),
+                "for": sum(r[f"{key}_holm"] < ALPHA and r["ris_higher"] == "yes" for r in defined),
+                "against": sum(r[f"{key}_holm"] < ALPHA and r["ris_higher"] == "no" for r in defined),
+            }
+        seed = counts["p_seed_means"]
+        tied = [task for task, by_algo in comparison.results.items() if _all_equal(by_algo)]
+        poi_text = []
+        for score, label in (("last100", "behaviour"), ("final_eval", "pi")):
+            cells = [r for r in rows if not math.isnan(r[f"poi_{score}"])]
+            above = [r[f"poi_{score}"] for r in cells if r[f"poi_{score}_low"] > 0.5]
+            below = sum(r[f"poi_{score}_high"] < 0.5 for r in cells)
+            shown = f" ({min(above):.2f}-{max(above):.2f})" if above else ""
+            poi_text.append(f"on {label} {len(above)} for RIS{shown} and {below} against")
+        pooled = counts["p_episodes"]
+        verdicts.append(
+            {
+                "claim": f'"RIS-off-PAC/PNAC beat A3C, PPO, PG" (Tables 1, 2) at the paper\'s budgets, {reading}',
+                "verdict": _beat_verdict(seed["for"], seed["against"], seed["defined"]),
+                "evidence": f"of {len(rows)} tests of the paper's learners against its baselines, on seed means "
+                f"{seed['defined']} defined, {seed['raw']} below 0.05 raw, {seed['for']} for and {seed['against']} "
+                "against RIS after Holm (over every test of the table); on pooled episodes (the paper's test, "
+                f"episodes not independent) {pooled['raw']} of {pooled['defined']} raw, {pooled['for']} for and "
+                f"{pooled['against']} against after Holm. Per-task probability-of-improvement 95% CIs excluding 0.5 "
+                f"(each uncorrected): {'; '.join(poi_text)}"
+                + (f". Every run of every learner scored the same on {', '.join(tied)}: no signal" if tied else ""),
+                **common,
+            }
+        )
+        ranges = []
+        reproduced = []
+        for task, by_algo in comparison.results.items():
+            if task not in PAPER_TABLE1_RANGE:
+                continue
+            scores = np.concatenate([res.scores("last100") for res in by_algo.values()])
+            low, high = PAPER_TABLE1_RANGE[task]
+            inside = bool(scores.size) and low <= scores.max() and high >= scores.min()
+            reproduced += [task] if inside else []
+            paper = f"{low:g}" if low == high else f"{low:g} to {high:g}"
+            ranges.append(f"{task} {scores.min():.0f} to {scores.max():.0f} (paper {paper})")
+        if ranges:
+            verdicts.append(
+                {
+                    "claim": "Table 1's magnitudes (CartPole 1386.66, MountainCar -1089 to -66613, Pendulum -3.78) are "
+                    f"returns of the environments, {reading}",
+                    "verdict": f"reproduced on {', '.join(reproduced)}"
+                    + (" only" if len(reproduced) < len(ranges) else "")
+                    if reproduced
+                    else "not reproduced",
+                    "evidence": "range of the per-seed last-100 behaviour returns over every learner and seed: "
+                    + "; ".join(ranges),
+                    **common,
+                }
+            )
+    return verdicts
+
+
+def _all_equal(by_algo: dict[str, compare.Result]) -> bool:
+    """Every finished behaviour episode of every learner and seed has the same return (e.g. MountainCar's -200)."""
+    episodes = np.concatenate([np.concatenate(res.episodes()) for res in by_algo.values() if res.episodes()])
+    return bool(episodes.size) and bool(np.all(episodes == episodes[0]))
+
+
+@functools.cache
+def _stored_comparisons() -> tuple[list[StoredComparison], list[tuple[StoredComparison, str, dict[str, Any]]]]:
+    """Every stored comparison (``comparison_folders``) and its Holm-corrected tests, read once for both tables."""
+    comparisons = [load_comparison(folder) for folder in comparison_folders()]
+    return comparisons, _corrected_tests(comparisons)
+
+
+def paper_budget_table1() -> tuple[str, list[dict[str, str]]]:
+    comparisons, corrected = _stored_comparisons()
+    return paper_table1(comparisons), paper_verdicts(comparisons, corrected)
+
+
+def paper_budget_table2() -> tuple[str, list[dict[str, str]]]:
+    return paper_table2(_stored_comparisons()[1]), []
+
+
+def kruskal_separation() -> tuple[str, list[dict[str, str]]]:
+    """The smallest Kruskal-Wallis p-value of two samples that do not overlap, for the sample sizes Table 2 meets
+    (5 seed means, one seed's 100 episodes, 5 x 100 pooled episodes); derived, no stored data."""
+    rows = [[n, compare.separation_p_value(n)] for n in (5, 100, 500)]
+    return markdown_table(["values per sample", "smallest p-value (two samples that do not overlap)"], rows), []
+
+
+# --------------------------------------------------------------------------- our PPO against rejax's
+
+PPO_PEER_SIDES = {
+    "ours": "our defaults: learning rate annealed to 0, He-uniform weights",
+    "ours-constant-lr": "no anneal (as rejax)",
+    "ours-constant-lr-lecun": "also rejax's LeCun-normal weights",
+    "rejax": "rejax's PPO (element-wise gradient clipping, truncation as termination)",
+}
+"""What each side of ``benchmarks/ppo_peer.py`` changes (its docstring has the details), in the table's order."""
+
+
+def ppo_peer() -> tuple[str, list[dict[str, str]]]:
+    folder = DATA / "ppo_peer"
+    final = {}
+    for side in PPO_PEER_SIDES:
+        path = folder / f"{side}.npz"
+        if path.is_file():
+            with np.load(path) as data:
+                final[side] = (np.asarray(data["eval_return"], np.float64), json.loads(str(data["meta"])))
+    unknown = sorted(p.stem for p in folder.glob("*.npz") if p.stem not in PPO_PEER_SIDES)
+    if unknown:
+        raise ValueError(f"{_rel(folder)}: sides {unknown} have no description in PPO_PEER_SIDES")
+    peer = final["rejax"][0][:, -1]
+    rows = []
+    for side, (returns, meta) in final.items():
+        last = returns[:, -1]
+        m, h = mean_ci95(last)
+        vs_peer = "--" if side == "rejax" else _interval(*compare.probability_of_improvement_ci([last], [peer]))
+        rows.append(
+            [side, PPO_PEER_SIDES[side], len(meta["seeds"]), f"{m:.1f} ± {h:.1f}", f"{np.median(last):.1f}", vs_peer]
+        )
+    headers = ["side", "what differs", "seeds", "final return ± 95% CI", "median", "P(side > rejax) [95% CI]"]
+    return markdown_table(headers, rows), []
+
+
 # --------------------------------------------------------------------------- derived verdicts and the verdict table
 
 DERIVED = [
@@ -668,6 +1054,10 @@ SECTIONS: dict[str, Callable[[], tuple[str, list[dict[str, str]]]]] = {
     "gap_factor": gap_factor,
     "stable_learning": stable_learning,
     "cartpole_sweeps": cartpole_sweeps,
+    "paper_table1": paper_budget_table1,
+    "paper_table2": paper_budget_table2,
+    "kruskal_separation": kruskal_separation,
+    "ppo_peer": ppo_peer,
     "comparison_holm": comparison_holm,
 }
 

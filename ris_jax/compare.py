@@ -17,9 +17,7 @@ algorithms whose episodes end early finish more than E episodes within it.
 Each algorithm's real step count (the budget rounded down to whole updates
 and logging chunks) and the episodes it finished are recorded with the results.
 
-Without a time limit (``ComparisonSpec.time_limit=False``; the paper's
-CartPole 1386.66 and MountainCar -66613 are impossible under Gymnasium's
-limits) the step cap is ``E * Task.unlimited_episode_steps``, and the
+Without a time limit (``ComparisonSpec.time_limit=False``) the step cap is ``E * Task.unlimited_episode_steps``, and the
 environment's ``max_steps_in_episode`` is raised to that cap: no training
 episode can reach it (each of a run's parallel environments takes fewer
 steps), so training is exactly as without a limit, and evaluation episodes,
@@ -35,16 +33,15 @@ reported seeds, is then run on the reported seeds. ``ris-off-pac-64x64`` is
 RIS-off-PAC with the baselines' (64, 64) tanh networks (the matched-capacity
 row next to the paper's 24-unit network).
 
-What is measured (and what the paper lacks):
+What is measured (``docs/RESULTS.md`` compares it with the paper):
 
 - ``last100``: per seed, the mean return of its last 100 finished behaviour
   episodes (the episodes the learner collected its data with: for RIS the
   behaviour policy b, for the on-policy baselines their own policy, for SAC
   its exploring policy); Table 1 gives the mean over seeds with a Student-t
   95% CI over the 5 seed means, and the mean of the pooled 500 episodes with
-  a Student-t CI over episodes (what the paper's very narrow intervals look
-  like; episodes of one run are not independent, so this interval is too
-  narrow and is shown only for comparison with the paper);
+  a Student-t CI over episodes (episodes of one run are not independent, so
+  this interval is narrower than the data support);
 - ``final_eval``: the return of the target policy pi in the evaluation
   episodes at the end of training (for RIS the fairer number, since b is a
   noisier mixture than pi);
@@ -743,6 +740,35 @@ def load_result(path: Path, run: Run, seeds: Sequence[int], step_scales: Sequenc
     return arrays, timing
 
 
+def _as_tuples(value: Any) -> Any:
+    """JSON lists back to the tuples the config dataclasses hold."""
+    return tuple(_as_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def stored_run(record: Mapping[str, Any], time_limited: bool) -> Run:
+    """The ``Run`` that one entry of a comparison's ``config.json`` ``runs`` list records (its config rebuilt and
+    validated), for tables made later from the stored files; ``time_limited`` is the file's ``time_limit``."""
+    config = _config_class(record["algo"])(**{k: _as_tuples(v) for k, v in record["config"].items()})
+    episodes, budget = int(record["episodes"]), int(record["step_budget"])
+    run = Run(
+        task=record["task"],
+        algo=record["algo"],
+        env=record["env"],
+        config=config,
+        beta=record["beta"],
+        episodes=episodes,
+        time_limit=int(record["time_limit"]),
+        planned_env_steps=int(record["planned_env_steps"]),
+        notes=tuple(record["notes"]),
+        time_limited=time_limited,
+        episode_steps=None if time_limited else budget // episodes,
+        step_scale=record.get("step_scale"),
+    )
+    if run.step_budget != budget:
+        raise ValueError(f"{run.task} {run.algo}: step_budget {budget} is not {episodes} budgeted episodes")
+    return run
+
+
 def run_comparison(
     spec: ComparisonSpec, runs: Sequence[Run], out: Path, fresh: bool = False, say=lambda message: None
 ) -> tuple[dict[str, dict[str, Result]], list[dict[str, Any]], int]:
@@ -1214,11 +1240,9 @@ def table1_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
         "**Table 1.** Mean return of the most recent 100 behaviour episodes (the episodes each learner collected its "
         f"data with), {n_seeds} seeds per algorithm.{ris_text} First column per environment: mean over seeds of each seed's "
         "last-100 mean, with a Student-t 95% CI over the seeds; second: mean of the pooled last-100 episodes of all "
-        "seeds with a Student-t 95% CI over those episodes (what the paper's narrow intervals look like; episodes of a "
-        "run are not independent, so this interval is too narrow). Returns are undiscounted sums of the environment's "
-        "reward per episode, so under the time limit no CartPole-v0 return can exceed 200 and a Pendulum return is a "
-        "sum over 200 steps (the paper's 1386.66 on CartPole-v0 and -3.78 on Pendulum cannot be returns of these "
-        "environments). A diverged seed (any non-finite value) is left out and listed in table1.csv.\n"
+        "seeds with a Student-t 95% CI over those episodes (episodes of one run are not independent, so this interval "
+        "is narrower than the data support). Returns are undiscounted sums of the environment's reward per episode. A "
+        "diverged seed (any non-finite value) is left out and listed in table1.csv.\n"
     )
     return caption + "\n" + budget_caption(results) + "\n\n" + _markdown(headers, body)
 
@@ -1276,12 +1300,9 @@ def table2_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
         f"per-episode returns, the last 100 episodes of each seed pooled (up to {n_episodes} values per algorithm). "
         "Second table (not in the paper): on the per-seed last-100 means "
         f"({n_seeds} values per algorithm), the independent units; with {n_seeds} against {n_seeds} seeds the smallest "
-        f"possible p-value is {separation_p_value(max(n_seeds, 1)):.3g}. '--': no result, or all values identical "
-        "(H undefined).\n\n"
-        f"The paper's repeated value 2.5e-34 is exactly the p-value of two non-overlapping samples of 100 values each "
-        f"({separation_p_value(100):.3g}); for two non-overlapping samples of 500 it would be "
-        f"{separation_p_value(500):.3g}. No p-value in the paper's table is smaller than 2.5e-34, so its test seems to "
-        "compare 100 values per algorithm (one seed's last 100 episodes, or a seed average), not the pooled 5 x 100.\n"
+        f"possible p-value is {separation_p_value(max(n_seeds, 1)):.3g}, and with {n_episodes} against {n_episodes} "
+        f"episodes {separation_p_value(max(n_episodes, 1)):.3g}. '--': no result, or all values identical "
+        "(H undefined).\n"
     )
     return caption + "\n" + table("p_episodes", "pooled episodes") + "\n" + table("p_seed_means", "seed means")
 

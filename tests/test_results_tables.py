@@ -6,9 +6,13 @@ from __future__ import annotations
 import importlib.util
 import json
 import re
+import shutil
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+import scipy.stats
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -16,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _load_builder():
     spec = importlib.util.spec_from_file_location("results_tables", ROOT / "experiments" / "results_tables.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 
@@ -35,24 +40,8 @@ def test_every_table_of_results_md_equals_the_one_rebuilt_from_stored_data(rebui
         assert stored[name] == body, f"table {name!r} differs from its stored data: run experiments/results_tables.py"
 
 
-# Subsections merged from the comparison work whose tables are still hand-written (their per-seed data is stored in
-# docs/results/compare_paper/ and docs/results/ppo_peer/); each needs a builder in experiments/results_tables.py.
-HAND_WRITTEN_PENDING = (
-    "### At the paper's budgets, with the same tuning grid for every learner (issue 15)",
-    "### Our PPO against rejax's at identical settings",
-)
-
-
-def _without_pending(text: str) -> str:
-    for heading in HAND_WRITTEN_PENDING:
-        start = text.index(heading)
-        end = min(i for i in (text.find("\n## ", start), text.find("\n### ", start + 1)) if i != -1)
-        text = text[:start] + text[end:]
-    return text
-
-
 def test_no_table_of_results_md_lies_outside_a_generated_block():
-    outside = _without_pending(builder.BLOCK.sub("", builder.RESULTS_MD.read_text()))
+    outside = builder.BLOCK.sub("", builder.RESULTS_MD.read_text())
     separators = [line for line in outside.splitlines() if re.match(r"^\|\s*-", line)]
     assert not separators, f"hand-written tables in RESULTS.md: {separators}"
 
@@ -65,8 +54,8 @@ def test_each_verdict_names_its_budget_seeds_and_stored_file(rebuilt):
         cells = [c.strip() for c in row.split("|")[1:-1]]
         budget, seeds, source = cells[2], cells[3], cells[4]
         assert budget not in ("", "--") and seeds not in ("", "--"), row
-        for path in re.findall(r"`([^`]+)`", source):
-            assert (ROOT / "docs" / path).is_file(), path
+        for pattern in re.findall(r"`([^`]+)`", source):  # a file, or a pattern of files (runs_*.npz)
+            assert any(p.is_file() for p in (ROOT / "docs").glob(pattern)), pattern
 
 
 TRACED_EXPERIMENTS = ("variance_vs_beta", "q_estimators", "gap_factor", "stable_learning")
@@ -82,3 +71,64 @@ def test_stored_runs_record_command_versions_commit_and_code_version(experiment)
         assert re.fullmatch(r"[0-9a-f]{40}", config["git"]["commit"]), path
         assert re.fullmatch(r"[0-9a-f]{16}", config["code_version"]), path
         assert config["packages"]["jax"] and config["packages"]["numpy"], path
+
+
+PAPER_LIMIT = ROOT / "docs" / "results" / "compare_paper" / "limit"
+
+
+def _cells(table: str) -> list[list[str]]:
+    return [[c.strip() for c in line.split("|")[1:-1]] for line in table.splitlines()[2:]]
+
+
+def test_paper_budget_tables_agree_with_the_raw_arrays_and_with_what_the_comparison_wrote(rebuilt):
+    """Table 1 from the npz by plain NumPy/SciPy, and against table1.csv and tuning.csv (written by compare.py)."""
+    rows = {(r[1].split(":")[0], r[2]): r for r in _cells(rebuilt["paper_table1"]) if r[0] == "200 steps"}
+    written = {(r["task"], r["label"]): r for r in builder._read_csv(PAPER_LIMIT / "table1.csv")}
+    picked = {
+        (r["task"], r["label"]): r for r in builder._read_csv(PAPER_LIMIT / "tuning.csv") if r["picked"] == "True"
+    }
+    assert set(rows) == set(written) == set(picked)
+    for (task, label), row in rows.items():
+        algo = written[(task, label)]["algo"]
+        with np.load(PAPER_LIMIT / f"runs_{task}_{algo}.npz") as data:
+            seed_means = np.nanmean(data["recent_returns"].astype(np.float64), axis=1)
+            final = data["eval_return"][:, -1].astype(np.float64)
+        with np.load(PAPER_LIMIT / f"tune_{task}_{algo}.npz") as data:
+            evals, scales = data["eval_return"].astype(np.float64), data["step_scale"]
+        half = scipy.stats.t.ppf(0.975, seed_means.size - 1) * seed_means.std(ddof=1) / np.sqrt(seed_means.size)
+        assert row[5] == f"{seed_means.mean():.1f} ± {half:.1f}"
+        assert row[5].split(" ± ")[0] == f"{float(written[(task, label)]['last100_mean']):.1f}"
+        assert row[6].split(" ± ")[0] == f"{final.mean():.1f}"
+        tail = evals[:, -max(1, evals.shape[1] // 4) :].mean(axis=1)
+        unique = list(dict.fromkeys(scales.tolist()))
+        best = unique[int(np.argmax([tail[scales == s].mean() for s in unique]))]
+        assert row[4].startswith(f"{best:g}:") and float(picked[(task, label)]["step_scale"]) == best
+
+
+def test_ppo_peer_table_agrees_with_the_summary_the_benchmark_wrote(rebuilt):
+    summary = {r["side"]: r for r in builder._read_csv(ROOT / "docs" / "results" / "ppo_peer" / "summary.csv")}
+    rows = _cells(rebuilt["ppo_peer"])
+    assert [r[0] for r in rows] == list(summary)
+    for side, _, seeds, final, median, _ in rows:  # summary.csv rounds to 2 decimals, the table to 1
+        mean, half = (float(x) for x in final.split(" ± "))
+        for shown, stored in ((mean, "final_mean"), (half, "final_ci95"), (float(median), "final_median")):
+            assert abs(shown - float(summary[side][stored])) <= 0.05 + 1e-9, (side, stored)
+        assert seeds == summary[side]["seeds"]
+
+
+def test_a_comparison_folder_stored_later_joins_the_tables(tmp_path, monkeypatch):
+    """A new folder under docs/results/compare_*/ (e.g. Humanoid's) is found and tabled without code changes."""
+    config = json.loads((PAPER_LIMIT / "config.json").read_text())
+    later = tmp_path / "compare_later"
+    later.mkdir()
+    config["runs"] = [r for r in config["runs"] if r["task"] == "MountainCar-v0"]
+    (later / "config.json").write_text(json.dumps(config))
+    for record in config["runs"]:
+        for kind in ("runs", "tune"):
+            shutil.copy(PAPER_LIMIT / f"{kind}_MountainCar-v0_{record['algo']}.npz", later)
+    shutil.copytree(PAPER_LIMIT, tmp_path / "compare_paper" / "limit")
+    monkeypatch.setattr(builder, "DATA", tmp_path)
+    folders = builder.comparison_folders()
+    assert folders == [later, tmp_path / "compare_paper" / "limit"]
+    table = builder.paper_table1([builder.load_comparison(f) for f in folders])
+    assert sum(r[1].startswith("MountainCar-v0") for r in _cells(table)) == 2 * len(config["runs"])
