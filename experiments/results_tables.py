@@ -3,7 +3,10 @@
 Each table sits in RESULTS.md between ``<!-- table:NAME -->`` and ``<!-- /table:NAME -->``;
 ``build_tables()`` recomputes all of them from the stored per-run / per-seed / per-MDP files
 (no training), and the verdict table from the same numbers, so no number in a table can
-drift from its data. ``tests/test_results_tables.py`` fails when a block differs.
+drift from its data. The comparison's tables read every folder under ``docs/results/compare_*/``
+that holds a ``config.json`` and ``runs_*.npz`` (``compare_paper/limit``, later ``nolimit``,
+Humanoid's), so a comparison stored in that layout joins them on the next run of this script.
+``tests/test_results_tables.py`` fails when a block differs.
 
     python experiments/results_tables.py           # rewrite the blocks of docs/RESULTS.md
     python experiments/results_tables.py --check   # exit 1 if any block differs
@@ -866,7 +869,9 @@ def paper_verdicts(
     """Per stored comparison (time-limit reading): the paper's Tables 1 and 2 claim, and its Table 1 magnitudes."""
     verdicts = []
     for comparison in comparisons:
-        reading = "Gymnasium's time limit" if comparison.time_limited else "no time limit"
+        reading = ("Gymnasium's time limit" if comparison.time_limited else "no time limit") + (
+            f" ({', '.join(comparison.results)})"
+        )
         common = {
             "budget": _budget_text(comparison),
             "seeds": _seeds_text(comparison),
@@ -917,9 +922,11 @@ def paper_verdicts(
                 continue
             scores = np.concatenate([res.scores("last100") for res in by_algo.values()])
             low, high = PAPER_TABLE1_RANGE[task]
-            inside = bool(scores.size) and low <= scores.max() and high >= scores.min()
-            reproduced += [task] if inside else []
             paper = f"{low:g}" if low == high else f"{low:g} to {high:g}"
+            if not scores.size:
+                ranges.append(f"{task} no finite seed (paper {paper})")
+                continue
+            reproduced += [task] if low <= scores.max() and high >= scores.min() else []
             ranges.append(f"{task} {scores.min():.0f} to {scores.max():.0f} (paper {paper})")
         if ranges:
             verdicts.append(
@@ -940,8 +947,9 @@ def paper_verdicts(
 
 def _all_equal(by_algo: dict[str, compare.Result]) -> bool:
     """Every finished behaviour episode of every learner and seed has the same return (e.g. MountainCar's -200)."""
-    episodes = np.concatenate([np.concatenate(res.episodes()) for res in by_algo.values() if res.episodes()])
-    return bool(episodes.size) and bool(np.all(episodes == episodes[0]))
+    episodes = [np.concatenate(res.episodes()) for res in by_algo.values() if res.episodes()]
+    pooled = np.concatenate(episodes) if episodes else np.zeros(0)
+    return bool(pooled.size) and bool(np.all(pooled == pooled[0]))
 
 
 @functools.cache
@@ -989,12 +997,13 @@ def ppo_peer() -> tuple[str, list[dict[str, str]]]:
     unknown = sorted(p.stem for p in folder.glob("*.npz") if p.stem not in PPO_PEER_SIDES)
     if unknown:
         raise ValueError(f"{_rel(folder)}: sides {unknown} have no description in PPO_PEER_SIDES")
-    peer = final["rejax"][0][:, -1]
+    peer = final["rejax"][0][:, -1] if "rejax" in final else None
     rows = []
     for side, (returns, meta) in final.items():
         last = returns[:, -1]
         m, h = mean_ci95(last)
-        vs_peer = "--" if side == "rejax" else _interval(*compare.probability_of_improvement_ci([last], [peer]))
+        compared = side != "rejax" and peer is not None
+        vs_peer = _interval(*compare.probability_of_improvement_ci([last], [peer])) if compared else "--"
         rows.append(
             [side, PPO_PEER_SIDES[side], len(meta["seeds"]), f"{m:.1f} ± {h:.1f}", f"{np.median(last):.1f}", vs_peer]
         )

@@ -132,3 +132,18 @@ def test_a_comparison_folder_stored_later_joins_the_tables(tmp_path, monkeypatch
     assert folders == [later, tmp_path / "compare_paper" / "limit"]
     table = builder.paper_table1([builder.load_comparison(f) for f in folders])
     assert sum(r[1].startswith("MountainCar-v0") for r in _cells(table)) == 2 * len(config["runs"])
+
+
+def test_stored_run_rebuilds_the_run_that_saved_each_program():
+    config = json.loads((PAPER_LIMIT / "config.json").read_text())
+    for record in config["runs"]:
+        run = builder.compare.stored_run(record, config["time_limit"])
+        with np.load(PAPER_LIMIT / f"runs_{run.task}_{run.algo}.npz") as data:
+            assert json.loads(str(data["sweep_fingerprint"])) == json.loads(
+                json.dumps(run.fingerprint(record["seeds"]))
+            )
+        assert run.step_sizes() == record["step_sizes"] and run.step_budget == record["step_budget"]
+    unlimited = {**config["runs"][0], "step_budget": config["runs"][0]["episodes"] * 1000}
+    assert builder.compare.stored_run(unlimited, time_limited=False).episode_steps == 1000
+    with pytest.raises(ValueError, match="step_budget"):
+        builder.compare.stored_run({**unlimited, "step_budget": unlimited["step_budget"] + 1}, time_limited=False)
