@@ -71,6 +71,10 @@ def _g(x: float, digits: int = 3) -> str:
     return "--" if not math.isfinite(x) else f"{x:.{digits}g}"
 
 
+def _interval(p: float, low: float, high: float) -> str:
+    return "--" if math.isnan(p) else f"{p:.2f} [{low:.2f}, {high:.2f}]"
+
+
 def _kendall(x, y) -> tuple[float, float]:
     """Kendall's tau of y against x (Mann-Kendall trend) and its two-sided p-value."""
     tau, p = scipy.stats.kendalltau(np.asarray(x, float), np.asarray(y, float))
@@ -582,7 +586,7 @@ def comparison_holm() -> tuple[str, list[dict[str, str]]]:
     tests = _p_values(md, "seed means")
     rows = []
     for (pair, task, p), q in zip(tests, holm([p for *_, p in tests]), strict=True):
-        cells = [f"{c[0]:.2f} [{c[1]:.2f}, {c[2]:.2f}]" if c else "--" for c in (poi[k].get((pair, task)) for k in poi)]
+        cells = [_interval(*c) if c else "--" for c in (poi[k].get((pair, task)) for k in poi)]
         rows.append([pair, task, p, float(q), *cells])
     table = markdown_table(
         [
@@ -596,10 +600,7 @@ def comparison_holm() -> tuple[str, list[dict[str, str]]]:
         rows,
     )
     per_task = {k: {key: c for key, c in v.items() if key[1] != "all"} for k, v in poi.items()}
-    for_ris = {
-        k: [f"{p} on {t} {c[0]:.2f} [{c[1]:.2f}, {c[2]:.2f}]" for (p, t), c in v.items() if c[1] > 0.5]
-        for k, v in per_task.items()
-    }
+    for_ris = {k: [f"{p} on {t} {_interval(*c)}" for (p, t), c in v.items() if c[1] > 0.5] for k, v in per_task.items()}
     against = {k: sum(c[2] < 0.5 for c in v.values()) for k, v in per_task.items()}
     raw, corrected, m = counts["seed means"]
     verdicts = [
@@ -720,10 +721,6 @@ def _paper_tasks(comparisons: list[StoredComparison]) -> list[tuple[StoredCompar
 def _seed_list(seeds: list[int]) -> str:
     contiguous = seeds == list(range(seeds[0], seeds[0] + len(seeds)))
     return f"{seeds[0]}-{seeds[-1]}" if contiguous and len(seeds) > 1 else ", ".join(map(str, seeds))
-
-
-def _interval(p: float, low: float, high: float) -> str:
-    return "--" if math.isnan(p) else f"{p:.2f} [{low:.2f}, {high:.2f}]"
 
 
 def _pm(mean: float, half: float) -> str:
