@@ -147,3 +147,30 @@ def test_stored_run_rebuilds_the_run_that_saved_each_program():
     assert builder.compare.stored_run(unlimited, time_limited=False).episode_steps == 1000
     with pytest.raises(ValueError, match="step_budget"):
         builder.compare.stored_run({**unlimited, "step_budget": unlimited["step_budget"] + 1}, time_limited=False)
+
+
+def test_paper_budget_table2_agrees_with_what_the_comparison_wrote(rebuilt):
+    """Raw p-values and probabilities of improvement as compare.py wrote them (table2.csv and
+    probability_of_improvement.csv); the Holm column by its definition over the table's defined p-values."""
+    tests = builder._read_csv(PAPER_LIMIT / "table2.csv")
+    poi = {
+        (r["task"], r["ris_algo"], r["baseline"], r["score"]): r
+        for r in builder._read_csv(PAPER_LIMIT / "probability_of_improvement.csv")
+    }
+    rows = [r for r in _cells(rebuilt["paper_table2"]) if r[0] == "200 steps"]
+    assert [(r[1], r[2]) for r in rows] == [(t["task"], t["pair"]) for t in tests]
+    seed_p = np.array([float(t["p_seed_means"]) for t in tests])
+    defined = np.sort(seed_p[~np.isnan(seed_p)])
+    for row, test in zip(rows, tests, strict=True):
+        for cell, key in ((row[3], "p_episodes"), (row[4], "p_seed_means")):
+            p = float(test[key])
+            assert cell == "n/a (all values equal)" if np.isnan(p) else cell.startswith(f"{p:.3g} / "), (cell, p)
+        p = float(test["p_seed_means"])
+        if not np.isnan(p):  # Holm: max over the smaller-or-equal p of (m - rank) p, capped at 1
+            rank = int(np.searchsorted(defined, p, side="right"))
+            holm = min(1.0, max((defined.size - j) * defined[j] for j in range(rank)))
+            assert row[4].split(" / ")[1].split(" (")[0] == f"{holm:.3g}"
+        for cell, score in ((row[5], "last100"), (row[6], "final_eval")):
+            r = poi[(test["task"], test["ris_algo"], test["baseline"], score)]
+            expected = f"{float(r['probability']):.2f} [{float(r['ci_low']):.2f}, {float(r['ci_high']):.2f}]"
+            assert cell == expected
