@@ -868,8 +868,9 @@ def table1_rows(results: Results) -> list[dict[str, Any]]:
 
     ``last100_*``: mean over seeds of each seed's last-100-episode mean, with a
     Student-t 95% CI over seeds; ``pooled_*``: mean of all the seeds' last
-    episodes pooled, with a Student-t CI over those episodes (the paper's
-    apparent interval); ``final_eval_*``: pi's final evaluation return over seeds.
+    episodes pooled, with a Student-t CI over those episodes (narrower: episodes
+    of one run are not independent); ``final_eval_*``: pi's final evaluation
+    return over seeds.
     """
     rows = []
     for task, by_algo in results.items():
