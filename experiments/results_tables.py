@@ -684,28 +684,48 @@ def _stored_program(path: Path, fingerprint: dict[str, Any]) -> tuple[dict[str, 
     return arrays, timing
 
 
+def _stored_tuning(cfg: dict[str, Any]) -> compare.Tuning | None:
+    """The ``compare.Tuning`` a comparison's ``config.json`` records (None: untuned); files written before joint
+    tuning existed lack ``joint``: False."""
+    if cfg["tuning"] is None:
+        return None
+    fields = {f.name for f in dataclasses.fields(compare.Tuning)}
+    return compare.Tuning(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg["tuning"].items() if k in fields}
+    )
+
+
 def load_comparison(folder: Path) -> StoredComparison:
     """The comparison stored in ``folder``; the multiplier each reported run used must be the one its tuning program's
-    stored scores pick (``compare.pick_step_scale``)."""
+    stored scores on the tuning seeds pick (``compare.pick_step_scale``)."""
     cfg = _config(folder)
+    tuning = _stored_tuning(cfg)
+    joint = tuning is not None and tuning.joint
     results: dict[str, dict[str, compare.Result]] = {}
-    tuning = {}
+    scores_by_run = {}
     for record in cfg["runs"]:
-        run = compare.stored_run(record, cfg["time_limit"])
+        run = compare.stored_run(record, cfg["time_limit"], in_tuning_program=joint)
         name = f"{run.task}_{run.algo}.npz"
-        if cfg["tuning"] is not None:
-            scales, seeds = cfg["tuning"]["step_scales"], cfg["tuning"]["seeds"]
-            untuned = dataclasses.replace(run, step_scale=None)
-            metrics, _ = _stored_program(folder / f"tune_{name}", untuned.fingerprint(seeds, scales))
-            scores = compare.tuning_scores(metrics, len(scales))
+        if tuning is not None:
+            scales, program_seeds = tuning.step_scales, tuning.program_seeds(cfg["seeds"])
+            untuned = dataclasses.replace(run, step_scale=None, in_tuning_program=False)
+            metrics, _ = _stored_program(folder / f"tune_{name}", untuned.fingerprint(program_seeds, scales))
+            # [multipliers x program seeds] rows; the pick reads the tuning seeds only (joint: the reported ones follow).
+            on_tuning_seeds = {
+                k: v.reshape(len(scales), len(program_seeds), *v.shape[1:])[:, : len(tuning.seeds)].reshape(
+                    -1, *v.shape[1:]
+                )
+                for k, v in metrics.items()
+            }
+            scores = compare.tuning_scores(on_tuning_seeds, len(scales))
             if compare.pick_step_scale(scores, scales) != run.step_scale:
                 raise ValueError(
                     f"{_rel(folder)} {run.task} {run.algo}: the tuning scores do not pick {run.step_scale}"
                 )
-            tuning[(run.task, run.algo)] = scores
+            scores_by_run[(run.task, run.algo)] = scores
         metrics, timing = _stored_program(folder / f"runs_{name}", run.fingerprint(record["seeds"]))
         results.setdefault(run.task, {})[run.algo] = compare.Result(run, metrics, timing)
-    return StoredComparison(folder, cfg, results, tuning)
+    return StoredComparison(folder, cfg, results, scores_by_run)
 
 
 def _task_order(item: tuple[StoredComparison, str]) -> tuple[bool, int]:
@@ -832,11 +852,14 @@ def _budget_text(comparison: StoredComparison) -> str:
         + ", ".join(f"{r.step_budget // r.episodes:,}" for r in runs)
         + ")"
     )
-    tuning = comparison.cfg["tuning"]
+    tuning = _stored_tuning(comparison.cfg)
     tuned = (
         "untuned"
         if tuning is None
-        else "step sizes x " + "/".join(f"{s:g}" for s in tuning["step_scales"]) + " tuned per learner"
+        else "step sizes x "
+        + "/".join(f"{s:g}" for s in tuning.step_scales)
+        + " tuned per learner"
+        + (" (joint: the reported seeds ran in the tuning program)" if tuning.joint else "")
     )
     return f"{budgets}; {limit}; {tuned}"
 

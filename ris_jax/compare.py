@@ -761,9 +761,10 @@ def _as_tuples(value: Any) -> Any:
     return tuple(_as_tuples(v) for v in value) if isinstance(value, list) else value
 
 
-def stored_run(record: Mapping[str, Any], time_limited: bool) -> Run:
+def stored_run(record: Mapping[str, Any], time_limited: bool, in_tuning_program: bool = False) -> Run:
     """The ``Run`` that one entry of a comparison's ``config.json`` ``runs`` list records (its config rebuilt and
-    validated), for tables made later from the stored files; ``time_limited`` is the file's ``time_limit``."""
+    validated), for tables made later from the stored files; ``time_limited`` is the file's ``time_limit``,
+    ``in_tuning_program`` its ``tuning.joint`` (the reported seeds ran inside the tuning program)."""
     config = _config_class(record["algo"])(**{k: _as_tuples(v) for k, v in record["config"].items()})
     episodes, budget = int(record["episodes"]), int(record["step_budget"])
     run = Run(
@@ -779,6 +780,7 @@ def stored_run(record: Mapping[str, Any], time_limited: bool) -> Run:
         time_limited=time_limited,
         episode_steps=None if time_limited else budget // episodes,
         step_scale=record.get("step_scale"),
+        in_tuning_program=in_tuning_program,
     )
     if run.step_budget != budget:
         raise ValueError(f"{run.task} {run.algo}: step_budget {budget} is not {episodes} budgeted episodes")
