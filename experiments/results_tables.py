@@ -864,6 +864,17 @@ def _budget_text(comparison: StoredComparison) -> str:
     return f"{budgets}; {limit}; {tuned}"
 
 
+def _budget_words(comparison: StoredComparison) -> str:
+    """``at the paper's budgets`` when every task ran the paper's episodes, else says which did not."""
+    short = [
+        f"{task} {run.episodes:,} of {compare.TASKS[task].paper_episodes:,}"
+        for task, by_algo in comparison.results.items()
+        for run in [next(iter(by_algo.values())).run]
+        if run.episodes != compare.TASKS[task].paper_episodes
+    ]
+    return "at the paper's budgets" if not short else f"below the paper's budgets (episodes: {', '.join(short)})"
+
+
 def _seeds_text(comparison: StoredComparison) -> str:
     tuning = comparison.cfg["tuning"]
     tuned = "" if tuning is None else f" (tuning: seeds {_seed_list(tuning['seeds'])})"
@@ -923,7 +934,7 @@ def paper_verdicts(
         pooled = counts["p_episodes"]
         verdicts.append(
             {
-                "claim": f'"RIS-off-PAC/PNAC beat A3C, PPO, PG" (Tables 1, 2) at the paper\'s budgets, {reading}',
+                "claim": f'"RIS-off-PAC/PNAC beat A3C, PPO, PG" (Tables 1, 2) {_budget_words(comparison)}, {reading}',
                 "verdict": _beat_verdict(seed["for"], seed["against"], seed["defined"]),
                 "evidence": f"of {len(rows)} tests of the paper's learners against its baselines, on seed means "
                 f"{seed['defined']} defined, {seed['raw']} below 0.05 raw, {seed['for']} for and {seed['against']} "
