@@ -80,29 +80,48 @@ def _cells(table: str) -> list[list[str]]:
     return [[c.strip() for c in line.split("|")[1:-1]] for line in table.splitlines()[2:]]
 
 
+def _limit_text(folder, task):
+    """The time-limit cell the builder writes for ``task``'s rows of the comparison in ``folder``."""
+    comparison = builder.load_comparison(folder)
+    return comparison.limit_text(next(iter(comparison.results[task].values())).run)
+
+
 def test_paper_budget_tables_agree_with_the_raw_arrays_and_with_what_the_comparison_wrote(rebuilt):
-    """Table 1 from the npz by plain NumPy/SciPy, and against table1.csv and tuning.csv (written by compare.py)."""
-    rows = {(r[1].split(":")[0], r[2]): r for r in _cells(rebuilt["paper_table1"]) if r[0] == "200 steps"}
-    written = {(r["task"], r["label"]): r for r in builder._read_csv(PAPER_LIMIT / "table1.csv")}
-    picked = {
-        (r["task"], r["label"]): r for r in builder._read_csv(PAPER_LIMIT / "tuning.csv") if r["picked"] == "True"
-    }
-    assert set(rows) == set(written) == set(picked)
-    for (task, label), row in rows.items():
-        algo = written[(task, label)]["algo"]
-        with np.load(PAPER_LIMIT / f"runs_{task}_{algo}.npz") as data:
-            seed_means = np.nanmean(data["recent_returns"].astype(np.float64), axis=1)
-            final = data["eval_return"][:, -1].astype(np.float64)
-        with np.load(PAPER_LIMIT / f"tune_{task}_{algo}.npz") as data:
-            evals, scales = data["eval_return"].astype(np.float64), data["step_scale"]
-        half = scipy.stats.t.ppf(0.975, seed_means.size - 1) * seed_means.std(ddof=1) / np.sqrt(seed_means.size)
-        assert row[5] == f"{seed_means.mean():.1f} ± {half:.1f}"
-        assert row[5].split(" ± ")[0] == f"{float(written[(task, label)]['last100_mean']):.1f}"
-        assert row[6].split(" ± ")[0] == f"{final.mean():.1f}"
-        tail = evals[:, -max(1, evals.shape[1] // 4) :].mean(axis=1)
-        unique = list(dict.fromkeys(scales.tolist()))
-        best = unique[int(np.argmax([tail[scales == s].mean() for s in unique]))]
-        assert row[4].startswith(f"{best:g}:") and float(picked[(task, label)]["step_scale"]) == best
+    """Table 1 from the npz by plain NumPy/SciPy, and against table1.csv and tuning.csv (written by compare.py), for
+    every stored comparison folder."""
+    rows = {(r[0], r[1].split(":")[0], r[2]): r for r in _cells(rebuilt["paper_table1"])}
+    expected = set()
+    for folder in builder.comparison_folders():
+        config = json.loads((folder / "config.json").read_text())
+        written = {(r["task"], r["label"]): r for r in builder._read_csv(folder / "table1.csv")}
+        tuned = config["tuning"] is not None
+        picked = {}
+        if tuned:
+            picked = {
+                (r["task"], r["label"]): r for r in builder._read_csv(folder / "tuning.csv") if r["picked"] == "True"
+            }
+            assert set(written) == set(picked)
+        for task, label in written:
+            row = rows[(_limit_text(folder, task), task, label)]
+            expected.add((row[0], task, label))
+            algo = written[(task, label)]["algo"]
+            with np.load(folder / f"runs_{task}_{algo}.npz") as data:
+                seed_means = np.nanmean(data["recent_returns"].astype(np.float64), axis=1)
+                final = data["eval_return"][:, -1].astype(np.float64)
+            half = scipy.stats.t.ppf(0.975, seed_means.size - 1) * seed_means.std(ddof=1) / np.sqrt(seed_means.size)
+            assert row[5] == f"{seed_means.mean():.1f} ± {half:.1f}"
+            assert row[5].split(" ± ")[0] == f"{float(written[(task, label)]['last100_mean']):.1f}"
+            assert row[6].split(" ± ")[0] == f"{final.mean():.1f}"
+            if not tuned:
+                continue
+            with np.load(folder / f"tune_{task}_{algo}.npz") as data:
+                evals, scales, seeds = data["eval_return"].astype(np.float64), data["step_scale"], data["seed"]
+            on_tuning_seeds = np.isin(seeds, config["tuning"]["seeds"])  # joint tuning: the reported seeds ran too
+            tail = evals[:, -max(1, evals.shape[1] // 4) :].mean(axis=1)
+            unique = list(dict.fromkeys(scales.tolist()))
+            best = unique[int(np.argmax([tail[(scales == s) & on_tuning_seeds].mean() for s in unique]))]
+            assert row[4].startswith(f"{best:g}:") and float(picked[(task, label)]["step_scale"]) == best
+    assert set(rows) == expected
 
 
 def test_ppo_peer_table_agrees_with_the_summary_the_benchmark_wrote(rebuilt):
@@ -153,19 +172,24 @@ def test_stored_run_rebuilds_the_run_that_saved_each_program():
 
 def test_paper_budget_table2_agrees_with_what_the_comparison_wrote(rebuilt):
     """Raw p-values and probabilities of improvement as compare.py wrote them (table2.csv and
-    probability_of_improvement.csv); the Holm column by its definition over the table's defined p-values."""
-    tests = builder._read_csv(PAPER_LIMIT / "table2.csv")
-    poi = {
-        (r["task"], r["ris_algo"], r["baseline"], r["score"]): r
-        for r in builder._read_csv(PAPER_LIMIT / "probability_of_improvement.csv")
-    }
-    rows = [r for r in _cells(rebuilt["paper_table2"]) if r[0] == "200 steps"]
-    assert [(r[1], r[2]) for r in rows] == [(t["task"], t["pair"]) for t in tests]
-    seed_p = np.array([float(t["p_seed_means"]) for t in tests])
+    probability_of_improvement.csv) in every stored folder; the Holm column by its definition over every defined
+    seed-level p-value of the table."""
+    rows = {(r[0], r[1], r[2]): r for r in _cells(rebuilt["paper_table2"])}
+    tests, poi = {}, {}
+    for folder in builder.comparison_folders():
+        for t in builder._read_csv(folder / "table2.csv"):
+            tests[(_limit_text(folder, t["task"]), t["task"], t["pair"])] = t
+        for r in builder._read_csv(folder / "probability_of_improvement.csv"):
+            if r["task"] == "all":  # the task average: not in the table
+                continue
+            poi[(_limit_text(folder, r["task"]), r["task"], r["ris_algo"], r["baseline"], r["score"])] = r
+    assert set(rows) == set(tests)
+    seed_p = np.array([float(t["p_seed_means"]) for t in tests.values()])
     defined = np.sort(seed_p[~np.isnan(seed_p)])
-    for row, test in zip(rows, tests, strict=True):
-        for cell, key in ((row[3], "p_episodes"), (row[4], "p_seed_means")):
-            p = float(test[key])
+    for key, test in tests.items():
+        row = rows[key]
+        for cell, column in ((row[3], "p_episodes"), (row[4], "p_seed_means")):
+            p = float(test[column])
             assert cell == "n/a (all values equal)" if np.isnan(p) else cell.startswith(f"{p:.3g} / "), (cell, p)
         p = float(test["p_seed_means"])
         if not np.isnan(p):  # Holm: max over the smaller-or-equal p of (m - rank) p, capped at 1
@@ -173,6 +197,6 @@ def test_paper_budget_table2_agrees_with_what_the_comparison_wrote(rebuilt):
             holm = min(1.0, max((defined.size - j) * defined[j] for j in range(rank)))
             assert row[4].split(" / ")[1].split(" (")[0] == f"{holm:.3g}"
         for cell, score in ((row[5], "last100"), (row[6], "final_eval")):
-            r = poi[(test["task"], test["ris_algo"], test["baseline"], score)]
+            r = poi[(key[0], test["task"], test["ris_algo"], test["baseline"], score)]
             expected = f"{float(r['probability']):.2f} [{float(r['ci_low']):.2f}, {float(r['ci_high']):.2f}]"
             assert cell == expected
