@@ -326,8 +326,7 @@ class Run:
     Attributes:
       task, algo: names.
       env: the ``envs`` name it runs on.
-      config: ``TrainConfig`` or a baseline config, fully resolved.
-      beta: the RIS beta (None where not used).
+      config: ``TrainConfig`` or a baseline config, fully resolved (a RIS learner's beta is ``config.beta``).
       episodes: the budget in episodes; ``step_budget = episodes * episode_steps``.
       time_limit: the environment's time limit (Gymnasium's).
       planned_env_steps: steps the program takes (the budget rounded down to whole updates and chunks).
@@ -341,7 +340,6 @@ class Run:
     algo: str
     env: str
     config: Any
-    beta: float | None
     episodes: int
     time_limit: int
     planned_env_steps: int
@@ -350,6 +348,11 @@ class Run:
     episode_steps: int | None = None
     step_scale: float | None = None
     in_tuning_program: bool = False
+
+    @property
+    def beta(self) -> float | None:
+        """The RIS beta of this run (None for a learner without one)."""
+        return float(self.config.beta) if ALGORITHMS[self.algo].uses_beta else None
 
     @property
     def step_budget(self) -> int:
@@ -475,12 +478,10 @@ def plan_runs(spec: ComparisonSpec) -> list[Run]:
                 if override.applies(algo, task_name):
                     values[override.field] = override.value
                     notes.append(f"{override.field}={override.value!r} ({override.source})")
-            beta = None
             if ALGORITHMS[algo].uses_beta:
                 if algo not in betas:
                     raise ValueError(f"no beta given for {algo}")
-                beta = float(betas[algo])
-                values["beta"] = beta
+                values["beta"] = float(betas[algo])
             common = dict(env=env, total_steps=step_budget, eval_episodes=spec.eval_episodes, num_logs=1)
             try:
                 probe = cls(**common, **values)
@@ -506,7 +507,6 @@ def plan_runs(spec: ComparisonSpec) -> list[Run]:
                     algo,
                     env,
                     config,
-                    beta,
                     episodes[task_name],
                     time_limit,
                     planned,
@@ -772,7 +772,6 @@ def stored_run(record: Mapping[str, Any], time_limited: bool, in_tuning_program:
         algo=record["algo"],
         env=record["env"],
         config=config,
-        beta=record["beta"],
         episodes=episodes,
         time_limit=int(record["time_limit"]),
         planned_env_steps=int(record["planned_env_steps"]),

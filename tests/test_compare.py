@@ -232,7 +232,7 @@ def test_saved_result_is_not_reused_for_another_run(saved, tmp_path, caplog):
     run = saved["runs"][0]
     good = saved["out"] / f"runs_{run.task}_{run.algo}.npz"
     path = tmp_path / good.name
-    other_beta = dataclasses.replace(run, beta=0.9, config=dataclasses.replace(run.config, beta=0.9))
+    other_beta = dataclasses.replace(run, config=dataclasses.replace(run.config, beta=0.9))
     for other_run, seeds in ((run, (0, 1, 2)), (other_beta, SEEDS)):
         shutil.copy(good, path)
         assert compare.load_result(path, run, SEEDS) is not None
