@@ -249,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         "argv": sys.argv,
         "config": {"runs": args.runs, "num_envs": args.num_envs},
     }
-    train = jax.vmap(make_train(config))
+    train = make_train(config)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.runs))
     betas = jnp.linspace(0.0, 1.0, args.runs)
     programs = {
@@ -258,7 +258,11 @@ def main(argv: list[str] | None = None) -> int:
             (jax.random.PRNGKey(0),),
             config.num_updates,
         ),
-        args.algo: (lambda k, b: train(k, config.hyperparams(beta=b))[1], (keys, betas), config.updates_per_log),
+        args.algo: (
+            jax.vmap(lambda k, b: train(k, config.hyperparams(beta=b))[1]),
+            (keys, betas),
+            config.updates_per_log,
+        ),
     }
     for label, (fn, fn_args, per_loop) in programs.items():
         result = profile(fn, fn_args, per_loop, config.num_updates)

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs import spaces
+from envs import prng, spaces
 from envs.core import Environment
 
 _VERSIONS = {"v0": 200, "v1": 500}
@@ -87,7 +87,7 @@ class CartPole(Environment[CartPoleState, CartPoleParams]):
         return CartPoleParams(max_steps_in_episode=_VERSIONS[self.version])
 
     def reset_env(self, key: jax.Array, params: CartPoleParams) -> tuple[jax.Array, CartPoleState]:
-        x, x_dot, theta, theta_dot = jax.random.uniform(key, (4,), jnp.float32, -params.reset_bound, params.reset_bound)
+        x, x_dot, theta, theta_dot = prng.uniform(key, (4,), -params.reset_bound, params.reset_bound)
         state = CartPoleState(x, x_dot, theta, theta_dot, jnp.zeros((), jnp.int32))
         return self.get_obs(state), state
 

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs import spaces
+from envs import prng, spaces
 
 EnvState = TypeVar("EnvState")
 EnvParams = TypeVar("EnvParams")
@@ -273,7 +273,8 @@ class AutoReset(Environment):
         """
         if params is None:
             params = self.default_params
-        key_step, key_reset = jax.random.split(key)
+        # prng.split is jax.random.split bit for bit, without the rolled loop of one (envs.prng).
+        key_step, key_reset = prng.split(key)
         obs, env_state, reward, terminated, truncated, info = self.env.step(key_step, state.env_state, action, params)
         clashing = set(info) & set(self._ADDED_INFO)
         if clashing:

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs import spaces
+from envs import prng, spaces
 from envs.core import Environment
 
 REWARD_THRESHOLD = -110.0
@@ -76,7 +76,7 @@ class MountainCar(Environment[MountainCarState, MountainCarParams]):
             raise ValueError(f"MountainCar-v0: reset_low ({low}) must not exceed reset_high ({high})")
 
     def reset_env(self, key: jax.Array, params: MountainCarParams) -> tuple[jax.Array, MountainCarState]:
-        position = jax.random.uniform(key, (), jnp.float32, params.reset_low, params.reset_high)
+        position = prng.uniform(key, (), params.reset_low, params.reset_high)
         state = MountainCarState(position, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32))
         return self.get_obs(state), state
 

@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs import spaces
+from envs import prng, spaces
 from envs.core import Environment
 
 
@@ -84,7 +84,7 @@ class Pendulum(Environment[PendulumState, PendulumParams]):
 
     def reset_env(self, key: jax.Array, params: PendulumParams) -> tuple[jax.Array, PendulumState]:
         high = jnp.array([params.reset_theta_bound, params.reset_theta_dot_bound], jnp.float32)
-        theta, theta_dot = jax.random.uniform(key, (2,), jnp.float32, -high, high)
+        theta, theta_dot = prng.uniform(key, (2,), -high, high)
         state = PendulumState(theta, theta_dot, jnp.zeros((), jnp.int32))
         return self.get_obs(state), state
 

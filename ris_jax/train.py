@@ -45,7 +45,8 @@ import optax
 
 import envs
 from ris_jax import behaviour as behaviour_lib
-from ris_jax import loop, losses, natural_gradient, networks, policies, rng, weights
+from envs import prng
+from ris_jax import loop, losses, natural_gradient, networks, policies, weights
 from ris_jax.config import HyperParams, TrainConfig
 from ris_jax.episodes import EpisodeTally, RecentReturns
 from ris_jax.evaluation import evaluate_policy
@@ -207,12 +208,6 @@ class _ChunkSums:
         return cls(EpisodeTally.zeros(), z, z, jnp.full((), -jnp.inf), z, z, z, z, jnp.zeros((), jnp.int32))
 
 
-def _uniform_from_bits(bits: jax.Array) -> jax.Array:
-    """uint32 bits -> float32 in [0, 1), as ``jax.random.uniform`` converts them (23 mantissa bits)."""
-    mantissa = jax.lax.shift_right_logical(bits, jnp.uint32(32 - 23)) | jnp.uint32(0x3F800000)
-    return jax.lax.bitcast_convert_type(mantissa, jnp.float32) - 1.0
-
-
 def _step_randomness(
     key: chex.PRNGKey, num_envs: int, num_uniforms: int
 ) -> tuple[chex.PRNGKey, chex.PRNGKey, jax.Array]:
@@ -221,24 +216,22 @@ def _step_randomness(
     Each ``jax.random`` call costs a rolled Threefry loop on CPU, and the
     several of one step cost more than the learner's update (BENCHMARKS.md,
     "Where RIS-off-PAC's time goes"); raw ``uint32`` keys (``jax.random.PRNGKey``)
-    and typed Threefry keys therefore draw through the fused ``rng.threefry_bits``,
-    other typed keys through ``jax.random.bits``. The keys are hash outputs on
+    and typed Threefry keys therefore draw through the fused ``envs.prng.threefry_bits``
+    (the same bits as ``jax.random.bits``), other keys through ``jax.random.bits``. The keys are hash outputs on
     distinct counters, as ``jax.random.split`` makes them.
     """
     typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
     data = jax.random.key_data(key) if typed else key
     key_width = data.shape[-1]
     shape = (num_envs + 1, key_width + num_uniforms)
-    if data.shape == (2,) and (not typed or str(jax.random.key_impl(key)) == "threefry2x32"):
-        bits = rng.threefry_bits(data, shape)
-    else:
-        bits = jax.random.bits(key, shape, jnp.uint32)
+    fused = prng.fused_key_data(key)
+    bits = jax.random.bits(key, shape, jnp.uint32) if fused is None else prng.threefry_bits(fused, shape)
 
     def as_key(key_data):
         return jax.random.wrap_key_data(key_data, impl=jax.random.key_impl(key)) if typed else key_data
 
     next_key, env_keys = as_key(bits[num_envs, :key_width]), as_key(bits[:num_envs, :key_width])
-    return next_key, env_keys, _uniform_from_bits(bits[:num_envs, key_width:])
+    return next_key, env_keys, prng.unit_uniform_from_bits(bits[:num_envs, key_width:])
 
 
 def _actor_optimizer(config: TrainConfig, hyper: HyperParams) -> optax.GradientTransformation:

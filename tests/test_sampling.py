@@ -1,5 +1,6 @@
-"""The learner's one-draw randomness: fused Threefry bits equal jax.random's, and sampling from given
-uniforms gives the distributions it claims (against NumPy float64 and SciPy)."""
+"""The fused randomness: envs.prng's bits, splits and uniforms equal jax.random's bit for bit (so the
+environments' resets and AutoReset keep their random streams), and sampling from given uniforms
+gives the distributions it claims (against NumPy float64 and SciPy)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ris_jax import behaviour, rng
+from envs import prng
+from ris_jax import behaviour
 from ris_jax.policies import Categorical, DiagGaussian
 from ris_jax.train import _step_randomness
 
@@ -24,13 +26,52 @@ def _grid() -> jnp.ndarray:
 def test_threefry_bits_equal_jax_random_bits(seed, shape):
     key = jax.random.PRNGKey(seed)
     np.testing.assert_array_equal(
-        np.asarray(rng.threefry_bits(key, shape)), np.asarray(jax.random.bits(key, shape, jnp.uint32))
+        np.asarray(prng.threefry_bits(key, shape)), np.asarray(jax.random.bits(key, shape, jnp.uint32))
     )
 
 
 def test_threefry_bits_refuse_counts_beyond_32_bits():
     with pytest.raises(ValueError, match="shape"):
-        rng.threefry_bits(jax.random.PRNGKey(0), (2**16, 2**16))
+        prng.threefry_bits(jax.random.PRNGKey(0), (2**16, 2**16))
+
+
+KEYS = jnp.arange(37, dtype=jnp.uint32) * jnp.uint32(2654435761)  # 37 seeds spread over uint32
+
+
+@pytest.mark.parametrize("num", [1, 2, 3, 64])
+def test_split_equals_jax_random_split_for_raw_and_typed_keys_under_jit_and_vmap(num):
+    raw = jax.vmap(jax.random.PRNGKey)(KEYS)
+    fused = jax.jit(jax.vmap(lambda k: prng.split(k, num)))(raw)
+    np.testing.assert_array_equal(np.asarray(fused), np.asarray(jax.vmap(lambda k: jax.random.split(k, num))(raw)))
+    typed = jax.vmap(jax.random.key)(KEYS)
+    fused_typed = jax.jit(jax.vmap(lambda k: prng.split(k, num)))(typed)
+    assert jax.random.key_impl(fused_typed) == jax.random.key_impl(typed) and fused_typed.shape == (37, num)
+    np.testing.assert_array_equal(np.asarray(jax.random.key_data(fused_typed)), np.asarray(fused))
+
+
+@pytest.mark.parametrize(
+    "shape, minval, maxval",
+    [((), 0.0, 1.0), ((4,), -0.05, 0.05), ((2,), jnp.array([-3.0, -1.0]), jnp.array([3.0, 1.0])), ((3, 5), -0.6, -0.4)],
+)
+def test_uniform_equals_jax_random_uniform_bit_for_bit(shape, minval, maxval):
+    raw = jax.vmap(jax.random.PRNGKey)(KEYS)
+    fused = jax.jit(jax.vmap(lambda k: prng.uniform(k, shape, minval, maxval)))(raw)
+    expected = jax.jit(jax.vmap(lambda k: jax.random.uniform(k, shape, jnp.float32, minval, maxval)))(raw)
+    assert fused.dtype == jnp.float32 and fused.shape == (37, *shape)
+    np.testing.assert_array_equal(np.asarray(fused), np.asarray(expected))
+    typed = jax.vmap(jax.random.key)(KEYS)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(lambda k: prng.uniform(k, shape, minval, maxval))(typed)), fused)
+
+
+def test_split_and_uniform_fall_back_to_jax_random_for_other_keys():
+    rbg = jax.random.key(7, impl="rbg")
+    assert prng.fused_key_data(rbg) is None
+    np.testing.assert_array_equal(
+        np.asarray(jax.random.key_data(prng.split(rbg, 3))), np.asarray(jax.random.key_data(jax.random.split(rbg, 3)))
+    )
+    np.testing.assert_array_equal(
+        np.asarray(prng.uniform(rbg, (5,), -1.0, 2.0)), np.asarray(jax.random.uniform(rbg, (5,), jnp.float32, -1.0, 2.0))
+    )
 
 
 def test_step_randomness_same_stream_for_raw_and_typed_threefry_keys_and_uniforms_in_unit_interval():
