@@ -194,7 +194,7 @@ def _self_times(trace_dir: str) -> collections.Counter:
     return totals
 
 
-def profile(fn: Any, args: tuple, updates_per_loop: int, updates_total: int) -> dict[str, Any]:
+def profile(fn: Any, args: tuple, updates_per_loop: int, updates_total: int, top: int) -> dict[str, Any]:
     compiled = jax.jit(fn).lower(*args).compile()
     jax.block_until_ready(compiled(*args))
     attribution = Attribution(compiled.as_text(), updates_per_loop)
@@ -211,10 +211,25 @@ def profile(fn: Any, args: tuple, updates_per_loop: int, updates_total: int) -> 
     total = sum(by_piece.values())
     thunks = attribution.thunks_per_update()
     pieces = sorted(set(by_piece) | set(thunks), key=lambda p: -by_piece.get(p, 0))
+    inside = [
+        (name, ns)
+        for name, ns in self_ns.items()
+        if attribution.piece_of.get(name, Attribution.OUTSIDE) != Attribution.OUTSIDE
+    ]
     return {
         "traced_call_s": traced_s,
         "thunk_time_s": total / 1e9,
         "thunks_per_update": sum(thunks.values()),
+        # The costliest thunks of the update loop: which fusion, dot or copy the time is in.
+        "top_thunks": [
+            {
+                "thunk": name,
+                "piece": attribution.piece_of[name],
+                "share": ns / total,
+                "us_per_update": ns / 1e3 / updates_total,
+            }
+            for name, ns in sorted(inside, key=lambda item: -item[1])[:top]
+        ],
         "pieces": [
             {
                 "piece": p,
@@ -233,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=16, help="vmapped runs (betas in [0, 1])")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--steps-per-run", type=int, default=32_768)
+    p.add_argument("--top", type=int, default=12, help="costliest thunks of the update loop to list")
     p.add_argument("--out", type=Path, default=None, help="JSON output path")
     args = p.parse_args(argv)
     config = TrainConfig(
@@ -265,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         ),
     }
     for label, (fn, fn_args, per_loop) in programs.items():
-        result = profile(fn, fn_args, per_loop, config.num_updates)
+        result = profile(fn, fn_args, per_loop, config.num_updates, args.top)
         results[label] = result
         print(f"{label}: traced call {result['traced_call_s']:.3f} s, {result['thunks_per_update']} thunks per update")
         print(f"  {'piece':<36} {'share':>6} {'us/update':>10} {'thunks/update':>14}")
@@ -273,6 +289,9 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"  {row['piece']:<36} {100 * row['share']:5.1f}% {row['us_per_update']:10.1f} {row['thunks_per_update']:14d}"
             )
+        print("  costliest thunks of the update loop:")
+        for row in result["top_thunks"]:
+            print(f"    {row['thunk']:<44} {100 * row['share']:5.1f}% {row['us_per_update']:8.1f} us  {row['piece']}")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))

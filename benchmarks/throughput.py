@@ -40,6 +40,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import envs  # noqa: E402
+from envs import prng  # noqa: E402
+from ris_jax import policies  # noqa: E402
 from ris_jax.config import TrainConfig  # noqa: E402
 from ris_jax.train import make_train  # noqa: E402
 
@@ -66,20 +68,27 @@ def timed(fn: Callable, *args: Any) -> dict[str, float]:
 
 
 def env_limit_program(env_name: str, batch: int, steps: int) -> Callable[[jax.Array], jax.Array]:
-    """``rollout(key)``: ``steps`` steps of ``batch`` auto-resetting envs with uniform random actions, in one lax.scan."""
+    """``rollout(key)``: ``steps`` steps of ``batch`` auto-resetting envs with uniform random actions, in one lax.scan.
+
+    Each step's randomness (the envs' keys and the actions' uniforms) is one fused
+    draw (``envs.prng.threefry_bits``), as the learner draws its own: drawn through
+    ``jax.random`` (a rolled loop per call on CPU), the limit program spent most of
+    its time in the PRNG and measured the PRNG, not the environment (BENCHMARKS.md, issue 14).
+    """
     base, params = envs.make(env_name)
     env = envs.AutoReset(base)
-    space = base.action_space(params)
+    dist = policies.distribution_for(base.action_space(params))
+    key_width = 2  # a raw uint32 key
 
     def rollout(key):
         obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, batch), params)
 
-        def step(carry, key):
+        def step(carry, step_key):
             state, total = carry
-            act_key, step_key = jax.random.split(key)
-            actions = jax.vmap(space.sample)(jax.random.split(act_key, batch))
+            bits = prng.threefry_bits(step_key, (batch, key_width + dist.num_uniforms))
+            actions = jax.vmap(dist.uniform_from_uniforms)(prng.unit_uniform_from_bits(bits[:, key_width:]))
             obs, state, reward, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(step_key, batch), state, actions, params
+                bits[:, :key_width], state, actions, params
             )
             # Fold the observations into the output so that XLA cannot drop their computation.
             return (state, total + jnp.sum(reward) + 0.0 * jnp.sum(obs)), None

@@ -101,9 +101,11 @@ def split(key: jax.Array, num: int = 2) -> jax.Array:
     data = fused_key_data(key)
     if data is None:
         return jax.random.split(key, num)
-    counters = _counters(num, (num,))
-    word0, word1 = threefry2x32(data, jnp.zeros_like(counters), counters)
-    keys = jnp.stack([word0, word1], axis=-1)
+    _counters(num, (num,))
+    zero = jnp.zeros((), jnp.uint32)
+    # One hash per child, stacked: a caller that uses only some of the children (AutoReset's
+    # step key is unused by deterministic dynamics) lets XLA drop the others' hashes.
+    keys = jnp.stack([jnp.stack(threefry2x32(data, zero, jnp.uint32(i))) for i in range(num)])
     if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
         return jax.random.wrap_key_data(keys, impl=jax.random.key_impl(key))
     return keys

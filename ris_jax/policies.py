@@ -35,10 +35,14 @@ class Categorical:
     num_actions: int
 
     def log_prob(self, logits: jax.Array, action: jax.Array) -> jax.Array:
-        """log pi(a|s) for logits ``[A]`` and an integer action ``[]``; returns ``[]``."""
+        """log pi(a|s) for logits ``[A]`` and an integer action ``[]`` in ``[0, A)``; returns ``[]``."""
         chex.assert_shape(logits, (self.num_actions,))
         chex.assert_rank(action, 0)
-        return jax.nn.log_softmax(logits)[action]
+        # A masked sum, not an index: batched, an index is a gather, which XLA's CPU
+        # backend runs as a slow kernel of its own (BENCHMARKS.md, issue 14); the sum
+        # adds zeros to the one selected entry, so the value is the same.
+        chosen = jnp.arange(self.num_actions) == action
+        return jnp.sum(jnp.where(chosen, jax.nn.log_softmax(logits), 0.0))
 
     def log_probs(self, logits: jax.Array) -> jax.Array:
         """log pi(.|s) for every action: ``[A]``."""

@@ -44,8 +44,8 @@ import jax.numpy as jnp
 import optax
 
 import envs
-from ris_jax import behaviour as behaviour_lib
 from envs import prng
+from ris_jax import behaviour as behaviour_lib
 from ris_jax import loop, losses, natural_gradient, networks, policies, weights
 from ris_jax.config import HyperParams, TrainConfig
 from ris_jax.episodes import EpisodeTally, RecentReturns

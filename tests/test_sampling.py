@@ -70,7 +70,8 @@ def test_split_and_uniform_fall_back_to_jax_random_for_other_keys():
         np.asarray(jax.random.key_data(prng.split(rbg, 3))), np.asarray(jax.random.key_data(jax.random.split(rbg, 3)))
     )
     np.testing.assert_array_equal(
-        np.asarray(prng.uniform(rbg, (5,), -1.0, 2.0)), np.asarray(jax.random.uniform(rbg, (5,), jnp.float32, -1.0, 2.0))
+        np.asarray(prng.uniform(rbg, (5,), -1.0, 2.0)),
+        np.asarray(jax.random.uniform(rbg, (5,), jnp.float32, -1.0, 2.0)),
     )
 
 
