@@ -32,6 +32,7 @@ import numpy as np
 _ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
 _PARITY = np.uint32(0x1BD11BDA)
 _FLOAT32_MANTISSA_BITS = 23
+_SEPARATE_CHILDREN = 4  # up to this many children, split hashes each apart (see split)
 
 
 def _rotate_left(x: jax.Array, distance: int) -> jax.Array:
@@ -101,11 +102,14 @@ def split(key: jax.Array, num: int = 2) -> jax.Array:
     data = fused_key_data(key)
     if data is None:
         return jax.random.split(key, num)
-    _counters(num, (num,))
-    zero = jnp.zeros((), jnp.uint32)
-    # One hash per child, stacked: a caller that uses only some of the children (AutoReset's
-    # step key is unused by deterministic dynamics) lets XLA drop the others' hashes.
-    keys = jnp.stack([jnp.stack(threefry2x32(data, zero, jnp.uint32(i))) for i in range(num)])
+    counters = _counters(num, (num,))
+    if num <= _SEPARATE_CHILDREN:
+        # One hash per child, stacked: a caller that uses only some of the children (AutoReset's
+        # step key is unused by deterministic dynamics) lets XLA drop the others' hashes.
+        zero = jnp.zeros((), jnp.uint32)
+        keys = jnp.stack([jnp.stack(threefry2x32(data, zero, counters[i])) for i in range(num)])
+    else:
+        keys = jnp.stack(threefry2x32(data, jnp.zeros_like(counters), counters), axis=-1)
     if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
         return jax.random.wrap_key_data(keys, impl=jax.random.key_impl(key))
     return keys
@@ -129,3 +133,16 @@ def _fused_uniform(data: jax.Array, shape: tuple[int, ...], minval: jax.Array, m
     unit = unit_uniform_from_bits(threefry_bits(data, shape))
     # The same affine map and lower clamp as jax.random.uniform (rounding can fall below minval).
     return jnp.maximum(minval, unit * (maxval - minval) + minval)
+
+
+def categorical(key: jax.Array, logits: jax.Array) -> jax.Array:
+    """``jax.random.categorical(key, logits)`` for logits ``[A]``, bit for bit: an int32 ``[]`` in ``[0, A)``.
+
+    The Gumbel-max draw of ``jax.random`` in its default ("low") mode:
+    ``argmax(logits - log(-log(u)))`` with ``u`` uniform in ``[tiny, 1)``.
+    """
+    chex.assert_rank(logits, 1)
+    if fused_key_data(key) is None or jax.config.jax_high_dynamic_range_gumbel or logits.dtype != jnp.float32:
+        return jax.random.categorical(key, logits).astype(jnp.int32)
+    u = uniform(key, logits.shape, jnp.finfo(jnp.float32).tiny, 1.0)
+    return jnp.argmax(-jnp.log(-jnp.log(u)) + logits).astype(jnp.int32)

@@ -9,6 +9,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from envs import prng
+
 
 def evaluate_policy(
     key: chex.PRNGKey,
@@ -31,10 +33,12 @@ def evaluate_policy(
       length of each episode, ended by termination or by the time limit.
 
     Uses a ``lax.while_loop`` that stops once every episode has ended, so early
-    in training, when episodes are short, evaluation is cheap.
+    in training, when episodes are short, evaluation is cheap. Keys are split
+    by ``envs.prng.split`` (``jax.random.split``'s keys, without the rolled loop
+    that each ``jax.random`` call costs on CPU).
     """
-    reset_key, loop_key = jax.random.split(key)
-    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(reset_key, num_episodes), env_params)
+    reset_key, loop_key = prng.split(key)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(prng.split(reset_key, num_episodes), env_params)
     zeros = jnp.zeros((num_episodes,), jnp.float32)
     carry = (loop_key, obs, state, zeros, jnp.zeros((num_episodes,), jnp.int32), jnp.zeros((num_episodes,), bool))
 
@@ -43,10 +47,10 @@ def evaluate_policy(
 
     def step(carry):
         key, obs, state, returns, lengths, done = carry
-        key, act_key, step_key = jax.random.split(key, 3)
-        actions = jax.vmap(act)(jax.random.split(act_key, num_episodes), obs)
+        key, act_key, step_key = prng.split(key, 3)
+        actions = jax.vmap(act)(prng.split(act_key, num_episodes), obs)
         next_obs, next_state, reward, terminated, truncated, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-            jax.random.split(step_key, num_episodes), state, actions, env_params
+            prng.split(step_key, num_episodes), state, actions, env_params
         )
         live = ~done
         returns = returns + jnp.where(live, reward, 0.0)

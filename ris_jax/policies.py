@@ -24,6 +24,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from envs import prng
+
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
 
@@ -51,7 +53,7 @@ class Categorical:
 
     def sample(self, key: chex.PRNGKey, logits: jax.Array) -> jax.Array:
         chex.assert_shape(logits, (self.num_actions,))
-        return jax.random.categorical(key, logits).astype(jnp.int32)
+        return prng.categorical(key, logits)
 
     def mode(self, logits: jax.Array) -> jax.Array:
         return jnp.argmax(logits).astype(jnp.int32)

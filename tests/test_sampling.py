@@ -126,3 +126,12 @@ def test_gaussian_sample_from_uniforms_is_the_normal_quantile():
     assert np.all(np.isfinite(got))  # u = 0 is moved inside (0, 1), not sent to -inf
     box = np.asarray(jax.vmap(dist.uniform_from_uniforms)(u))
     np.testing.assert_allclose(box, -2.0 + 4.0 * np.float64(u), rtol=1e-6)
+
+
+def test_categorical_equals_jax_random_categorical_bit_for_bit():
+    logits = jnp.array([[0.3, -1.2, 2.0, 0.0], [0.0, 0.0, 0.0, 0.0], [-30.0, 5.0, -30.0, -30.0]], jnp.float32)
+    raw = jax.vmap(jax.random.PRNGKey)(KEYS)
+    got = jax.jit(jax.vmap(jax.vmap(prng.categorical, in_axes=(None, 0)), in_axes=(0, None)))(raw, logits)
+    expected = jax.vmap(jax.vmap(jax.random.categorical, in_axes=(None, 0)), in_axes=(0, None))(raw, logits)
+    assert got.dtype == jnp.int32
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(expected))
