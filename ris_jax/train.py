@@ -384,8 +384,9 @@ def make_learner(config: TrainConfig) -> Learner:
         next_obs, env_state, reward, terminated, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             env_keys, rs.env_state, model.env_action(actions), env_params
         )
-        # Bootstrap from the last observation of a finished episode, not the reset one.
-        boot_obs = normalize(jnp.where(info["episode_done"][:, None], info["final_observation"], next_obs))
+        # Bootstrap from the step's own observation: the last one of a finished episode, not the
+        # reset one (AutoReset's final_observation is next_obs wherever no episode ended).
+        boot_obs = normalize(info["final_observation"])
         discount = jax.vmap(losses.discount_from_flags, in_axes=(0, None))(terminated, config.gamma)
 
         rs, learned = update(model, rs, Batch(obs, actions, log_b, reward, discount, boot_obs))

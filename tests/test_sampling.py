@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+import envs
 from envs import prng
 from ris_jax import behaviour
 from ris_jax.policies import Categorical, DiagGaussian
@@ -135,3 +136,35 @@ def test_categorical_equals_jax_random_categorical_bit_for_bit():
     expected = jax.vmap(jax.vmap(jax.random.categorical, in_axes=(None, 0)), in_axes=(0, None))(raw, logits)
     assert got.dtype == jnp.int32
     np.testing.assert_array_equal(np.asarray(got), np.asarray(expected))
+
+
+def _jax_random_reset(name, key, params):
+    """The reset draw each classic environment made with jax.random before envs.prng: the reference."""
+    if name == "CartPole-v1":
+        return jax.random.uniform(key, (4,), jnp.float32, -params.reset_bound, params.reset_bound)
+    if name == "MountainCar-v0":
+        return jax.random.uniform(key, (1,), jnp.float32, params.reset_low, params.reset_high)
+    high = jnp.array([params.reset_theta_bound, params.reset_theta_dot_bound], jnp.float32)
+    return jax.random.uniform(key, (2,), jnp.float32, -high, high)
+
+
+@pytest.mark.parametrize("name", ["CartPole-v1", "MountainCar-v0", "Pendulum-v1"])
+def test_env_resets_and_autoreset_keep_jax_random_streams(name):
+    base, params = envs.make(name)
+    keys = jax.vmap(jax.random.PRNGKey)(KEYS)
+    _, state = jax.vmap(base.reset, in_axes=(0, None))(keys, params)
+    drawn = jnp.stack([x for x in jax.tree.leaves(state) if x.dtype == jnp.float32], axis=-1)
+    expected = jax.vmap(lambda k: _jax_random_reset(name, k, params))(keys)
+    if name == "MountainCar-v0":  # the velocity starts at 0; only the position is drawn
+        drawn = drawn[:, :1]
+    np.testing.assert_array_equal(np.asarray(drawn), np.asarray(expected))
+    # AutoReset resets a finished episode with the second key of jax.random.split(step key).
+    env = envs.AutoReset(base)
+    _, start = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    last = start.replace(env_state=start.env_state.replace(time=jnp.full_like(start.env_state.time, 10**6)))
+    action = jnp.zeros((37,), jnp.int32) if base.action_space(params).shape == () else jnp.zeros((37, 1))
+    step_keys = jax.vmap(jax.random.PRNGKey)(KEYS + 1)
+    _, after, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(step_keys, last, action, params)
+    reset_keys = jax.vmap(lambda k: jax.random.split(k)[1])(step_keys)
+    _, fresh = jax.vmap(base.reset, in_axes=(0, None))(reset_keys, params)
+    jax.tree.map(np.testing.assert_array_equal, after.env_state, fresh)
