@@ -1,7 +1,8 @@
 """Training throughput against the hardware limit: bare environment stepping vs RIS learners.
 
 For a total batch of B = runs x num_envs environments, three programs are timed:
-the bare environment (auto-resetting, uniform random actions: the limit), and
+the bare environment (auto-resetting, uniform random actions, each step's
+randomness in one fused draw: the limit), and
 RIS-off-PAC / RIS-off-PNAC training on the same B environments (the whole
 training program: acting, both updates, logging, evaluation). Compilation time
 (``jit(...).lower(...).compile()``) is reported apart from steady state (a
