@@ -1,4 +1,4 @@
-"""Fused Threefry: ``jax.random``'s bits, splits and uniforms, bit for bit, in one elementwise kernel.
+"""Fused Threefry: ``jax.random``'s bits, splits, uniforms and categorical draws, bit for bit, unrolled.
 
 ``jax.random`` lowers its Threefry hash on CPU as a rolled loop (5 iterations,
 each a few thunks plus copies of the loop state), so every ``jax.random`` call
@@ -12,11 +12,11 @@ out, which XLA fuses with its neighbours.
 
 With ``jax_threefry_partitionable`` on (JAX's default) and a Threefry key (raw
 ``uint32 [2]`` as ``jax.random.PRNGKey`` makes it, or typed as ``jax.random.key``
-makes it), ``threefry_bits``, ``split`` and ``uniform`` return exactly what
-``jax.random.bits``, ``jax.random.split`` and ``jax.random.uniform`` return
-(tested), so using them changes no random stream. For any other key (another
-implementation, the non-partitionable scheme) ``split`` and ``uniform`` call
-``jax.random``.
+makes it), ``threefry_bits``, ``split``, ``uniform`` and ``categorical`` return
+exactly what ``jax.random.bits``, ``split``, ``uniform`` and ``categorical``
+return (tested), so using them changes no random stream. For any other key
+(another implementation, the non-partitionable scheme) ``split``, ``uniform``
+and ``categorical`` call ``jax.random``.
 """
 
 from __future__ import annotations
