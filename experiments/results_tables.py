@@ -964,8 +964,9 @@ def paper_verdicts(
                 {
                     "claim": "Table 1's magnitudes (CartPole 1386.66, MountainCar -1089 to -66613, Pendulum -3.78) are "
                     f"returns of the environments, {reading}",
-                    "verdict": f"reproduced on {', '.join(reproduced)}"
+                    "verdict": f"consistent on {', '.join(reproduced)}"
                     + (" only" if len(reproduced) < len(ranges) else "")
+                    + " (the paper's values lie within our per-seed range)"
                     if reproduced
                     else "not reproduced",
                     "evidence": "range of the per-seed last-100 behaviour returns over every learner and seed: "

@@ -106,8 +106,10 @@ def test_paper_budget_tables_agree_with_the_raw_arrays_and_with_what_the_compari
             expected.add((row[0], task, label))
             algo = written[(task, label)]["algo"]
             with np.load(folder / f"runs_{task}_{algo}.npz") as data:
-                seed_means = np.nanmean(data["recent_returns"].astype(np.float64), axis=1)
+                recent = data["recent_returns"].astype(np.float64)
                 final = data["eval_return"][:, -1].astype(np.float64)
+            finished = np.isfinite(recent).any(axis=1)  # a seed with no finished episode has no last-100 mean
+            seed_means = np.nanmean(recent[finished], axis=1)
             half = scipy.stats.t.ppf(0.975, seed_means.size - 1) * seed_means.std(ddof=1) / np.sqrt(seed_means.size)
             assert row[5] == f"{seed_means.mean():.1f} ± {half:.1f}"
             assert row[5].split(" ± ")[0] == f"{float(written[(task, label)]['last100_mean']):.1f}"
