@@ -19,6 +19,7 @@ shared machine load only ever slows a call). Writes JSON with the machine's load
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -27,14 +28,12 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path[:0] = [str(Path(__file__).resolve().parents[1]), str(Path(__file__).resolve().parents[1] / "experiments")]
+import jax
+import numpy as np
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-import sweep_beta  # noqa: E402
-
-from ris_jax import grid as grid_lib  # noqa: E402
-from ris_jax import live  # noqa: E402
+from ris_jax import grid as grid_lib
+from ris_jax import live
+from ris_jax.sweep import DEFAULT_SWEEP
 
 
 def one_call(grid: grid_lib.Grid, chunks: int):
@@ -83,13 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--algos", nargs="+", default=["ris-off-pac", "ris-off-pnac"])
     p.add_argument("--out", default=None, help="JSON output file")
     args = p.parse_args(argv)
-    default = sweep_beta.build_spec(sweep_beta.parse_args([]))
-    steps_per_chunk = default.config.env_steps // default.config.num_logs
-    spec = sweep_beta.build_spec(
-        sweep_beta.parse_args(
-            ["--total-steps", str(steps_per_chunk * args.chunks), "--num-logs", str(args.chunks), "--segments", "1"]
-        )
-    )
+    steps_per_chunk = DEFAULT_SWEEP.config.env_steps // DEFAULT_SWEEP.config.num_logs
+    config = dataclasses.replace(DEFAULT_SWEEP.config, total_steps=steps_per_chunk * args.chunks, num_logs=args.chunks)
+    spec = dataclasses.replace(DEFAULT_SWEEP, config=config, segments=1)
     record = {
         "command": " ".join(["python", "benchmarks/host_control.py", *(argv if argv is not None else sys.argv[1:])]),
         "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -14,19 +14,16 @@ from __future__ import annotations
 
 import argparse
 import csv
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "experiments"))
+from ris_jax import report
 
-import sweep_beta  # noqa: E402
-
-from ris_jax import report  # noqa: E402
+SWEEP_SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "sweep_beta.py"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,8 +47,10 @@ def main(argv: list[str] | None = None) -> int:
         for form in args.forms:
             out = args.out / f"{behaviour}_{form}"
             start = time.perf_counter()
-            code = sweep_beta.main(
+            code = subprocess.call(
                 [
+                    sys.executable,
+                    str(SWEEP_SCRIPT),
                     "--env",
                     args.env,
                     "--behaviour",

@@ -33,15 +33,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import jax
+import jax.numpy as jnp
+import throughput
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import throughput  # noqa: E402
-
-from ris_jax.config import TrainConfig  # noqa: E402
-from ris_jax.train import make_train  # noqa: E402
+from ris_jax.config import TrainConfig
+from ris_jax.train import make_train
 
 # Instructions that cost no thunk (or none worth counting).
 _FREE_OPS = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}

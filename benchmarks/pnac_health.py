@@ -22,15 +22,13 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ris_jax.config import TrainConfig  # noqa: E402
-from ris_jax.natural_gradient import NaturalGradientState  # noqa: E402
-from ris_jax.train import make_learner  # noqa: E402
+from ris_jax.config import TrainConfig
+from ris_jax.natural_gradient import NaturalGradientState
+from ris_jax.train import make_learner
 
 
 def fisher_blocks(opt_state) -> list[jax.Array]:

@@ -25,16 +25,13 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pnac_health
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import pnac_health  # noqa: E402
-
-from ris_jax import natural_gradient  # noqa: E402
-from ris_jax.train import make_learner  # noqa: E402
+from ris_jax import natural_gradient
+from ris_jax.train import make_learner
 
 
 def load_state(path: Path, learner, hyper):

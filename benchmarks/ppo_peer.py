@@ -45,7 +45,6 @@ SIDES = ("ours", "ours-constant-lr", "ours-constant-lr-lecun", "rejax")
 
 def run_ours(side: str) -> np.ndarray:
     """``[seeds, evals]`` evaluation returns of our PPO (``side`` picks the variant)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import flax.linen as nn
     import jax
 

@@ -34,14 +34,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-import envs  # noqa: E402
-from ris_jax.config import TrainConfig  # noqa: E402
-from ris_jax.train import make_train  # noqa: E402
+import envs
+from ris_jax.config import TrainConfig
+from ris_jax.train import make_train
 
 REPEATS = 1
 """Steady-state calls timed per program (``--repeats``); the fastest counts."""

@@ -25,15 +25,12 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import jax
+import jax.numpy as jnp
+import numpy as np
+import throughput
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import throughput  # noqa: E402
-
-from ris_jax.train import make_learner  # noqa: E402
+from ris_jax.train import make_learner
 
 
 def first_reaching(times: np.ndarray, returns: np.ndarray, target: float) -> float | None:

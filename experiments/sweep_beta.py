@@ -27,7 +27,7 @@ import _common
 
 from ris_jax import cli
 from ris_jax.config import ConfigError, TrainConfig
-from ris_jax.sweep import SweepSpec
+from ris_jax.sweep import DEFAULT_SWEEP, SweepSpec
 
 # What this script writes into --out besides the sweep's own files (ris_jax.sweep); --fresh removes them too.
 REPORT_FILES = (
@@ -35,12 +35,6 @@ REPORT_FILES = (
     "learning_curves.png", "return_vs_beta.png", "weight_variance_vs_beta.png",
 )  # fmt: skip
 STREAM_FOLDERS = ("tensorboard", "wandb")  # what --tensorboard and --wandb write into --out; --fresh removes them
-
-# The default sweep (README, "The default sweep"): the library's defaults with the exact weight form
-# (with the default mixture behaviour eq. 4 keeps every weight within about 20% of 1, so beta barely
-# acts) and 200k env steps per run (the best beta solves CartPole-v1; the sweep fits 5 minutes on 2 cores).
-DEFAULT_CONFIG = TrainConfig(form="exact", total_steps=200_000)
-DEFAULT_SPEC = SweepSpec(DEFAULT_CONFIG, segments=4)
 
 # Fields that a --preset replaces; options given explicitly still win.
 PRESETS: dict[str, dict[str, object]] = {
@@ -89,8 +83,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default=None, help="output folder (default results/sweep_beta/<env>)")
     p.add_argument("--fresh", action="store_true", help="discard what --out holds and start over")
     _common.add_quiet_option(p)
-    cli.add_options(p, DEFAULT_SPEC, exclude=("config",), title="the sweep")
-    cli.add_options(p, DEFAULT_CONFIG, exclude=("algo", "beta"), title="the learner (ris_jax.config.TrainConfig)")
+    cli.add_options(p, DEFAULT_SWEEP, exclude=("config",), title="the sweep")
+    cli.add_options(p, DEFAULT_SWEEP.config, exclude=("algo", "beta"), title="the learner (ris_jax.config.TrainConfig)")
     return p.parse_args(argv)
 
 
@@ -99,9 +93,9 @@ def build_spec(args: argparse.Namespace) -> SweepSpec:
     options = cli.given(args, TrainConfig)
     preset = PRESETS[args.preset]
     if args.preset == "paper" and "fisher_lr" not in options:
-        preset = {**preset, "fisher_lr": options.get("actor_lr", DEFAULT_CONFIG.actor_lr)}
-    config = dataclasses.replace(DEFAULT_CONFIG, **{**preset, **options})
-    return dataclasses.replace(DEFAULT_SPEC, config=config, **cli.given(args, SweepSpec))
+        preset = {**preset, "fisher_lr": options.get("actor_lr", DEFAULT_SWEEP.config.actor_lr)}
+    config = dataclasses.replace(DEFAULT_SWEEP.config, **{**preset, **options})
+    return dataclasses.replace(DEFAULT_SWEEP, config=config, **cli.given(args, SweepSpec))
 
 
 def _error(message: str) -> int:

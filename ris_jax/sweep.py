@@ -60,6 +60,7 @@ from ris_jax.fields import static
 from ris_jax.store import FINGERPRINT_KEY, save_json, save_npz
 
 __all__ = [
+    "DEFAULT_SWEEP",
     "FINGERPRINT_KEY",
     "SweepSpec",
     "config_to_dict",
@@ -142,6 +143,13 @@ class SweepSpec:
             "seeds": int(self.seeds),
             "segments": int(self.segments),
         }
+
+
+# The default sweep (README, "The default sweep"; ``experiments/sweep_beta.py`` with no options): the
+# library's defaults with the exact weight form (with the default mixture behaviour eq. 4 keeps every
+# weight within about 20% of 1, so beta barely acts) and 200k env steps per run (the best beta solves
+# CartPole-v1; the sweep fits 5 minutes on 2 cores).
+DEFAULT_SWEEP = SweepSpec(TrainConfig(form="exact", total_steps=200_000), segments=4)
 
 
 _SWEEP_FILES = ("runs_*.npz", "progress_*.npz", "checkpoint_*", "policies")
