@@ -1,310 +1,87 @@
 """Variance of the RIS weight and of the RIS estimate of E_pi[R] versus beta,
 beside the closed form of the paper's Theorem 1 (section "Variance versus Beta").
 
-The paper: gamma = 0.99, 5 actions, random target and behaviour policies,
-1000 simulations per beta, "the mean variance for each beta". It does not say
-what is sampled inside a simulation, so here, precisely:
-
-  simulation i: logits of pi and of b ~ N(0, logit_scale^2) over the 5 actions
-    (softmax), rewards R(a) ~ U[0, 1] (one per action, fixed in the
-    simulation), and n = --samples actions A_1..A_n ~ b. The same draws serve
-    every beta and both weight forms (common random numbers).
-  weight variance: the sample variance (ddof = 1) over j of mu_beta(A_j).
-  estimate variance: the sample variance over j of mu_beta(A_j) R(A_j), the
-    variance of the one-sample RIS estimate of E_pi[R] (an n-sample average
-    has 1/n of it); its exact value sum_a b(a) (mu_a R_a)^2 - (sum_a b(a) mu_a R_a)^2
-    is reported too, with the bias sum_a b(a) mu_a R_a - sum_a pi(a) R_a.
-  Theorem 1: V = 2 gamma (1 - gamma) (1 - beta) / [beta pi(A) + (1 - beta) b(A)]^2,
-    averaged over the same A_j.
-Each quantity is averaged over the simulations ("mean variance"), with a
-Student-t 95% CI. mu_beta is `ris_weight` with form "paper" (eq. 4) and
-"exact" (Yamada et al.); ordinary IS (pi/b) is the beta-independent
-reference. Everything runs in one jitted, vmapped call.
+The command line of ``ris_jax.paper.variance_vs_beta`` (what is sampled and
+measured is written there): one flag per field of ``VarianceConfig``. Writes
+``variance_vs_beta.csv``, ``per_simulation.npz`` (the per-simulation
+statistics behind every mean), ``variance_vs_beta.png``, ``summary.md`` and
+``config.json`` into ``--out``.
 
     python experiments/variance_vs_beta.py --out results/variance_vs_beta
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
 import _common
 
-NUM_ACTIONS = 5
-PAPER_SIMS = 1000
-DEFAULT_BETAS = tuple(round(0.05 * i, 2) for i in range(21))
-ESTIMATORS = ("ris-paper", "ris-exact", "is")
+from ris_jax import cli
+from ris_jax.config import config_to_dict
+from ris_jax.errors import ConfigError
+from ris_jax.paper import variance_vs_beta as experiment
+
+DEFAULTS = experiment.VarianceConfig()
 
 
 def parse_args(argv=None):
     p = _common.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="results/variance_vs_beta", help="output folder")
-    p.add_argument("--seeds", type=_common.positive_int, default=PAPER_SIMS, help="simulations (seeds) per beta")
-    p.add_argument(
-        "--samples", type=_common.positive_int, default=1000, help="actions A ~ b drawn in each simulation (>= 2)"
-    )
-    p.add_argument(
-        "--betas", type=_common.unit_interval, nargs="+", default=list(DEFAULT_BETAS), help="beta values in [0, 1]"
-    )
-    p.add_argument("--gamma", type=_common.unit_interval, default=0.99, help="discount in Theorem 1")
-    p.add_argument(
-        "--logit-scale",
-        type=_common.nonnegative_float,
-        default=1.0,
-        help="standard deviation of the random policy logits",
-    )
-    p.add_argument("--key-seed", type=int, default=0, help="PRNG seed of the simulations")
     p.add_argument(
         "--full",
         action="store_true",
-        help=f"the paper's counts ({PAPER_SIMS} simulations per beta; the default already uses them)",
+        help=f"the paper's counts ({experiment.PAPER_SIMS} simulations per beta; the default already uses them)",
     )
     _common.add_quiet_option(p)
-    args = p.parse_args(argv)
-    if args.full:
-        args.seeds = PAPER_SIMS
-    _common.check(args.samples >= 2, f"--samples must be >= 2 for a sample variance; got {args.samples}")
-    _common.check(len(set(args.betas)) == len(args.betas), f"--betas has duplicates: {args.betas}")
-    args.betas = sorted(args.betas)
-    return args
+    cli.add_options(p, DEFAULTS, title="the experiment (ris_jax.paper.variance_vs_beta.VarianceConfig)")
+    return p.parse_args(argv)
 
 
-def simulate(key, betas, num_sims: int, num_samples: int, gamma: float, logit_scale: float):
-    """All simulations for all betas; returns per-simulation statistics.
-
-    Returns a dict of arrays: for each estimator in ESTIMATORS, "<est>/weight_var",
-    "<est>/estimate_var", "<est>/exact_estimate_var", "<est>/bias" of shape
-    "<est>/exact_second_moment" of shape [B, N] ([1, N] for "is"), and "theorem1" [B, N].
-    """
-    import jax
-    import jax.numpy as jnp
-
-    from ris_jax.weights import is_weight, ris_weight
-
-    def one_simulation(sim_key, beta):
-        k_pi, k_b, k_r, k_a = jax.random.split(sim_key, 4)
-        log_pi = jax.nn.log_softmax(logit_scale * jax.random.normal(k_pi, (NUM_ACTIONS,)))
-        log_b = jax.nn.log_softmax(logit_scale * jax.random.normal(k_b, (NUM_ACTIONS,)))
-        rewards = jax.random.uniform(k_r, (NUM_ACTIONS,))
-        actions = jax.random.categorical(k_a, log_b, shape=(num_samples,))
-        b_all, pi_all = jnp.exp(log_b), jnp.exp(log_pi)
-        target_value = jnp.sum(pi_all * rewards)
-
-        def statistics(weight_per_action):
-            weights = weight_per_action[actions]
-            terms = weights * rewards[actions]
-            mean_term = jnp.sum(b_all * weight_per_action * rewards)
-            return {
-                "weight_var": jnp.var(weights, ddof=1),
-                "estimate_var": jnp.var(terms, ddof=1),
-                "exact_estimate_var": jnp.sum(b_all * (weight_per_action * rewards) ** 2) - mean_term**2,
-                "bias": mean_term - target_value,
-                # E_b[(mu R)^2], what the paper's Theorem 2 gives as the variance at beta = 0.
-                "exact_second_moment": jnp.sum(b_all * (weight_per_action * rewards) ** 2),
-            }
-
-        out = {}
-        for form in ("paper", "exact"):
-            for name, value in statistics(ris_weight(log_pi, log_b, beta, form)).items():
-                out[f"ris-{form}/{name}"] = value
-        for name, value in statistics(is_weight(log_pi, log_b)).items():
-            out[f"is/{name}"] = value
-        mixture = beta * pi_all[actions] + (1.0 - beta) * b_all[actions]
-        out["theorem1"] = jnp.mean(2.0 * gamma * (1.0 - gamma) * (1.0 - beta) / mixture**2)
-        return out
-
-    sim_keys = jax.random.split(key, num_sims)
-    per_beta = jax.vmap(lambda beta: jax.vmap(lambda k: one_simulation(k, beta))(sim_keys))
-    results = jax.jit(per_beta)(jnp.asarray(betas, jnp.float32))
-    # IS does not depend on beta: keep one row.
-    return {k: (v[:1] if k.startswith("is/") else v) for k, v in jax.device_get(results).items()}
-
-
-def summarise(results, betas):
-    """CSV rows: one per (estimator, beta), means and 95% CI half-widths over simulations."""
-    from ris_jax.stats import mean_ci95
-
-    rows = []
-    theorem_mean, theorem_ci = mean_ci95(results["theorem1"], axis=1)
-    for est in ESTIMATORS:
-        est_betas = [None] if est == "is" else betas
-        for i, beta in enumerate(est_betas):
-            row = {"estimator": est, "beta": "" if beta is None else beta}
-            for name in ("weight_var", "estimate_var", "exact_estimate_var", "exact_second_moment", "bias"):
-                mean, ci = mean_ci95(results[f"{est}/{name}"][i])
-                row[f"mean_{name}"], row[f"ci95_{name}"] = float(mean), float(ci)
-            row["mean_theorem1"] = "" if beta is None else float(theorem_mean[i])
-            row["ci95_theorem1"] = "" if beta is None else float(theorem_ci[i])
-            rows.append(row)
-    return rows
-
-
-def _series(rows, est, key):
-    import numpy as np
-
-    return np.array([r[key] for r in rows if r["estimator"] == est], float)
-
-
-def plot(rows, betas, path):
-    plt = _common.pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    theorem = _series(rows, "ris-paper", "mean_theorem1")
-    for ax, key, title in (
-        (axes[0], "weight_var", "variance of the weight mu_beta(A), A ~ b"),
-        (axes[1], "estimate_var", "variance of the one-sample estimate mu_beta(A) R(A)"),
-    ):
-        for est, style in (("ris-paper", "o-"), ("ris-exact", "s-")):
-            mean = _series(rows, est, f"mean_{key}")
-            ci = _series(rows, est, f"ci95_{key}")
-            ax.plot(betas, mean, style, ms=3, label=f"measured, {est}")
-            ax.fill_between(betas, mean - ci, mean + ci, alpha=0.2)
-        is_mean = _series(rows, "is", f"mean_{key}")[0]
-        ax.axhline(is_mean, color="grey", ls="--", label="measured, ordinary IS")
-        ax.plot(betas, theorem, "k^:", ms=3, label="Theorem 1 closed form")
-        ax.set_yscale("symlog", linthresh=1e-3)
-        ax.set_xlabel("beta")
-        ax.set_title(title, fontsize=10)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("mean over simulations")
-    axes[1].legend(fontsize=8)
-    return _common.save_figure(fig, path)
-
-
-def _fmt(x: float) -> str:
-    return f"{x:.3g}"
-
-
-def findings(rows, betas) -> str:
-    """The markdown verdict, computed from the numbers in `rows`."""
-    import numpy as np
-
-    betas = np.asarray(betas, float)
-    theorem = _series(rows, "ris-paper", "mean_theorem1")
-    lines = []
-    interior = betas < 1.0
-    for est in ("ris-paper", "ris-exact"):
-        wv = _series(rows, est, "mean_weight_var")
-        ev = _series(rows, est, "mean_estimate_var")
-        ev_ci = _series(rows, est, "ci95_estimate_var")
-        lines.append(f"**{est}**")
-        if betas[-1] == 1.0:
-            lines.append(
-                f"- beta = 1: Theorem 1 gives {_fmt(theorem[-1])}; measured weight variance "
-                f"{_fmt(wv[-1])} ({'agrees: the weight is 1' if wv[-1] < 1e-8 else 'does not agree'}); "
-                f"measured estimate variance {_fmt(ev[-1])} "
-                f"({'agrees' if ev[-1] < 1e-8 else 'does NOT agree: mu = 1 leaves Var_b(R), not 0'})."
-            )
-        if interior.any():
-            ratio = theorem[interior] / ev[interior]
-            lines.append(
-                f"- magnitude for beta < 1: Theorem 1 / measured estimate variance ranges over "
-                f"[{_fmt(ratio.min())}, {_fmt(ratio.max())}] "
-                f"({'within a factor 2 everywhere' if np.all((ratio > 0.5) & (ratio < 2)) else 'not within a factor 2'}); "
-                f"Theorem 1 / measured weight variance over "
-                f"[{_fmt((theorem[interior] / wv[interior]).min())}, {_fmt((theorem[interior] / wv[interior]).max())}]."
-            )
-        for name, values, _ci in (("weight", wv, _series(rows, est, "ci95_weight_var")), ("estimate", ev, ev_ci)):
-            rises = [
-                f"{betas[i]:g}->{betas[i + 1]:g} (+{_fmt(values[i + 1] - values[i])})"
-                for i in range(len(betas) - 1)
-                if values[i + 1] > values[i]
-            ]
-            peak = int(np.argmax(values))
-            if not rises:
-                lines.append(
-                    f"- measured {name} variance decreases monotonically in beta "
-                    f"({_fmt(values[0])} at beta={betas[0]:g} to {_fmt(values[-1])} at beta={betas[-1]:g})."
-                )
-            else:
-                lines.append(
-                    f"- measured {name} variance is NOT monotone in beta: it rises at {', '.join(rises[:6])}"
-                    f"{' ...' if len(rises) > 6 else ''}; maximum {_fmt(values[peak])} at beta={betas[peak]:g}."
-                )
-        lines.append("")
-    is_ev = _series(rows, "is", "mean_estimate_var")[0]
-    is_wv = _series(rows, "is", "mean_weight_var")[0]
-    lines.append(
-        f"**ordinary IS**: weight variance {_fmt(is_wv)}, estimate variance {_fmt(is_ev)} "
-        f"(exact bias {_fmt(_series(rows, 'is', 'mean_bias')[0])}: 0 up to rounding, IS is unbiased)."
-    )
-    if betas[0] == 0.0:
-        for est in ("ris-paper", "ris-exact"):
-            ev0 = _series(rows, est, "mean_estimate_var")[0]
-            lines.append(
-                f"- {est} at beta = 0: estimate variance {_fmt(ev0)} vs IS {_fmt(is_ev)} "
-                f"({'equal: the exact form is pi/b at beta = 0' if abs(ev0 - is_ev) <= 1e-4 * max(is_ev, 1e-12) else 'different: this form is not IS at beta = 0'})."
-            )
-    lines.append(
-        f"- Theorem 1 at beta = {betas[0]:g}: {_fmt(theorem[0])}, against the IS estimate variance {_fmt(is_ev)}."
-    )
-    bias_paper = _series(rows, "ris-paper", "mean_bias")
-    bias_exact = _series(rows, "ris-exact", "mean_bias")
-    lines.append(
-        f"- bias of the RIS estimate of E_pi[R] (mean over simulations): paper form in "
-        f"[{_fmt(bias_paper.min())}, {_fmt(bias_paper.max())}], exact form in "
-        f"[{_fmt(bias_exact.min())}, {_fmt(bias_exact.max())}] over the beta grid."
-    )
-    return "\n".join(lines) + "\n"
+def build_config(args) -> experiment.VarianceConfig:
+    """The config of the options (``--full`` sets the paper's simulation count); raises ``ConfigError``."""
+    options = {**cli.given(args, experiment.VarianceConfig), **({"seeds": experiment.PAPER_SIMS} if args.full else {})}
+    return dataclasses.replace(DEFAULTS, **options)
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
-    out = _common.prepare_out(args.out)
-    import jax
     import numpy as np
 
+    args = parse_args(argv)
+    try:
+        config = build_config(args)
+    except ConfigError as err:
+        _common.fail(str(err))
+    out = _common.prepare_out(args.out)
     start = time.time()
     _common.progress(
-        f"variance_vs_beta: {args.seeds} simulations x {len(args.betas)} betas x "
-        f"{args.samples} samples, seed {args.key_seed}",
+        f"variance_vs_beta: {config.seeds} simulations x {len(config.betas)} betas x "
+        f"{config.samples} samples, seed {config.key_seed}",
         args.quiet,
     )
-    results = simulate(
-        jax.random.PRNGKey(args.key_seed), args.betas, args.seeds, args.samples, args.gamma, args.logit_scale
-    )
+    results = experiment.simulate(config)
     _common.progress(f"simulated in {time.time() - start:.1f} s", args.quiet)
-    rows = summarise(results, args.betas)
+    rows = experiment.summarise(results, config.betas)
     _common.write_csv(out / "variance_vs_beta.csv", rows)
     # The per-simulation statistics behind every mean of the CSV ([betas, sims], IS [1, sims]).
     np.savez_compressed(
         out / "per_simulation.npz",
-        betas=np.asarray(args.betas),
+        betas=np.asarray(config.betas),
         **{k.replace("/", "__"): v for k, v in results.items()},
     )
-    plot(rows, args.betas, out / "variance_vs_beta.png")
+    experiment.plot(rows, config.betas, out / "variance_vs_beta.png")
     elapsed = time.time() - start
-    table = _common.markdown_table(
-        ["estimator", "beta", "weight var", "estimate var (sampled)", "estimate var (exact)", "bias", "Theorem 1"],
-        [
-            (
-                r["estimator"],
-                r["beta"],
-                r["mean_weight_var"],
-                r["mean_estimate_var"],
-                r["mean_exact_estimate_var"],
-                r["mean_bias"],
-                r["mean_theorem1"],
-            )
-            for r in rows
-        ],
-    )
-    text = (
-        '# Variance versus beta (paper section "Variance versus Beta", Theorem 1)\n\n'
-        f"{args.seeds} simulations per beta, {NUM_ACTIONS} actions, {args.samples} actions A ~ b per simulation, "
-        f"gamma = {args.gamma}, policy logits ~ N(0, {args.logit_scale}^2), R(a) ~ U[0, 1], seed {args.key_seed}. "
-        "Variances are per simulation (over its samples), then averaged over simulations. "
-        "'estimate var' is the variance of the one-sample estimate mu_beta(A) R(A) of E_pi[R]. "
-        f"Wall time {elapsed:.1f} s.\n\n"
-        "## What the numbers say\n\n"
-        + findings(rows, args.betas)
-        + "\n## Table (means over simulations; CSV has the 95% CIs)\n\n"
-        + table
-    )
-    _common.write_markdown(out / "summary.md", text)
+    _common.write_markdown(out / "summary.md", experiment.summary_markdown(config, rows, elapsed))
     _common.write_config(
         out / "config.json",
-        {"experiment": "variance_vs_beta", **vars(args), "num_actions": NUM_ACTIONS, "wall_time_s": round(elapsed, 2)},
+        {
+            "experiment": "variance_vs_beta",
+            "out": args.out,
+            **config_to_dict(config),
+            "num_actions": experiment.NUM_ACTIONS,
+            "wall_time_s": round(elapsed, 2),
+        },
     )
     _common.progress(f"wrote {out}/variance_vs_beta.csv, .png, summary.md, config.json ({elapsed:.1f} s)", args.quiet)
     return 0

@@ -86,6 +86,31 @@ def check_pairs(field: str, value: Any) -> None:
         raise ConfigError(f"{field}={value!r} is not allowed; it must be a tuple of (field, value) pairs")
 
 
+def check_integer(field: str, value: Any) -> None:
+    if not (isinstance(value, int) and not isinstance(value, bool)):
+        raise ConfigError(f"{field}={value!r} is not allowed; it must be an integer")
+
+
+def check_unit_values(field: str, value: Any) -> None:
+    """A non-empty tuple of numbers in [0, 1], each once (the points of a grid: betas, gaps)."""
+    if not (isinstance(value, tuple) and value and all(is_finite_number(v) and 0.0 <= v <= 1.0 for v in value)):
+        raise ConfigError(f"{field}={value!r} is not allowed; it must be a non-empty tuple of numbers in [0, 1]")
+    if len(set(value)) != len(value):
+        raise ConfigError(f"{field}={value!r} is not allowed; it has duplicates (each value once)")
+
+
+def names_from(allowed: tuple[str, ...]) -> Check:
+    """The check of a tuple of names: non-empty, each from ``allowed``, each once."""
+
+    def check(field: str, value: Any) -> None:
+        if not (isinstance(value, tuple) and value and all(v in allowed for v in value)):
+            raise ConfigError(f"{field}={value!r} is not allowed; give names from {list(allowed)}")
+        if len(set(value)) != len(value):
+            raise ConfigError(f"{field}={value!r} is not allowed; it has duplicates (each name once)")
+
+    return check
+
+
 def check_env(field: str, value: Any) -> None:
     import envs  # local: envs imports nothing of ris_jax, keep the dependency one-way
 

@@ -143,13 +143,59 @@ def test_q_estimators_small(tmp_path):
 @pytest.mark.parametrize(
     "script,args,message",
     [
-        ("variance_vs_beta.py", ["--betas", "1.5"], "--betas"),
-        ("variance_vs_beta.py", ["--samples", "1"], "--samples"),
-        ("q_estimators.py", ["--mdps", "0"], "--mdps"),
-        ("q_estimators.py", ["--episodes", "150", "--chunk", "100"], "--chunk"),
+        ("variance_vs_beta.py", ["--betas", "1.5"], "betas=(1.5,)"),
+        ("variance_vs_beta.py", ["--betas", "0.2", "0.2"], "duplicates"),
+        ("variance_vs_beta.py", ["--samples", "1"], "samples=1"),
+        ("variance_vs_beta.py", ["--samples", "x"], "--samples"),
+        ("q_estimators.py", ["--mdps", "0"], "mdps=0"),
+        ("q_estimators.py", ["--episodes", "150", "--chunk", "100"], "chunk=100"),
+        ("q_estimators.py", ["--termination-prob", "0"], "termination_prob=0"),
+        ("q_estimators.py", ["--forms", "smooth"], "forms=('smooth',)"),
     ],
 )
 def test_bad_options_exit_2_with_one_message(tmp_path, script, args, message):
     result = _run(script, "--out", str(tmp_path / "x"), *args, expect=2)
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], result.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_flags_parse_to_the_configs_built_by_hand():
+    import q_estimators
+    import variance_vs_beta
+
+    from ris_jax.paper.q_estimators import QEstimatorConfig
+    from ris_jax.paper.variance_vs_beta import PAPER_SIMS, VarianceConfig
+
+    args = variance_vs_beta.parse_args(
+        ["--betas", "1", "0", "--samples", "5", "--logit-scale", "2", "--key-seed", "-3"]
+    )
+    assert variance_vs_beta.build_config(args) == VarianceConfig(
+        betas=(0.0, 1.0), samples=5, logit_scale=2.0, key_seed=-3
+    )
+    assert variance_vs_beta.build_config(variance_vs_beta.parse_args(["--seeds", "7", "--full"])).seeds == PAPER_SIMS
+    args = q_estimators.parse_args(["--behaviours", "different", "--ris-modes", "product", "--chunk", "10"])
+    assert q_estimators.build_config(args) == QEstimatorConfig(
+        behaviours=("different",), ris_modes=("product",), chunk=10
+    )
+
+
+@pytest.mark.parametrize(
+    "config_class, field, value",
+    [
+        ("VarianceConfig", "seeds", 0),
+        ("VarianceConfig", "betas", ()),
+        ("VarianceConfig", "gamma", 1.5),
+        ("VarianceConfig", "logit_scale", -1.0),
+        ("QEstimatorConfig", "behaviours", ("uniform", "uniform")),
+        ("QEstimatorConfig", "alpha", float("nan")),
+        ("QEstimatorConfig", "key_seed", 0.5),
+    ],
+)
+def test_a_bad_value_is_refused_at_construction(config_class, field, value):
+    from ris_jax.errors import ConfigError
+    from ris_jax.paper import q_estimators, variance_vs_beta
+
+    cls = getattr(variance_vs_beta if config_class == "VarianceConfig" else q_estimators, config_class)
+    with pytest.raises(ConfigError, match=f"^{field}="):
+        cls(**{field: value})
