@@ -1,18 +1,21 @@
-"""Helpers shared by the experiment scripts: argument checks, output files, figures.
+"""Command-line helpers shared by the experiment scripts: argument checks, output files, simulation options.
 
 Scripts run as ``python experiments/<name>.py``, so this module imports as
 ``import _common`` (Python puts the script's folder first on ``sys.path``;
 the tests name the folder in pytest's ``pythonpath``). ``ris_jax`` and
 ``envs`` come from the installed project (``make venv`` installs it editable).
+What the scripts compute lives in the library (``ris_jax.paper`` and the
+modules it uses); this module only parses, reports and writes.
 
-- `fail`, `check`, `positive_int`, `unit_interval`, `nonnegative_float`:
-  validate options; a bad one exits with status 2 and ONE readable line.
+- `fail`, `check`, `positive_int`, `unit_interval`, `ArgumentParser`: validate
+  options; a bad one exits with status 2 and ONE readable line.
 - `prepare_out`: create the output folder.
-- `write_csv`, `write_markdown`, `markdown_table`, `write_config`: results.
-- `pyplot`, `save_figure`: matplotlib with the non-interactive Agg backend.
-- `progress`: a flushed progress line on stderr.
-- `ChunkProgress`: one progress bar over the logging chunks of several grids (compile time apart, ETA over all).
-- `run_grids`: run `ris_jax.grid.Grid`s in an output folder, saved and resumable.
+- `write_csv`, `write_markdown`, `write_config`: results.
+- `progress`, `add_quiet_option`: a flushed progress line on stderr, and ``--quiet``.
+- `saving_in`: the output folder's lock and the library's messages on stderr.
+- `parse_simulation_args`, `run_simulations`, `finish_simulations`: the options,
+  the run and the ``config.json`` of the simulation experiments (gap factor,
+  stable learning), around ``ris_jax.paper.simulations``.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import csv
 import json
 import math
 import sys
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -69,14 +72,6 @@ def unit_interval(text: str) -> float:
     return value
 
 
-def nonnegative_float(text: str) -> float:
-    """argparse type: a finite float >= 0."""
-    value = _finite_float(text)
-    if value < 0.0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value}")
-    return value
-
-
 class ArgumentParser(argparse.ArgumentParser):
     """argparse with defaults shown in --help and errors as one `error:` line, status 2."""
 
@@ -109,13 +104,6 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> Path:
     return path
 
 
-def markdown_table(headers: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
-    """A GitHub markdown table (`ris_jax.analysis.markdown_table`: floats with 4 significant digits)."""
-    from ris_jax.analysis import markdown_table as table
-
-    return table(headers, rows)
-
-
 def write_markdown(path: str | Path, text: str) -> Path:
     path = Path(path)
     path.write_text(text if text.endswith("\n") else text + "\n")
@@ -140,151 +128,20 @@ def write_config(path: str | Path, config: Mapping[str, Any]) -> Path:
     return path
 
 
-def pyplot():
-    """matplotlib.pyplot on the Agg backend (no display needed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
-    """Saves and closes a matplotlib figure."""
-    path = Path(path)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight")
-    pyplot().close(fig)
-    return path
-
-
-def save_panels(fig: Any, axes: Iterable[Any], path: str | Path) -> Path:
-    """Grid lines and a small legend on every panel, a tight layout, then `save_figure`."""
-    for ax in axes:
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    return save_figure(fig, path)
-
-
 def progress(message: str, quiet: bool = False) -> None:
     """One progress line on stderr (flushed), unless `quiet`."""
     if not quiet:
         print(message, file=sys.stderr, flush=True)
 
 
-def _clock(seconds: float) -> str:
-    seconds = int(round(seconds))
-    return (
-        f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
-        if seconds >= 3600
-        else f"{seconds // 60}:{seconds % 60:02d}"
-    )
-
-
-class ChunkProgress:
-    """One progress bar over the logging chunks of several grids, fed their ``ris_jax.grid.Progress`` events.
-
-    It ticks once per chunk; each grid's compile time is printed on a line of its
-    own, apart from the run; the postfix names the grid running, the mean eval
-    return of its last chunk over runs, and an ETA that adds, for every grid, its
-    chunks left times its mean seconds per chunk measured so far. A grid with no
-    chunk measured yet counts at the mean of those measured (the beta sweep runs
-    one chunk of every algorithm first, so that none is left unmeasured).
-    """
-
-    def __init__(self, totals: Mapping[str, int], quiet: bool = False):
-        from tqdm import tqdm
-
-        self.totals = dict(totals)
-        self.done = dict.fromkeys(self.totals, 0)
-        self.seconds: dict[str, list[float]] = {name: [] for name in self.totals}
-        self.last_eval: float | None = None
-        self.bar = tqdm(
-            total=sum(self.totals.values()),
-            unit="chunk",
-            disable=quiet,
-            file=sys.stderr,
-            bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} chunks [{elapsed}{postfix}]",
-            dynamic_ncols=True,
-        )
-
-    def eta(self) -> float | None:
-        """Seconds left, or None while no chunk has been timed."""
-        rates = {name: sum(s) / len(s) for name, s in self.seconds.items() if s}
-        if not rates:
-            return None
-        fallback = sum(rates.values()) / len(rates)
-        return sum((self.totals[n] - self.done[n]) * rates.get(n, fallback) for n in self.totals)
-
-    def __call__(self, progress: Any) -> None:
-        name = progress.name
-        if progress.event == "compiled":
-            if not self.bar.disable:
-                self.bar.write(f"{name}: compiled in {progress.seconds:.1f} s", file=sys.stderr)
-            return
-        if progress.event == "chunk":
-            self.seconds[name].append(progress.seconds)
-            if "eval_return" in progress.metrics:
-                import numpy as np
-
-                finite = np.isfinite(progress.metrics["eval_return"])
-                self.last_eval = float(np.mean(progress.metrics["eval_return"][finite])) if finite.any() else None
-        self.bar.update(progress.done - self.done[name])
-        self.done[name] = progress.done
-        eta = self.eta()
-        parts = [f"{name} {progress.done}/{progress.total}"]
-        if self.last_eval is not None:
-            parts.append(f"eval {self.last_eval:.1f}")
-        parts.append("ETA " + ("?" if eta is None else _clock(eta)))
-        self.bar.set_postfix_str(", ".join(parts))
-
-    def close(self) -> None:
-        self.bar.close()
-
-
-def run_grids(grids: Mapping[str, Any], out: Path, quiet: bool = False) -> tuple[dict[str, Any], dict[str, float]]:
-    """Runs each `ris_jax.grid.Grid` of `{name: grid}` in `out` (locked, saved, resumable; `runs_<name>.npz`).
-
-    A killed run resumes from its last saved segment when the same command runs
-    again; a finished one is reused. Messages of the store (resumed, damaged file
-    recomputed) go to stderr. Returns `({name: metrics}, {name: wall seconds})`.
-    """
-    import time
-
-    from ris_jax import grid as grid_lib
-
-    results, timings = {}, {}
-    with saving_in(out):
-        for name, grid in grids.items():
-            progress(f"{name}: compiling and running {grid.num_runs} runs as one program", quiet)
-        bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, quiet)
-        try:
-            for name, grid in grids.items():
-                start = time.perf_counter()
-                results[name] = grid_lib.run_grid(grid, out, name, on_chunk=bar)
-                timings[name] = round(time.perf_counter() - start, 2)
-        finally:
-            bar.close()
-    return results, timings
-
-
 @contextlib.contextmanager
 def saving_in(out: Path) -> Iterator[Path]:
     """Holds `ris_jax.store.folder_lock(out)` and prints the library's messages (resumed, damaged file
     recomputed) on stderr as `<script>: <message>`; a folder another run holds exits with status 2."""
-    import logging
-
     from ris_jax import store
+    from ris_jax.progress import messages_to_stderr
 
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter(f"{Path(sys.argv[0]).name}: %(message)s"))
-    logger = logging.getLogger("ris_jax")
-    saved = logger.level, logger.propagate
-    logger.addHandler(handler)
-    logger.setLevel(logging.INFO)
-    logger.propagate = False
-    try:
+    with messages_to_stderr(Path(sys.argv[0]).name):
         try:
             lock = store.folder_lock(out)
             lock.__enter__()
@@ -294,27 +151,101 @@ def saving_in(out: Path) -> Iterator[Path]:
             yield out
         finally:
             lock.__exit__(None, None, None)
+
+
+def parse_simulation_args(
+    p: argparse.ArgumentParser, argv, base: Any, axis: str, seeds: int, paper_seeds: int
+) -> argparse.Namespace:
+    """Adds the options the simulation experiments share (gap factor, stable learning) and parses ``argv``.
+
+    The grid's fields (``--seeds``, ``--key-seed``, ``--segments``) and the learner's
+    (every ``TrainConfig`` field but ``algo`` and the ``axis`` field, defaults from
+    ``base``), generated by ``ris_jax.cli``; ``--full`` gives ``paper_seeds`` seeds.
+    Returns the options with ``config`` (the learner's, without ``algo``), ``seeds``,
+    ``key_seed`` and ``segments`` resolved; a bad value exits with status 2 and one line.
+    """
+    import dataclasses
+
+    from ris_jax import cli
+    from ris_jax.config import ConfigError, TrainConfig
+    from ris_jax.grid import Grid
+
+    grid_defaults = Grid(base, {}, seeds, key_seed=0, segments=5, seed_name="sim")
+    add_quiet_option(p)
+    p.add_argument("--full", action="store_true", help=f"the paper's {paper_seeds} simulations (seeds) per {axis}")
+    cli.add_options(p, grid_defaults, exclude=("config", "axes", "seed_name"), title="the grid (ris_jax.grid.Grid)")
+    cli.add_options(p, base, exclude=("algo", axis), title="the learner (ris_jax.config.TrainConfig)")
+    args = p.parse_args(argv)
+    try:
+        args.config = dataclasses.replace(base, **cli.given(args, TrainConfig))
+    except ConfigError as err:
+        fail(str(err))
+    grid = {name: getattr(grid_defaults, name) for name in ("seeds", "key_seed", "segments")}
+    grid.update(cli.given(args, Grid), **({"seeds": paper_seeds} if args.full else {}))
+    vars(args).update(grid)
+    check(args.seeds >= 2, f"--seeds must be >= 2 for a variance across simulations; got {args.seeds}")
+    check(len(set(args.algos)) == len(args.algos), f"--algos has duplicates: {args.algos}")
+    return args
+
+
+def run_simulations(args: argparse.Namespace, axis: str, values, what: str):
+    """Builds the grids of the options (``ris_jax.paper.simulations.simulation_grids``; a bad combination exits
+    with status 2), creates ``args.out``, says what runs and runs it with a progress bar:
+    ``(out, grids, results, timings, start)`` (``start`` the ``time.perf_counter()`` before running)."""
+    import time
+
+    from ris_jax.config import ConfigError
+    from ris_jax.paper.simulations import run_grids, simulation_grids
+    from ris_jax.progress import ChunkProgress, messages_to_stderr
+
+    try:
+        grids = simulation_grids(args.config, args.algos, axis, values, args.seeds, args.key_seed, args.segments)
+    except ConfigError as err:
+        fail(str(err))
+    out = prepare_out(args.out)
+    start = time.perf_counter()
+    progress(
+        f"{what}, {len(args.algos)} algorithms x {len(values)} {axis}s x {args.seeds} simulations, "
+        f"{args.config.env_steps:,} env steps per run, key seed {args.key_seed}",
+        args.quiet,
+    )
+    for name, grid in grids.items():
+        progress(f"{name}: compiling and running {grid.num_runs} runs as one program", args.quiet)
+    bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, args.quiet)
+    try:
+        with messages_to_stderr(Path(sys.argv[0]).name):
+            results, timings = run_grids(grids, out, on_chunk=bar)
+    except ConfigError as err:  # a folder another run holds
+        fail(str(err))
     finally:
-        logger.removeHandler(handler)
-        logger.level, logger.propagate = saved
+        bar.close()
+    return out, grids, results, timings, start
+
+
+def finish_simulations(out: Path, experiment: str, axis: str, values, args, grids, timings, elapsed, verdicts, files):
+    """Writes ``config.json`` of a simulation experiment (``ris_jax.paper.simulations.config_record``) and prints
+    its last progress line."""
+    from ris_jax.paper.simulations import config_record
+
+    write_config(out / "config.json", config_record(experiment, axis, values, grids, timings, elapsed, verdicts))
+    progress(
+        f"{experiment}: wrote {out}/{files}, summary.md, config.json, runs_*.npz ({elapsed:.0f} s); verdict {verdicts}",
+        args.quiet,
+    )
 
 
 __all__ = [
     "ArgumentParser",
-    "ChunkProgress",
     "add_quiet_option",
     "check",
     "fail",
-    "markdown_table",
-    "nonnegative_float",
+    "finish_simulations",
+    "parse_simulation_args",
     "positive_int",
     "prepare_out",
     "progress",
-    "run_grids",
+    "run_simulations",
     "saving_in",
-    "pyplot",
-    "save_figure",
-    "save_panels",
     "unit_interval",
     "write_config",
     "write_csv",

@@ -18,7 +18,8 @@ gap --gap, the paper's RIS weight (eq. 4). Per beta, over the simulations:
     every chunk, and its mean over the chunks; the variance of the returns
     WITHIN a run (last 100 behaviour episodes) and of the RIS weights.
 
-"Stable" is tested with Kruskal-Wallis across the beta groups, "decreasing"
+The command line of ``ris_jax.paper.stable_learning``, where the measures are
+written. "Stable" is tested with Kruskal-Wallis across the beta groups, "decreasing"
 with Mann-Kendall trend tests against beta. Every beta x simulation of an
 algorithm is ONE compiled program, called once per segment; simulation i uses
 the same PRNG key at every beta (key i of `split(PRNGKey(--key-seed), --seeds)`).
@@ -36,276 +37,52 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any
 
 import _common
-from gap_factor import (
-    ALGOS,
-    TREND_ALPHA,
-    claim_verdict,
-    finish,
-    group_row,
-    group_stats,
-    nonfinite_lines,
-    parse_simulation_args,
-    per_run_scores,
-    run_simulations,
-    save_per_run,
-    spread_test,
-    timing_text,
-    trend,
-)
 
-from ris_jax.config import TrainConfig
-
-PAPER_SIMS = 500
-DEFAULT_SIMS = 20
-# The paper singles out beta = 0.1 and 0.8; both ends included.
-DEFAULT_BETAS = (0.0, 0.1, 0.3, 0.5, 0.8, 1.0)
-
-
-# The learner of this experiment: discrete-torque Pendulum, mixture behaviour with gap 0.3, eq. 4.
-BASE = TrainConfig(
-    env="PendulumDiscrete-v1",
-    env_overrides=(("num_torques", 5),),
-    total_steps=100_000,
-    gamma=0.95,
-    fisher_structure="unit",
-    num_logs=10,
-    eval_episodes=5,
-)
+from ris_jax.config import ALGORITHMS
+from ris_jax.paper import stable_learning as experiment
+from ris_jax.paper.simulations import save_per_run
 
 
 def parse_args(argv=None):
     p = _common.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="results/stable_learning", help="output folder")
-    p.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS), help="algorithms")
+    p.add_argument("--algos", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS), help="algorithms")
     p.add_argument(
-        "--betas", type=_common.unit_interval, nargs="+", default=list(DEFAULT_BETAS), help="beta values in [0, 1]"
+        "--betas",
+        type=_common.unit_interval,
+        nargs="+",
+        default=list(experiment.DEFAULT_BETAS),
+        help="beta values in [0, 1]",
     )
-    args = parse_simulation_args(p, argv, BASE, "beta", DEFAULT_SIMS, PAPER_SIMS)
+    args = _common.parse_simulation_args(
+        p, argv, experiment.BASE, "beta", experiment.DEFAULT_SIMS, experiment.PAPER_SIMS
+    )
     _common.check(len(set(args.betas)) == len(args.betas), f"--betas has duplicates: {args.betas}")
     args.betas = sorted(args.betas)
     return args
 
 
-def grouped(metrics, num_groups: int, sims: int) -> dict[str, Any]:
-    """Per-run numbers reshaped to `[betas, sims]` (curves `[betas, sims, num_logs]`)."""
-    import numpy as np
-
-    scores = per_run_scores(metrics)
-    with np.errstate(all="ignore"):
-        scores["training_return"] = np.nanmean(metrics["episode_return"], axis=1)
-    out = {k: v.reshape(num_groups, sims) for k, v in scores.items()}
-    out["episode_return_curve"] = metrics["episode_return"].reshape(num_groups, sims, -1)
-    out["eval_return_curve"] = metrics["eval_return"].reshape(num_groups, sims, -1)
-    return out
-
-
-def across_sims_var_curve(curves, finite):
-    """`[num_logs]` sample variance (ddof = 1) across the finite simulations of each chunk."""
-    import warnings
-
-    import numpy as np
-
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # chunks with < 2 finished episodes
-        return np.nanvar(curves[finite], axis=0, ddof=1)
-
-
-def summarise(algo: str, betas, g) -> list[dict[str, Any]]:
-    """CSV rows, one per beta; statistics over that beta's finite simulations."""
-    import numpy as np
-
-    rows = []
-    for b, beta in enumerate(betas):
-        ok = g["finite"][b]
-        row = group_row(algo, "beta", beta, ok)
-        row.update(group_stats(g["return_last100"][b][ok], "behaviour_return"))
-        row.update(group_stats(g["eval_return"][b][ok], "eval_return"))
-        row.update(group_stats(g["training_return"][b][ok], "training_return"))
-        curve_var = across_sims_var_curve(g["episode_return_curve"][b], ok)
-        row["training_var_mean"] = float(np.nanmean(curve_var)) if np.isfinite(curve_var).any() else float("nan")
-        row.update(group_stats(g["within_run_var"][b][ok], "within_run_var"))
-        row.update(group_stats(g["weight_var"][b][ok], "weight_var"))
-        rows.append(row)
-    return rows
-
-
-# (row key, per-run score for the spread test or None, label)
-VARIANCES = (
-    ("behaviour_return_var", "return_last100", "variance across simulations of the behaviour last-100 return"),
-    ("eval_return_var", "eval_return", "variance across simulations of pi's final evaluation return"),
-    ("training_var_mean", None, "variance across simulations of the chunk behaviour return, mean over training"),
-)
-
-
-def findings(algo: str, rows, g) -> tuple[str, str]:
-    """(verdict, markdown lines) for one algorithm, computed from `rows` and the per-run numbers `g`."""
-    import numpy as np
-
-    from ris_jax.stats import kruskal
-
-    betas = [r["beta"] for r in rows]
-    lines = [f"**{algo}**", ""]
-    stable = []
-    for key, label in (
-        ("behaviour_return", "behaviour last-100 total reward"),
-        ("eval_return", "pi's final evaluation total reward"),
-        ("training_return", "behaviour total reward averaged over training"),
-    ):
-        score = "return_last100" if key == "behaviour_return" else key
-        groups = [g[score][b][g["finite"][b] & np.isfinite(g[score][b])] for b in range(len(betas))]
-        means = [r[f"{key}_mean"] for r in rows]
-        _, p = kruskal(*groups) if all(len(x) >= 1 for x in groups) and len(groups) >= 2 else (np.nan, np.nan)
-        t = trend(betas, means)
-        stable.append(bool(p >= TREND_ALPHA))
-        lines.append(
-            f"- {label}: from {min(means):.1f} to {max(means):.1f} over the betas "
-            f"({means[0]:.1f} at beta {betas[0]:g}, {means[-1]:.1f} at beta {betas[-1]:g}); Kruskal-Wallis across "
-            f"betas p {p:.2g} ({'no significant difference: stable' if p >= TREND_ALPHA else 'differs between betas'}); "
-            f"{t['word']} with beta (Kendall tau {t['tau']:.2f}, p {t['p']:.2g})."
-        )
-    words = []
-    for key, score, label in VARIANCES:
-        values = [r[key] for r in rows]
-        t = trend(betas, values)
-        words.append(t["word"])
-        line = (
-            f"- {label}: {values[0]:.4g} at beta {betas[0]:g}, {values[-1]:.4g} at beta {betas[-1]:g}, "
-            f"smallest {np.nanmin(values):.4g} at beta {betas[int(np.nanargmin(values))]:g}; {t['word']} with beta "
-            f"(Kendall tau {t['tau']:.2f}, p {t['p']:.2g})"
-        )
-        if score is not None:
-            low, high = (g[score][b][g["finite"][b]] for b in (0, -1))
-            line += f"; Brown-Forsythe test of equal variance at beta {betas[0]:g} vs {betas[-1]:g}: p {spread_test(low, high):.2g}"
-        lines.append(line + ".")
-    for key, label in (
-        ("within_run_var_mean", "variance of behaviour episode returns within a run (last 100)"),
-        ("weight_var_mean", "variance of the RIS weights"),
-    ):
-        values = [r[key] for r in rows]
-        t = trend(betas, values)
-        lines.append(
-            f"- {label} (not part of the verdict): {values[0]:.4g} at beta {betas[0]:g}, "
-            f"{values[-1]:.4g} at beta {betas[-1]:g}; {t['word']} with beta (Kendall tau {t['tau']:.2f}, p {t['p']:.2g})."
-        )
-    verdict, falling, why = claim_verdict(words, "decrease", all(stable), rows, "beta")
-    lines.append(
-        f'- **verdict: the claim "total reward is stable while the variance decreases as beta increases" '
-        f"{verdict.upper()}**: total reward stable across betas in {sum(stable)} of {len(stable)} measures; "
-        f"{falling} of {len(words)} variance measures decrease significantly with beta ({', '.join(words)}){why}."
-    )
-    return verdict, "\n".join(lines + nonfinite_lines(rows)) + "\n"
-
-
-def plot(algo: str, rows, g, steps, path):
-    """Left: total reward vs beta and over training; right: its variance across simulations."""
-    import warnings
-
-    import numpy as np
-
-    plt = _common.pyplot()
-    fig, ((ax_r, ax_v), (ax_rc, ax_vc)) = plt.subplots(2, 2, figsize=(11, 8))
-    betas = np.array([r["beta"] for r in rows])
-    col = lambda k: np.array([r[k] for r in rows], float)  # noqa: E731
-    for key, label, style in (
-        ("behaviour_return", "behaviour, last 100 episodes", "o-"),
-        ("eval_return", "pi, final evaluation", "s--"),
-        ("training_return", "behaviour, mean over training", "^:"),
-    ):
-        ax_r.errorbar(betas, col(f"{key}_mean"), yerr=col(f"{key}_ci95"), fmt=style, ms=4, capsize=2, label=label)
-        ax_v.plot(
-            betas,
-            col(f"{key}_var" if key != "training_return" else "training_var_mean"),
-            style,
-            ms=4,
-            label=label if key != "training_return" else "behaviour chunks, mean over training",
-        )
-    cmap = plt.get_cmap("viridis")
-    for b, beta in enumerate(betas):
-        ok = g["finite"][b]
-        color = cmap(b / max(len(betas) - 1, 1))
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            ax_rc.plot(steps, np.nanmean(g["episode_return_curve"][b][ok], axis=0), color=color, label=f"beta={beta:g}")
-        ax_vc.plot(steps, across_sims_var_curve(g["episode_return_curve"][b], ok), color=color, label=f"beta={beta:g}")
-    ax_r.set(xlabel="beta", ylabel="total reward (episode return)", title=f"{algo}: total reward (mean, 95% CI)")
-    ax_v.set(
-        xlabel="beta", ylabel="variance across simulations", title=f"{algo}: variance of total reward", yscale="log"
-    )
-    ax_rc.set(xlabel="environment steps", ylabel="behaviour episode return", title="total reward over training (mean)")
-    ax_vc.set(
-        xlabel="environment steps", ylabel="variance across simulations", title="variance over training", yscale="log"
-    )
-    return _common.save_panels(fig, (ax_r, ax_v, ax_rc, ax_vc), path)
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
-    betas, config0 = args.betas, args.config
-    env_text = f"{config0.env} ({', '.join(f'{k} {v}' for k, v in config0.env_overrides)})"
-    out, grids, results, timings, start = run_simulations(args, "beta", betas, f"stable_learning: {env_text}")
-    all_rows, verdicts, texts = [], {}, []
+    betas = args.betas
+    what = f"stable_learning: {experiment.env_text(args.config)}"
+    out, grids, results, timings, start = _common.run_simulations(args, "beta", betas, what)
     for algo, metrics in results.items():
         _common.progress(f"{algo}: writing", args.quiet)
-        g = grouped(metrics, len(betas), args.seeds)
-        rows = summarise(algo, betas, g)
         save_per_run(out / f"per_run_{algo}.npz", "beta", betas, args.seeds, metrics)
-        all_rows += rows
-        verdicts[algo], text = findings(algo, rows, g)
-        texts.append(text + f"\n![{algo}](stable_learning_{algo}.png)\n")
-        plot(algo, rows, g, metrics["env_steps"][0], out / f"stable_learning_{algo}.png")
-    _common.write_csv(out / "stable_learning.csv", all_rows)
+    analysis = experiment.analyse(results, betas, args.seeds)
+    for algo, metrics in results.items():
+        rows, g = analysis["rows_by_algo"][algo], analysis["grouped"][algo]
+        experiment.plot(algo, rows, g, metrics["env_steps"][0], out / f"stable_learning_{algo}.png")
+    _common.write_csv(out / "stable_learning.csv", analysis["rows"])
     elapsed = time.perf_counter() - start
-
-    table = _common.markdown_table(
-        [
-            "algo",
-            "beta",
-            "sims",
-            "behaviour last-100",
-            "pi eval",
-            "over training",
-            "Var last-100 (across)",
-            "Var pi eval (across)",
-            "Var over training",
-            "Var weight",
-        ],
-        [
-            (
-                r["algo"],
-                r["beta"],
-                r["sims"],
-                f"{r['behaviour_return_mean']:.1f} ± {r['behaviour_return_ci95']:.1f}",
-                f"{r['eval_return_mean']:.1f} ± {r['eval_return_ci95']:.1f}",
-                f"{r['training_return_mean']:.1f} ± {r['training_return_ci95']:.1f}",
-                r["behaviour_return_var"],
-                r["eval_return_var"],
-                r["training_var_mean"],
-                r["weight_var_mean"],
-            )
-            for r in all_rows
-        ],
-    )
-    text = (
-        f"# Stable learning versus variance ({env_text})\n\n"
-        f"Behaviour b = (1 - g) pi + g uniform with g = {config0.gap}; RIS weight form `{config0.form}`; "
-        f"{args.seeds} simulations per beta, {config0.env_steps:,} environment steps per run "
-        f"({config0.num_envs} parallel envs), gamma {config0.gamma}, actor lr {config0.actor_lr:g}, "
-        f"critic lr {config0.critic_lr:g}, RIS-off-PNAC inverse Fisher `{config0.fisher_structure}`; pi evaluated on "
-        f"{config0.eval_episodes} episodes at the end of each of {config0.num_logs} chunks; key seed {args.key_seed}. Total reward = return of a 200-step episode (uniformly random torques get about -1230, measured on Gymnasium's Pendulum-v1; "
-        "a good swing-up policy about -150 to -200). Variances are sample variances (ddof = 1); "
-        f"trends are Mann-Kendall tests (Kendall's tau against beta), significant at p < {TREND_ALPHA}. "
-        f"Wall time {elapsed:.0f} s ({timing_text(timings)}).\n\n"
-        "## What the numbers say\n\n"
-        + "\n".join(texts)
-        + "\n## Table (95% CI over simulations; more columns in stable_learning.csv)\n\n"
-        + table
-    )
+    text = experiment.summary_markdown(args.config, args.seeds, args.key_seed, analysis, timings, elapsed)
     _common.write_markdown(out / "summary.md", text)
     files = "stable_learning.csv, stable_learning_*.png, per_run_*.npz"
-    finish(out, "stable_learning", "beta", betas, args, grids, timings, elapsed, verdicts, files)
+    verdicts = analysis["verdicts"]
+    _common.finish_simulations(out, "stable_learning", "beta", betas, args, grids, timings, elapsed, verdicts, files)
     return 0
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import logging
 import os
 import signal
 import sys
@@ -27,6 +26,7 @@ import _common
 
 from ris_jax import cli
 from ris_jax.config import ConfigError, TrainConfig
+from ris_jax.progress import ChunkProgress, messages_to_stderr
 from ris_jax.sweep import DEFAULT_SWEEP, SweepSpec
 
 # What this script writes into --out besides the sweep's own files (ris_jax.sweep); --fresh removes them too.
@@ -115,14 +115,6 @@ def main(argv: list[str] | None = None) -> int:
     if out.exists() and not out.is_dir():
         return _error(f"--out {str(out)!r} exists and is not a folder")
 
-    # Messages of ris_jax.sweep (resumed, damaged file recomputed) go to stderr for this call only.
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("sweep_beta.py: %(message)s"))
-    logger = logging.getLogger("ris_jax")
-    saved_logging = logger.level, logger.propagate
-    logger.addHandler(handler)
-    logger.setLevel(logging.INFO)
-    logger.propagate = False
     stop: list[int] = []
 
     def on_signal(signum, frame):
@@ -140,7 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     handled = (signal.SIGINT, signal.SIGTERM) if threading.current_thread() is threading.main_thread() else ()
     previous = {s: signal.signal(s, on_signal) for s in handled}
     try:
-        return _run(args, spec, out, stop)
+        # Messages of ris_jax.sweep (resumed, damaged file recomputed) go to stderr for this call only.
+        with messages_to_stderr("sweep_beta.py"):
+            return _run(args, spec, out, stop)
     except StopRequested as err:
         print(
             f"sweep_beta.py: stopped by {err}; what was saved before is kept in {out}; run the same command to resume",
@@ -151,8 +145,6 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-        logger.removeHandler(handler)
-        logger.level, logger.propagate = saved_logging
 
 
 def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
@@ -186,7 +178,7 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
         file=sys.stderr,
         flush=True,
     )
-    bar = _common.ChunkProgress({algo: spec.config.num_logs for algo in spec.algos}, quiet=args.quiet)
+    bar = ChunkProgress({algo: spec.config.num_logs for algo in spec.algos}, quiet=args.quiet)
     wall: dict[str, float] = {}
 
     def on_chunk(progress: grid_lib.Progress) -> None:

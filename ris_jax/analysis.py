@@ -107,9 +107,11 @@ def markdown_table(headers: Sequence[str], rows: Iterable[Sequence[Any]]) -> str
     return "\n".join(lines) + "\n"
 
 
-def markdown_rows(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> str:
-    """``markdown_table`` of dict rows, one column per name in ``columns`` (missing cells empty)."""
-    return markdown_table(columns, [[row.get(c, "") for c in columns] for row in rows])
+def markdown_rows(rows: Sequence[Mapping[str, Any]], columns: Sequence[str | tuple[str, str]]) -> str:
+    """``markdown_table`` of dict rows, one column per entry of ``columns``: a key (its own header) or a
+    ``(header, key)`` pair; missing cells empty."""
+    pairs = [(c, c) if isinstance(c, str) else c for c in columns]
+    return markdown_table([h for h, _ in pairs], [[row.get(k, "") for _, k in pairs] for row in rows])
 
 
 CORRECTED_PAIR_COLUMNS = (

@@ -10,6 +10,10 @@
   statistic over n m (rliable's probability of improvement).
 - `holm`: Holm's step-down adjustment of a family of p-values (family-wise
   error rate), for tables that report many tests at once.
+- `trend`: Mann-Kendall trend test (Kendall's tau against the grid) and its
+  word ("increases", "decreases", "no significant trend"); `spread_test`:
+  Brown-Forsythe test of equal variance. These two drop non-finite values
+  (a grid point whose runs all diverged) instead of rejecting them.
 
 These run on finished results, outside any compiled program; inputs are
 anything `np.asarray` accepts. NaNs are rejected with a ValueError, because
@@ -19,6 +23,7 @@ a NaN run means a diverged run that must be reported, not averaged away.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import scipy.stats
@@ -220,4 +225,46 @@ def holm(p_values) -> np.ndarray:
     return adjusted
 
 
-__all__ = ["holm", "iqm", "iqm_bootstrap_ci", "kruskal", "mean_ci95", "probability_of_improvement"]
+TREND_ALPHA = 0.05  # the significance level of a trend
+
+
+def trend(x: Sequence[float], y: Sequence[float], alpha: float = TREND_ALPHA) -> dict[str, Any]:
+    """Mann-Kendall trend test: Kendall's tau of `y` against `x` and its two-sided
+    p-value (exact for small grids without ties); the word `increases` /
+    `decreases` when p < `alpha`, else `no significant trend`. Points where `y`
+    is not finite are left out (a grid point with no finite run); with fewer than
+    3 points left, or a constant `y`, there is no trend (tau and p NaN)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    keep = np.isfinite(y)
+    if keep.sum() < 3 or np.ptp(y[keep]) == 0:
+        return {"tau": float("nan"), "p": float("nan"), "word": "no significant trend"}
+    tau, p = scipy.stats.kendalltau(x[keep], y[keep])
+    word = "no significant trend"
+    if p < alpha:
+        word = "increases" if tau > 0 else "decreases"
+    return {"tau": float(tau), "p": float(p), "word": word}
+
+
+def spread_test(low, high) -> float:
+    """Brown-Forsythe p-value (Levene, median-centred) that two groups have equal variance.
+
+    Non-finite values are left out; NaN when a group has fewer than 2 values or both are constant.
+    """
+    low, high = (np.asarray(v, float) for v in (low, high))
+    low, high = low[np.isfinite(low)], high[np.isfinite(high)]
+    if low.size < 2 or high.size < 2 or (np.ptp(low) == 0 and np.ptp(high) == 0):
+        return float("nan")
+    return float(scipy.stats.levene(low, high, center="median").pvalue)
+
+
+__all__ = [
+    "TREND_ALPHA",
+    "holm",
+    "iqm",
+    "iqm_bootstrap_ci",
+    "kruskal",
+    "mean_ci95",
+    "probability_of_improvement",
+    "spread_test",
+    "trend",
+]

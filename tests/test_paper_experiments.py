@@ -18,9 +18,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-import gap_factor
 import numpy as np
 import pytest
+
+from ris_jax.paper.simulations import group_stats
+from ris_jax.stats import trend
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -209,17 +211,17 @@ def test_bad_options_exit_2_with_one_line(tmp_path, script, args, needle):
 
 def test_trend_is_mann_kendall():
     # Six strictly rising values: Kendall tau 1, exact two-sided p = 2 / 6!.
-    up = gap_factor.trend([0, 0.2, 0.4, 0.6, 0.8, 1.0], [1, 2, 3, 5, 8, 13])
+    up = trend([0, 0.2, 0.4, 0.6, 0.8, 1.0], [1, 2, 3, 5, 8, 13])
     assert up["word"] == "increases" and up["tau"] == pytest.approx(1.0) and up["p"] == pytest.approx(2 / 720)
-    assert gap_factor.trend([0, 1, 2, 3, 4, 5], [6, 5, 4, 3, 2, 1])["word"] == "decreases"
+    assert trend([0, 1, 2, 3, 4, 5], [6, 5, 4, 3, 2, 1])["word"] == "decreases"
     # Three points can never be significant at 5 % (smallest exact p = 1/3).
-    assert gap_factor.trend([0, 0.5, 1], [1, 2, 3])["word"] == "no significant trend"
-    assert gap_factor.trend([0, 1, 2], [1, 1, 1])["word"] == "no significant trend"
+    assert trend([0, 0.5, 1], [1, 2, 3])["word"] == "no significant trend"
+    assert trend([0, 1, 2], [1, 1, 1])["word"] == "no significant trend"
 
 
 def test_group_stats_against_numpy():
     values = np.array([3.0, 1.0, np.nan, 4.0, 1.5])
-    stats = gap_factor.group_stats(values, "x")
+    stats = group_stats(values, "x")
     finite = values[np.isfinite(values)]
     assert stats["x_mean"] == pytest.approx(finite.mean())
     assert stats["x_var"] == pytest.approx(finite.var(ddof=1))
@@ -241,7 +243,13 @@ def test_simulation_keys_repeat_across_groups():
         np.testing.assert_array_equal(keys[4 * g : 4 * g + 4], expected)
 
 
-def test_algorithm_names_are_the_library_ones():
+def test_algorithm_names_are_the_library_ones(capsys):
+    import gap_factor
+    import stable_learning
+
     from ris_jax.config import ALGORITHMS
 
-    assert gap_factor.ALGOS == ALGORITHMS
+    for script in (gap_factor, stable_learning):
+        with pytest.raises(SystemExit):
+            script.parse_args(["--help"])
+        assert "{" + ",".join(ALGORITHMS) + "}" in capsys.readouterr().out, script.__name__

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ris_jax import figures
-from ris_jax.analysis import markdown_table
+from ris_jax.analysis import markdown_rows
 from ris_jax.errors import ConfigError
 from ris_jax.fields import (
     check_fields,
@@ -56,6 +56,11 @@ NUM_ACTIONS = 5
 PAPER_SIMS = 1000
 DEFAULT_BETAS = tuple(round(0.05 * i, 2) for i in range(21))
 ESTIMATORS = ("ris-paper", "ris-exact", "is")
+# The summary's table: (header, key of the CSV row).
+TABLE_COLUMNS = (
+    "estimator", "beta", ("weight var", "mean_weight_var"), ("estimate var (sampled)", "mean_estimate_var"),
+    ("estimate var (exact)", "mean_exact_estimate_var"), ("bias", "mean_bias"), ("Theorem 1", "mean_theorem1"),
+)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -250,21 +255,7 @@ def findings(rows, betas) -> str:
 
 def summary_markdown(config: VarianceConfig, rows: list[dict[str, Any]], elapsed: float) -> str:
     """``summary.md``: the set-up, the verdict (``findings``) and the table of means."""
-    table = markdown_table(
-        ["estimator", "beta", "weight var", "estimate var (sampled)", "estimate var (exact)", "bias", "Theorem 1"],
-        [
-            (
-                r["estimator"],
-                r["beta"],
-                r["mean_weight_var"],
-                r["mean_estimate_var"],
-                r["mean_exact_estimate_var"],
-                r["mean_bias"],
-                r["mean_theorem1"],
-            )
-            for r in rows
-        ],
-    )
+    table = markdown_rows(rows, TABLE_COLUMNS)
     return (
         '# Variance versus beta (paper section "Variance versus Beta", Theorem 1)\n\n'
         f"{config.seeds} simulations per beta, {NUM_ACTIONS} actions, {config.samples} actions A ~ b per simulation, "
