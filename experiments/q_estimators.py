@@ -14,7 +14,6 @@ every final MSE), one figure per behaviour, ``summary.md`` and
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 
@@ -22,7 +21,6 @@ import _common
 
 from ris_jax import cli
 from ris_jax.config import config_to_dict
-from ris_jax.errors import ConfigError
 from ris_jax.paper import q_estimators as experiment
 
 DEFAULTS = experiment.QEstimatorConfig()
@@ -38,17 +36,13 @@ def parse_args(argv=None):
 
 
 def build_config(args) -> experiment.QEstimatorConfig:
-    """The config of the options (``--full`` sets the paper's counts); raises ``ConfigError``."""
-    options = {**cli.given(args, experiment.QEstimatorConfig), **(experiment.PAPER if args.full else {})}
-    return dataclasses.replace(DEFAULTS, **options)
+    """The config of the options (``--full`` sets the paper's counts); a bad value exits with status 2."""
+    return _common.config_from(args, DEFAULTS, **(experiment.PAPER if args.full else {}))
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    try:
-        config = build_config(args)
-    except ConfigError as err:
-        _common.fail(str(err))
+    config = build_config(args)
     out = _common.prepare_out(args.out)
     import jax
 
@@ -77,17 +71,9 @@ def main(argv=None) -> int:
         _common.write_csv(out / f"q_estimators_{name}.csv", table)
     elapsed = time.time() - wall_start
     _common.write_markdown(out / "summary.md", experiment.summary_markdown(config, sections, elapsed))
-    _common.write_config(
-        out / "config.json",
-        {
-            "experiment": "q_estimators",
-            "out": args.out,
-            **config_to_dict(config),
-            "behaviours": {b: experiment.BEHAVIOURS[b] for b in config.behaviours},
-            "truncated_episodes": truncation,
-            "wall_time_s": round(elapsed, 2),
-        },
-    )
+    record = {"experiment": "q_estimators", "out": args.out, **config_to_dict(config)}
+    record.update(behaviours={b: experiment.BEHAVIOURS[b] for b in config.behaviours}, truncated_episodes=truncation)
+    _common.write_config(out / "config.json", {**record, "wall_time_s": round(elapsed, 2)})
     _common.progress(f"wrote {out} ({elapsed:.1f} s)", args.quiet)
     return 0
 

@@ -12,7 +12,6 @@ statistics behind every mean), ``variance_vs_beta.png``, ``summary.md`` and
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 
@@ -20,7 +19,6 @@ import _common
 
 from ris_jax import cli
 from ris_jax.config import config_to_dict
-from ris_jax.errors import ConfigError
 from ris_jax.paper import variance_vs_beta as experiment
 
 DEFAULTS = experiment.VarianceConfig()
@@ -40,19 +38,15 @@ def parse_args(argv=None):
 
 
 def build_config(args) -> experiment.VarianceConfig:
-    """The config of the options (``--full`` sets the paper's simulation count); raises ``ConfigError``."""
-    options = {**cli.given(args, experiment.VarianceConfig), **({"seeds": experiment.PAPER_SIMS} if args.full else {})}
-    return dataclasses.replace(DEFAULTS, **options)
+    """The config of the options (``--full`` sets the paper's simulation count); a bad value exits with status 2."""
+    return _common.config_from(args, DEFAULTS, **({"seeds": experiment.PAPER_SIMS} if args.full else {}))
 
 
 def main(argv=None) -> int:
     import numpy as np
 
     args = parse_args(argv)
-    try:
-        config = build_config(args)
-    except ConfigError as err:
-        _common.fail(str(err))
+    config = build_config(args)
     out = _common.prepare_out(args.out)
     start = time.time()
     _common.progress(
@@ -73,15 +67,9 @@ def main(argv=None) -> int:
     experiment.plot(rows, config.betas, out / "variance_vs_beta.png")
     elapsed = time.time() - start
     _common.write_markdown(out / "summary.md", experiment.summary_markdown(config, rows, elapsed))
+    record = {"experiment": "variance_vs_beta", "out": args.out, **config_to_dict(config)}
     _common.write_config(
-        out / "config.json",
-        {
-            "experiment": "variance_vs_beta",
-            "out": args.out,
-            **config_to_dict(config),
-            "num_actions": experiment.NUM_ACTIONS,
-            "wall_time_s": round(elapsed, 2),
-        },
+        out / "config.json", {**record, "num_actions": experiment.NUM_ACTIONS, "wall_time_s": round(elapsed, 2)}
     )
     _common.progress(f"wrote {out}/variance_vs_beta.csv, .png, summary.md, config.json ({elapsed:.1f} s)", args.quiet)
     return 0

@@ -35,16 +35,8 @@ import numpy as np
 
 from ris_jax import figures
 from ris_jax.config import TrainConfig
-from ris_jax.paper.simulations import (
-    claim_verdict,
-    group_row,
-    group_stats,
-    nonfinite_lines,
-    per_run_scores,
-    summary_table,
-    timing_text,
-)
-from ris_jax.stats import TREND_ALPHA, spread_test, trend
+from ris_jax.paper import simulations
+from ris_jax.stats import TREND_ALPHA, trend
 
 PAPER_SIMS = 500
 DEFAULT_SIMS = 100
@@ -52,28 +44,21 @@ DEFAULT_GAPS = tuple(round(0.1 * i, 1) for i in range(11))
 # The learner of this experiment: CartPole-v1, mixture behaviour (the gap is the axis), eq. 4, beta 0.5.
 BASE = TrainConfig(total_steps=60_000, num_logs=10, eval_episodes=5)
 
-# The summary's table: (header, name) of the mean ± 95% CI columns, then (header, key) of the others.
-TABLE_MEANS = (("pi eval return", "eval_return"), ("behaviour return", "behaviour_return"))
-TABLE_OTHERS = (
-    ("Var pi eval (across)", "eval_return_var"), ("Var behaviour (across)", "behaviour_return_var"),
-    ("Var episodes (within run)", "within_run_var_mean"), ("Var weight", "weight_var_mean"),
-)  # fmt: skip
-
 
 def summarise(algo: str, gaps, sims: int, metrics) -> list[dict[str, Any]]:
     """CSV rows, one per gap; statistics over that gap's finite simulations."""
-    scores = {k: v.reshape(len(gaps), sims) for k, v in per_run_scores(metrics).items()}
+    scores = {k: v.reshape(len(gaps), sims) for k, v in simulations.per_run_scores(metrics).items()}
     final_weight_var = metrics["weight_var"][:, -1].reshape(len(gaps), sims)
     weight_max = metrics["weight_max"].max(axis=1).reshape(len(gaps), sims)
     episodes = metrics["episodes_total"].reshape(len(gaps), sims)
     rows = []
     for g, gap in enumerate(gaps):
         ok = scores["finite"][g]
-        row = group_row(algo, "gap", gap, ok)
-        row.update(group_stats(scores["eval_return"][g][ok], "eval_return"))
-        row.update(group_stats(scores["return_last100"][g][ok], "behaviour_return"))
-        row.update(group_stats(scores["within_run_var"][g][ok], "within_run_var"))
-        row.update(group_stats(scores["weight_var"][g][ok], "weight_var"))
+        row = simulations.group_row(algo, "gap", gap, ok)
+        row.update(simulations.group_stats(scores["eval_return"][g][ok], "eval_return"))
+        row.update(simulations.group_stats(scores["return_last100"][g][ok], "behaviour_return"))
+        row.update(simulations.group_stats(scores["within_run_var"][g][ok], "within_run_var"))
+        row.update(simulations.group_stats(scores["weight_var"][g][ok], "weight_var"))
         row["weight_var_final_mean"] = float(np.mean(final_weight_var[g][ok])) if ok.any() else float("nan")
         row["weight_max"] = float(np.max(weight_max[g][ok])) if ok.any() else float("nan")
         row["episodes_mean"] = float(np.mean(episodes[g][ok])) if ok.any() else float("nan")
@@ -107,9 +92,8 @@ def findings(algo: str, rows, scores_by_gap) -> tuple[str, str]:
         t = trend(gaps, values)
         peak = _argmax(values)
         lines.append(
-            f"- {label}: {values[0]:.1f} at gap {gaps[0]:g}, {values[-1]:.1f} at gap {gaps[-1]:g}, "
-            f"largest {values[peak]:.1f} at gap {gaps[peak]:g}; "
-            f"{t['word']} with the gap (Kendall tau {t['tau']:.2f}, p {t['p']:.2g})."
+            f"- {label}: {simulations.ends_text(values, gaps, 'gap', '.1f')}, largest {values[peak]:.1f} at gap {gaps[peak]:g}; "
+            f"{simulations.trend_text(t, 'the gap')}."
         )
         rewards.append(t)
     words = []
@@ -119,27 +103,25 @@ def findings(algo: str, rows, scores_by_gap) -> tuple[str, str]:
         values = [r[key] for r in rows]
         peak = _argmax(values)
         line = (
-            f"- {label}: {values[0]:.4g} at gap {gaps[0]:g}, {values[-1]:.4g} at gap {gaps[-1]:g}, "
-            f"largest {values[peak]:.4g} at gap {gaps[peak]:g}; {t['word']} with the gap "
-            f"(Kendall tau {t['tau']:.2f}, p {t['p']:.2g})"
+            f"- {label}: {simulations.ends_text(values, gaps, 'gap', '.4g')}, largest {values[peak]:.4g} at gap {gaps[peak]:g}; "
+            f"{simulations.trend_text(t, 'the gap')}"
         )
         if key in scores_by_gap:
-            p = spread_test(scores_by_gap[key][0], scores_by_gap[key][-1])
-            line += f"; Brown-Forsythe test of equal variance at gap {gaps[0]:g} vs {gaps[-1]:g}: p {p:.2g}"
+            line += simulations.spread_text(scores_by_gap[key][0], scores_by_gap[key][-1], gaps, "gap")
         lines.append(line + ".")
-    tw = trend(gaps, [r["weight_var_mean"] for r in rows])
+    weight_var = [r["weight_var_mean"] for r in rows]
+    tw = trend(gaps, weight_var)
     lines.append(
-        f"- importance-weight variance: {rows[0]['weight_var_mean']:.4g} at gap {gaps[0]:g}, "
-        f"{rows[-1]['weight_var_mean']:.4g} at gap {gaps[-1]:g}; {tw['word']} with the gap "
-        f"(Kendall tau {tw['tau']:.2f}, p {tw['p']:.2g}); largest single weight {max(r['weight_max'] for r in rows):.3g}."
+        f"- importance-weight variance: {simulations.ends_text(weight_var, gaps, 'gap', '.4g')}; {simulations.trend_text(tw, 'the gap')}; "
+        f"largest single weight {max(r['weight_max'] for r in rows):.3g}."
     )
-    verdict, rising, why = claim_verdict(words, "increase", tw["word"] == "increases", rows, "gap")
+    verdict, rising, why = simulations.claim_verdict(words, "increase", tw["word"] == "increases", rows, "gap")
     lines.append(
         f'- **verdict: the claim "when the gap widens, variance escalates" {verdict.upper()}**: '
         f"{rising} of {len(words)} reward-variance measures increase significantly with the gap "
         f"({', '.join(words)}){why}; the weight variance {tw['word']}."
     )
-    return verdict, "\n".join(lines + nonfinite_lines(rows)) + "\n"
+    return verdict, "\n".join(lines + simulations.nonfinite_lines(rows)) + "\n"
 
 
 def plot(rows_by_algo, curves_by_algo, path):
@@ -181,39 +163,21 @@ def plot(rows_by_algo, curves_by_algo, path):
     return figures.save_panels(fig, axes.flat, path)
 
 
-def analyse(results: dict[str, dict[str, np.ndarray]], gaps, sims: int) -> dict[str, Any]:
-    """From ``{algo: metrics}`` of the grids: ``rows`` (every algorithm's, for the CSV), ``rows_by_algo``,
-    ``curves_by_algo`` (env steps, pi's mean evaluation curve per gap), ``verdicts`` and the markdown ``texts``."""
-    rows_by_algo, curves_by_algo, verdicts, texts = {}, {}, {}, []
-    for algo, metrics in results.items():
-        rows = summarise(algo, gaps, sims, metrics)
-        rows_by_algo[algo] = rows
-        scores = {k: v.reshape(len(gaps), sims) for k, v in per_run_scores(metrics).items()}
-        by_gap = {
-            "eval_return_var": [scores["eval_return"][g][scores["finite"][g]] for g in range(len(gaps))],
-            "behaviour_return_var": [scores["return_last100"][g][scores["finite"][g]] for g in range(len(gaps))],
-        }
-        verdicts[algo], text = findings(algo, rows, by_gap)
-        texts.append(text)
-        eval_curves = metrics["eval_return"].reshape(len(gaps), sims, -1)
-        curves_by_algo[algo] = (metrics["env_steps"][0], eval_curves.mean(axis=1))
-    rows = [r for algo_rows in rows_by_algo.values() for r in algo_rows]
-    return {
-        "rows": rows,
-        "rows_by_algo": rows_by_algo,
-        "curves_by_algo": curves_by_algo,
-        "verdicts": verdicts,
-        "texts": texts,
+def analyse_algo(algo: str, metrics: dict[str, np.ndarray], gaps, sims: int):
+    """One algorithm's rows, verdict and findings, and its figure data (env steps, pi's mean eval curve per gap)."""
+    rows = summarise(algo, gaps, sims, metrics)
+    scores = {k: v.reshape(len(gaps), sims) for k, v in simulations.per_run_scores(metrics).items()}
+    by_gap = {
+        "eval_return_var": [scores["eval_return"][g][scores["finite"][g]] for g in range(len(gaps))],
+        "behaviour_return_var": [scores["return_last100"][g][scores["finite"][g]] for g in range(len(gaps))],
     }
+    verdict, text = findings(algo, rows, by_gap)
+    eval_curves = metrics["eval_return"].reshape(len(gaps), sims, -1)
+    return rows, verdict, text, (metrics["env_steps"][0], eval_curves.mean(axis=1))
 
 
-def summary_markdown(
-    config: TrainConfig, seeds: int, key_seed: int, analysis: dict[str, Any], timings, elapsed: float
-) -> str:
-    """``summary.md``: the set-up, what the numbers say (``analysis['texts']``), the table."""
-    table = summary_table(analysis["rows"], "gap", TABLE_MEANS, TABLE_OTHERS)
+def setup(config: TrainConfig, seeds: int, key_seed: int) -> str:
     return (
-        f"# Gap factor between target and behaviour policy ({config.env})\n\n"
         f"Behaviour b = (1 - g) pi + g uniform; RIS weight form `{config.form}`, beta = {config.beta}; "
         f"{seeds} simulations per gap, {config.env_steps:,} environment steps per run "
         f"({config.num_envs} parallel envs), actor lr {config.actor_lr:g}, critic lr {config.critic_lr:g}; "
@@ -221,9 +185,29 @@ def summary_markdown(
         f"key seed {key_seed}. "
         "CartPole-v1 returns lie in [0, 500]. Variances are sample variances (ddof = 1); "
         f"trends are Mann-Kendall tests (Kendall's tau against the gap, significant at p < {TREND_ALPHA}). "
-        f"Wall time {elapsed:.0f} s ({timing_text(timings)}).\n\n"
-        "## What the numbers say\n\n"
-        + "\n".join(analysis["texts"])
-        + "\n![rewards and variances vs gap](gap_factor.png)\n\n"
-        "## Table (95% CI over simulations; more columns in gap_factor.csv)\n\n" + table
     )
+
+
+EXPERIMENT = simulations.Experiment(
+    name="gap_factor",
+    title="Gap factor between target and behaviour policy",
+    axis="gap",
+    axis_help="gap factors g in [0, 1] of the behaviour b = (1-g) pi + g uniform",
+    values=DEFAULT_GAPS,
+    algos=("ris-off-pac",),
+    base=BASE,
+    seeds=DEFAULT_SIMS,
+    paper_seeds=PAPER_SIMS,
+    analyse_algo=analyse_algo,
+    plot=lambda analysis, out: plot(analysis.rows_by_algo, analysis.figure_data, out / "gap_factor.png"),
+    setup=setup,
+    table_means=(("pi eval return", "eval_return"), ("behaviour return", "behaviour_return")),
+    table_others=(
+        ("Var pi eval (across)", "eval_return_var"),
+        ("Var behaviour (across)", "behaviour_return_var"),
+        ("Var episodes (within run)", "within_run_var_mean"),
+        ("Var weight", "weight_var_mean"),
+    ),
+    figure="![rewards and variances vs gap](gap_factor.png)\n\n",
+    files="gap_factor.csv, gap_factor.png, per_run_*.npz",
+)

@@ -43,19 +43,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.random_mdp import exact_q, generate_mdp, sample_episode
-from ris_jax import figures
+from ris_jax import fields, figures
 from ris_jax.analysis import markdown_table
 from ris_jax.errors import ConfigError
-from ris_jax.fields import (
-    check_fields,
-    check_integer,
-    check_non_negative,
-    check_positive_int,
-    check_unit_interval,
-    check_unit_values,
-    names_from,
-    static,
-)
 from ris_jax.q_estimators import QTable, update_q
 from ris_jax.stats import mean_ci95
 
@@ -71,33 +61,43 @@ WINDOW = 100
 class QEstimatorConfig:
     """What the experiment computes; validated at construction (``ConfigError`` naming the bad field)."""
 
-    mdps: int = static(PAPER["mdps"], "random MDPs", check=check_positive_int)
-    states: int = static(PAPER["states"], "non-terminal states per MDP", check=check_positive_int)
-    episodes: int = static(PAPER["episodes"], "episodes per MDP", check=check_positive_int)
-    alpha: float = static(0.001, "step size", check=check_non_negative)
-    gamma: float = static(1.0, "discount", check=check_unit_interval)
-    target: float = static(0.8, "pi(first action)", check=check_unit_interval)
-    behaviours: tuple[str, ...] = static(
+    mdps: int = fields.static(PAPER["mdps"], "random MDPs", check=fields.check_positive_int)
+    states: int = fields.static(PAPER["states"], "non-terminal states per MDP", check=fields.check_positive_int)
+    episodes: int = fields.static(PAPER["episodes"], "episodes per MDP", check=fields.check_positive_int)
+    alpha: float = fields.static(0.001, "step size", check=fields.check_non_negative)
+    gamma: float = fields.static(1.0, "discount", check=fields.check_unit_interval)
+    target: float = fields.static(0.8, "pi(first action)", check=fields.check_unit_interval)
+    behaviours: tuple[str, ...] = fields.static(
         tuple(BEHAVIOURS),
         "behaviour policies: uniform (0.5/0.5), different (0.2/0.8)",
-        check=names_from(tuple(BEHAVIOURS)),
+        check=fields.names_from(tuple(BEHAVIOURS)),
     )
-    betas: tuple[float, ...] = static((0.0, 0.25, 0.5, 0.75, 1.0), "beta values of Q^RIS", check=check_unit_values)
-    forms: tuple[str, ...] = static(("paper", "exact"), "RIS weight forms", check=names_from(("paper", "exact")))
-    ris_modes: tuple[str, ...] = static(
-        ("single", "product"), "Q^RIS variants (see ris_jax.q_estimators)", check=names_from(("single", "product"))
+    betas: tuple[float, ...] = fields.static(
+        (0.0, 0.25, 0.5, 0.75, 1.0), "beta values of Q^RIS", check=fields.check_unit_values
     )
-    termination_prob: float = static(
+    forms: tuple[str, ...] = fields.static(
+        ("paper", "exact"), "RIS weight forms", check=fields.names_from(("paper", "exact"))
+    )
+    ris_modes: tuple[str, ...] = fields.static(
+        ("single", "product"),
+        "Q^RIS variants (see ris_jax.q_estimators)",
+        check=fields.names_from(("single", "product")),
+    )
+    termination_prob: float = fields.static(
         0.1,
         "extra per-step probability of the terminal (envs.random_mdp); > 0 so that episodes end",
-        check=check_unit_interval,
+        check=fields.check_unit_interval,
     )
-    max_len: int = static(160, "episode time limit (truncation is counted and reported)", check=check_positive_int)
-    chunk: int = static(100, "episodes per compiled call (progress); must divide episodes", check=check_positive_int)
-    key_seed: int = static(0, "PRNG seed (MDPs, starts, episodes)", check=check_integer)
+    max_len: int = fields.static(
+        160, "episode time limit (truncation is counted and reported)", check=fields.check_positive_int
+    )
+    chunk: int = fields.static(
+        100, "episodes per compiled call (progress); must divide episodes", check=fields.check_positive_int
+    )
+    key_seed: int = fields.static(0, "PRNG seed (MDPs, starts, episodes)", check=fields.check_integer)
 
     def __post_init__(self):
-        check_fields(self)
+        fields.check_fields(self)
         if self.termination_prob <= 0:
             raise ConfigError(
                 f"termination_prob={self.termination_prob!r} is not allowed; it must be > 0 so that episodes end"
@@ -114,7 +114,7 @@ class QEstimatorConfig:
 
 @dataclasses.dataclass(frozen=True)
 class Plan:
-    """What one compiled program computes (static)."""
+    """What one compiled program computes (fields.static)."""
 
     num_states: int
     max_len: int

@@ -7,12 +7,14 @@ every axis value (common random numbers). Then, per axis value, statistics
 over its finite simulations, and a verdict on the paper's claim from trend
 tests (``ris_jax.stats.trend``).
 
+- ``Experiment``: one such experiment (its axis, defaults, per-algorithm analysis, figures, set-up text);
+  ``analyse`` and ``summary_markdown`` run its analysis over every algorithm and write ``summary.md``.
 - ``simulation_grids``, ``run_grids``: the grids, run in one output folder (locked, saved, resumable).
 - ``per_run_scores``, ``save_per_run``: per-run scalars, and the raw per-run data behind every statistic.
 - ``group_row``, ``group_stats``: the columns of one grid point.
-- ``claim_verdict``, ``nonfinite_lines``, ``timing_text``, ``summary_table``: the verdict, the lines and
-  the table of the summaries.
-- ``config_record``: what ``config.json`` records of a simulation experiment.
+- ``claim_verdict``, ``ends_text``, ``trend_text``, ``spread_text``, ``nonfinite_lines``, ``timing_text``,
+  ``summary_table``: the verdict, the phrases, the lines and the table of the summaries.
+- ``env_text``, ``config_record``: the environment as the summaries name it; what ``config.json`` records.
 """
 
 from __future__ import annotations
@@ -32,6 +34,91 @@ from ris_jax.analysis import markdown_rows, mean_ci
 from ris_jax.config import TrainConfig, config_to_dict
 from ris_jax.grid import Grid
 from ris_jax.report import run_scores
+from ris_jax.stats import spread_test
+
+# Per algorithm: (algo, metrics, axis values, simulations) -> (CSV rows, verdict, markdown text, figure data).
+AlgorithmAnalysis = Callable[[str, dict[str, np.ndarray], Sequence[float], int], tuple[list[dict], str, str, Any]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Analysis:
+    """What a simulation experiment found, per algorithm in run order: ``rows_by_algo`` (CSV rows),
+    ``verdicts``, ``texts`` (markdown), ``figure_data`` (what its figures need)."""
+
+    rows_by_algo: dict[str, list[dict[str, Any]]]
+    verdicts: dict[str, str]
+    texts: list[str]
+    figure_data: dict[str, Any]
+
+    @property
+    def rows(self) -> list[dict[str, Any]]:
+        """Every algorithm's rows, for the CSV."""
+        return [r for rows in self.rows_by_algo.values() for r in rows]
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """One simulation experiment of the paper: what it sweeps, its defaults, and how it reads the runs.
+
+    ``name`` is the script (``experiments/<name>.py``), the CSV (``<name>.csv``) and the
+    experiment in ``config.json``; ``axis`` the traced field on the grid, ``values`` its
+    default values; ``base`` the learner; ``setup(config, seeds, key_seed)`` the paragraph
+    of ``summary.md`` before its wall time; ``table_means`` / ``table_others`` its table
+    (``summary_table``); ``figure`` the markdown after the findings; ``plot(analysis, out)``
+    writes the figures; ``files`` names what it writes besides the common files.
+    """
+
+    name: str
+    title: str
+    axis: str
+    axis_help: str
+    values: tuple[float, ...]
+    algos: tuple[str, ...]
+    base: TrainConfig
+    seeds: int
+    paper_seeds: int
+    analyse_algo: AlgorithmAnalysis
+    plot: Callable[[Analysis, Path], None]
+    setup: Callable[[TrainConfig, int, int], str]
+    table_means: tuple[tuple[str, str], ...]
+    table_others: tuple[tuple[str, str], ...]
+    figure: str
+    files: str
+
+
+def analyse(experiment: Experiment, results: Mapping[str, dict[str, np.ndarray]], values, sims: int) -> Analysis:
+    """``experiment.analyse_algo`` of every algorithm's finished runs (``{algo: metrics}``)."""
+    parts = {algo: experiment.analyse_algo(algo, metrics, values, sims) for algo, metrics in results.items()}
+    return Analysis(
+        rows_by_algo={algo: part[0] for algo, part in parts.items()},
+        verdicts={algo: part[1] for algo, part in parts.items()},
+        texts=[part[2] for part in parts.values()],
+        figure_data={algo: part[3] for algo, part in parts.items()},
+    )
+
+
+def summary_markdown(
+    experiment: Experiment, config: TrainConfig, seeds: int, key_seed: int, analysis: Analysis, timings, elapsed: float
+) -> str:
+    """``summary.md``: the title and set-up, the wall time, what the numbers say, the table."""
+    table = summary_table(analysis.rows, experiment.axis, experiment.table_means, experiment.table_others)
+    return (
+        f"# {experiment.title} ({env_text(config)})\n\n"
+        + experiment.setup(config, seeds, key_seed)
+        + f"Wall time {elapsed:.0f} s ({timing_text(timings)}).\n\n"
+        + "## What the numbers say\n\n"
+        + "\n".join(analysis.texts)
+        + "\n"
+        + experiment.figure
+        + f"## Table (95% CI over simulations; more columns in {experiment.name}.csv)\n\n"
+        + table
+    )
+
+
+def env_text(config: TrainConfig) -> str:
+    """The environment and its overrides, as the summaries name them."""
+    overrides = ", ".join(f"{k} {v}" for k, v in config.env_overrides)
+    return f"{config.env} ({overrides})" if overrides else config.env
 
 
 def simulation_grids(
@@ -146,6 +233,21 @@ def claim_verdict(words, expected: str, also: bool, rows, per: str) -> tuple[str
         else f": no significant {expected} at {min(r['sims'] for r in rows)} simulations per {per}"
     )
     return verdict, moving, why
+
+
+def ends_text(values: Sequence[float], xs: Sequence[float], axis: str, spec: str) -> str:
+    """``<first> at <axis> <x0>, <last> at <axis> <x1>``, the values formatted with ``spec``."""
+    return f"{values[0]:{spec}} at {axis} {xs[0]:g}, {values[-1]:{spec}} at {axis} {xs[-1]:g}"
+
+
+def trend_text(t: Mapping[str, Any], against: str) -> str:
+    """``<word> with <against> (Kendall tau <tau>, p <p>)`` of a ``ris_jax.stats.trend`` result."""
+    return f"{t['word']} with {against} (Kendall tau {t['tau']:.2f}, p {t['p']:.2g})"
+
+
+def spread_text(low, high, xs: Sequence[float], axis: str) -> str:
+    """``; Brown-Forsythe test of equal variance at <axis> <x0> vs <x1>: p <p>`` (``ris_jax.stats.spread_test``)."""
+    return f"; Brown-Forsythe test of equal variance at {axis} {xs[0]:g} vs {xs[-1]:g}: p {spread_test(low, high):.2g}"
 
 
 def nonfinite_lines(rows) -> list[str]:

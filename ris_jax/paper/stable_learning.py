@@ -36,22 +36,15 @@ numbers; ``plot`` and ``summary_markdown`` into the figures and
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ris_jax import figures
-from ris_jax.config import TrainConfig
-from ris_jax.paper.simulations import (
-    claim_verdict,
-    group_row,
-    group_stats,
-    nonfinite_lines,
-    per_run_scores,
-    summary_table,
-    timing_text,
-)
-from ris_jax.stats import TREND_ALPHA, kruskal, spread_test, trend
+from ris_jax.config import ALGORITHMS, TrainConfig
+from ris_jax.paper import simulations
+from ris_jax.stats import TREND_ALPHA, kruskal, trend
 
 PAPER_SIMS = 500
 DEFAULT_SIMS = 20
@@ -70,19 +63,10 @@ BASE = TrainConfig(
     eval_episodes=5,
 )
 
-# The summary's table: (header, name) of the mean ± 95% CI columns, then (header, key) of the others.
-TABLE_MEANS = (
-    ("behaviour last-100", "behaviour_return"), ("pi eval", "eval_return"), ("over training", "training_return"),
-)  # fmt: skip
-TABLE_OTHERS = (
-    ("Var last-100 (across)", "behaviour_return_var"), ("Var pi eval (across)", "eval_return_var"),
-    ("Var over training", "training_var_mean"), ("Var weight", "weight_var_mean"),
-)  # fmt: skip
-
 
 def grouped(metrics, num_groups: int, sims: int) -> dict[str, Any]:
     """Per-run numbers reshaped to `[betas, sims]` (curves `[betas, sims, num_logs]`)."""
-    scores = per_run_scores(metrics)
+    scores = simulations.per_run_scores(metrics)
     with np.errstate(all="ignore"):
         scores["training_return"] = np.nanmean(metrics["episode_return"], axis=1)
     out = {k: v.reshape(num_groups, sims) for k, v in scores.items()}
@@ -103,14 +87,14 @@ def summarise(algo: str, betas, g) -> list[dict[str, Any]]:
     rows = []
     for b, beta in enumerate(betas):
         ok = g["finite"][b]
-        row = group_row(algo, "beta", beta, ok)
-        row.update(group_stats(g["return_last100"][b][ok], "behaviour_return"))
-        row.update(group_stats(g["eval_return"][b][ok], "eval_return"))
-        row.update(group_stats(g["training_return"][b][ok], "training_return"))
+        row = simulations.group_row(algo, "beta", beta, ok)
+        row.update(simulations.group_stats(g["return_last100"][b][ok], "behaviour_return"))
+        row.update(simulations.group_stats(g["eval_return"][b][ok], "eval_return"))
+        row.update(simulations.group_stats(g["training_return"][b][ok], "training_return"))
         curve_var = across_sims_var_curve(g["episode_return_curve"][b], ok)
         row["training_var_mean"] = float(np.nanmean(curve_var)) if np.isfinite(curve_var).any() else float("nan")
-        row.update(group_stats(g["within_run_var"][b][ok], "within_run_var"))
-        row.update(group_stats(g["weight_var"][b][ok], "weight_var"))
+        row.update(simulations.group_stats(g["within_run_var"][b][ok], "within_run_var"))
+        row.update(simulations.group_stats(g["weight_var"][b][ok], "weight_var"))
         rows.append(row)
     return rows
 
@@ -141,9 +125,9 @@ def findings(algo: str, rows, g) -> tuple[str, str]:
         stable.append(bool(p >= TREND_ALPHA))
         lines.append(
             f"- {label}: from {min(means):.1f} to {max(means):.1f} over the betas "
-            f"({means[0]:.1f} at beta {betas[0]:g}, {means[-1]:.1f} at beta {betas[-1]:g}); Kruskal-Wallis across "
+            f"({simulations.ends_text(means, betas, 'beta', '.1f')}); Kruskal-Wallis across "
             f"betas p {p:.2g} ({'no significant difference: stable' if p >= TREND_ALPHA else 'differs between betas'}); "
-            f"{t['word']} with beta (Kendall tau {t['tau']:.2f}, p {t['p']:.2g})."
+            f"{simulations.trend_text(t, 'beta')}."
         )
     words = []
     for key, score, label in VARIANCES:
@@ -151,13 +135,11 @@ def findings(algo: str, rows, g) -> tuple[str, str]:
         t = trend(betas, values)
         words.append(t["word"])
         line = (
-            f"- {label}: {values[0]:.4g} at beta {betas[0]:g}, {values[-1]:.4g} at beta {betas[-1]:g}, "
-            f"smallest {np.nanmin(values):.4g} at beta {betas[int(np.nanargmin(values))]:g}; {t['word']} with beta "
-            f"(Kendall tau {t['tau']:.2f}, p {t['p']:.2g})"
+            f"- {label}: {simulations.ends_text(values, betas, 'beta', '.4g')}, "
+            f"smallest {np.nanmin(values):.4g} at beta {betas[int(np.nanargmin(values))]:g}; {simulations.trend_text(t, 'beta')}"
         )
         if score is not None:
-            low, high = (g[score][b][g["finite"][b]] for b in (0, -1))
-            line += f"; Brown-Forsythe test of equal variance at beta {betas[0]:g} vs {betas[-1]:g}: p {spread_test(low, high):.2g}"
+            line += simulations.spread_text(*(g[score][b][g["finite"][b]] for b in (0, -1)), betas, "beta")
         lines.append(line + ".")
     for key, label in (
         ("within_run_var_mean", "variance of behaviour episode returns within a run (last 100)"),
@@ -166,16 +148,15 @@ def findings(algo: str, rows, g) -> tuple[str, str]:
         values = [r[key] for r in rows]
         t = trend(betas, values)
         lines.append(
-            f"- {label} (not part of the verdict): {values[0]:.4g} at beta {betas[0]:g}, "
-            f"{values[-1]:.4g} at beta {betas[-1]:g}; {t['word']} with beta (Kendall tau {t['tau']:.2f}, p {t['p']:.2g})."
+            f"- {label} (not part of the verdict): {simulations.ends_text(values, betas, 'beta', '.4g')}; {simulations.trend_text(t, 'beta')}."
         )
-    verdict, falling, why = claim_verdict(words, "decrease", all(stable), rows, "beta")
+    verdict, falling, why = simulations.claim_verdict(words, "decrease", all(stable), rows, "beta")
     lines.append(
         f'- **verdict: the claim "total reward is stable while the variance decreases as beta increases" '
         f"{verdict.upper()}**: total reward stable across betas in {sum(stable)} of {len(stable)} measures; "
         f"{falling} of {len(words)} variance measures decrease significantly with beta ({', '.join(words)}){why}."
     )
-    return verdict, "\n".join(lines + nonfinite_lines(rows)) + "\n"
+    return verdict, "\n".join(lines + simulations.nonfinite_lines(rows)) + "\n"
 
 
 def plot(algo: str, rows, g, steps, path):
@@ -216,47 +197,58 @@ def plot(algo: str, rows, g, steps, path):
     return figures.save_panels(fig, (ax_r, ax_v, ax_rc, ax_vc), path)
 
 
-def env_text(config: TrainConfig) -> str:
-    """The environment and its overrides, as the summaries name them."""
-    return f"{config.env} ({', '.join(f'{k} {v}' for k, v in config.env_overrides)})"
+def analyse_algo(algo: str, metrics: dict[str, np.ndarray], betas, sims: int):
+    """One algorithm's rows, verdict and findings (with its figure), and its figure data (per-run numbers, steps)."""
+    g = grouped(metrics, len(betas), sims)
+    rows = summarise(algo, betas, g)
+    verdict, text = findings(algo, rows, g)
+    return rows, verdict, text + f"\n![{algo}](stable_learning_{algo}.png)\n", (g, metrics["env_steps"][0])
 
 
-def analyse(results: dict[str, dict[str, np.ndarray]], betas, sims: int) -> dict[str, Any]:
-    """From ``{algo: metrics}`` of the grids: ``rows`` (every algorithm's, for the CSV), ``rows_by_algo``,
-    ``grouped`` (per algorithm, the per-run numbers ``[betas, sims]``), ``verdicts`` and the markdown ``texts``."""
-    rows_by_algo, by_algo, verdicts, texts = {}, {}, {}, []
-    for algo, metrics in results.items():
-        g = grouped(metrics, len(betas), sims)
-        rows_by_algo[algo] = summarise(algo, betas, g)
-        by_algo[algo] = g
-        verdicts[algo], text = findings(algo, rows_by_algo[algo], g)
-        texts.append(text + f"\n![{algo}](stable_learning_{algo}.png)\n")
-    return {
-        "rows": [r for rows in rows_by_algo.values() for r in rows],
-        "rows_by_algo": rows_by_algo,
-        "grouped": by_algo,
-        "verdicts": verdicts,
-        "texts": texts,
-    }
+def plot_all(analysis: simulations.Analysis, out: Path) -> None:
+    """``stable_learning_<algo>.png`` of every algorithm."""
+    for algo, rows in analysis.rows_by_algo.items():
+        g, steps = analysis.figure_data[algo]
+        plot(algo, rows, g, steps, out / f"stable_learning_{algo}.png")
 
 
-def summary_markdown(
-    config: TrainConfig, seeds: int, key_seed: int, analysis: dict[str, Any], timings, elapsed: float
-) -> str:
-    """``summary.md``: the set-up, what the numbers say (``analysis['texts']``), the table."""
-    table = summary_table(analysis["rows"], "beta", TABLE_MEANS, TABLE_OTHERS)
+def setup(config: TrainConfig, seeds: int, key_seed: int) -> str:
     return (
-        f"# Stable learning versus variance ({env_text(config)})\n\n"
         f"Behaviour b = (1 - g) pi + g uniform with g = {config.gap}; RIS weight form `{config.form}`; "
         f"{seeds} simulations per beta, {config.env_steps:,} environment steps per run "
         f"({config.num_envs} parallel envs), gamma {config.gamma}, actor lr {config.actor_lr:g}, "
         f"critic lr {config.critic_lr:g}, RIS-off-PNAC inverse Fisher `{config.fisher_structure}`; pi evaluated on "
-        f"{config.eval_episodes} episodes at the end of each of {config.num_logs} chunks; key seed {key_seed}. Total reward = return of a 200-step episode (uniformly random torques get about -1230, measured on Gymnasium's Pendulum-v1; "
-        "a good swing-up policy about -150 to -200). Variances are sample variances (ddof = 1); "
-        f"trends are Mann-Kendall tests (Kendall's tau against beta), significant at p < {TREND_ALPHA}. "
-        f"Wall time {elapsed:.0f} s ({timing_text(timings)}).\n\n"
-        "## What the numbers say\n\n"
-        + "\n".join(analysis["texts"])
-        + "\n## Table (95% CI over simulations; more columns in stable_learning.csv)\n\n"
-        + table
+        f"{config.eval_episodes} episodes at the end of each of {config.num_logs} chunks; key seed {key_seed}. "
+        "Total reward = return of a 200-step episode (uniformly random torques get about -1230, measured on "
+        "Gymnasium's Pendulum-v1; a good swing-up policy about -150 to -200). Variances are sample variances "
+        f"(ddof = 1); trends are Mann-Kendall tests (Kendall's tau against beta), significant at p < {TREND_ALPHA}. "
     )
+
+
+EXPERIMENT = simulations.Experiment(
+    name="stable_learning",
+    title="Stable learning versus variance",
+    axis="beta",
+    axis_help="beta values in [0, 1]",
+    values=DEFAULT_BETAS,
+    algos=ALGORITHMS,
+    base=BASE,
+    seeds=DEFAULT_SIMS,
+    paper_seeds=PAPER_SIMS,
+    analyse_algo=analyse_algo,
+    plot=plot_all,
+    setup=setup,
+    table_means=(
+        ("behaviour last-100", "behaviour_return"),
+        ("pi eval", "eval_return"),
+        ("over training", "training_return"),
+    ),
+    table_others=(
+        ("Var last-100 (across)", "behaviour_return_var"),
+        ("Var pi eval (across)", "eval_return_var"),
+        ("Var over training", "training_var_mean"),
+        ("Var weight", "weight_var_mean"),
+    ),
+    figure="",
+    files="stable_learning.csv, stable_learning_*.png, per_run_*.npz",
+)

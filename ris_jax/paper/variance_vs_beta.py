@@ -37,18 +37,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ris_jax import figures
+from ris_jax import fields, figures
 from ris_jax.analysis import markdown_rows
 from ris_jax.errors import ConfigError
-from ris_jax.fields import (
-    check_fields,
-    check_integer,
-    check_non_negative,
-    check_positive_int,
-    check_unit_interval,
-    check_unit_values,
-    static,
-)
 from ris_jax.stats import mean_ci95
 from ris_jax.weights import is_weight, ris_weight
 
@@ -67,15 +58,19 @@ TABLE_COLUMNS = (
 class VarianceConfig:
     """What the experiment computes; validated at construction (``ConfigError`` naming the bad field)."""
 
-    seeds: int = static(PAPER_SIMS, "simulations (seeds) per beta", check=check_positive_int)
-    samples: int = static(1000, "actions A ~ b drawn in each simulation (>= 2)", check=check_positive_int)
-    betas: tuple[float, ...] = static(DEFAULT_BETAS, "beta values in [0, 1], each once", check=check_unit_values)
-    gamma: float = static(0.99, "discount in Theorem 1", check=check_unit_interval)
-    logit_scale: float = static(1.0, "standard deviation of the random policy logits", check=check_non_negative)
-    key_seed: int = static(0, "PRNG seed of the simulations", check=check_integer)
+    seeds: int = fields.static(PAPER_SIMS, "simulations (seeds) per beta", check=fields.check_positive_int)
+    samples: int = fields.static(1000, "actions A ~ b drawn in each simulation (>= 2)", check=fields.check_positive_int)
+    betas: tuple[float, ...] = fields.static(
+        DEFAULT_BETAS, "beta values in [0, 1], each once", check=fields.check_unit_values
+    )
+    gamma: float = fields.static(0.99, "discount in Theorem 1", check=fields.check_unit_interval)
+    logit_scale: float = fields.static(
+        1.0, "standard deviation of the random policy logits", check=fields.check_non_negative
+    )
+    key_seed: int = fields.static(0, "PRNG seed of the simulations", check=fields.check_integer)
 
     def __post_init__(self):
-        check_fields(self)
+        fields.check_fields(self)
         if self.samples < 2:
             raise ConfigError(f"samples={self.samples!r} is not allowed; it must be >= 2 for a sample variance")
         # Rows, figures and verdicts run along increasing beta, whatever order the betas were given in.
