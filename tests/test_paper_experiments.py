@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ris_jax.paper.simulations import group_stats
-from ris_jax.stats import trend
+from ris_jax.paper.simulations import group_stats, summary_table
+from ris_jax.stats import spread_test, trend
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -217,6 +217,30 @@ def test_trend_is_mann_kendall():
     # Three points can never be significant at 5 % (smallest exact p = 1/3).
     assert trend([0, 0.5, 1], [1, 2, 3])["word"] == "no significant trend"
     assert trend([0, 1, 2], [1, 1, 1])["word"] == "no significant trend"
+
+
+def test_spread_test_is_brown_forsythe_by_hand():
+    # Brown-Forsythe: one-way ANOVA F of the absolute deviations from each group's median, F(1, n - 2).
+    import scipy.stats
+
+    low, high = np.array([1.0, 2.0, 2.5, 4.0, np.nan]), np.array([0.0, 3.0, 7.0, 9.5, 12.0, -4.0])
+    groups = [np.abs(g[np.isfinite(g)] - np.median(g[np.isfinite(g)])) for g in (low, high)]
+    n = sum(g.size for g in groups)
+    grand = np.concatenate(groups).mean()
+    between = sum(g.size * (g.mean() - grand) ** 2 for g in groups) / 1
+    within = sum(((g - g.mean()) ** 2).sum() for g in groups) / (n - 2)
+    assert spread_test(low, high) == pytest.approx(scipy.stats.f.sf(between / within, 1, n - 2), rel=1e-12)
+    assert np.isnan(spread_test([1.0], [2.0, 3.0])) and np.isnan(spread_test([1.0, 1.0], [2.0, 2.0]))
+
+
+def test_summary_table_cells():
+    rows = [
+        {"algo": "a", "gap": 0.5, "sims": 3, "x_mean": 10.04, "x_ci95": 1.26, "x_var": 2.0},
+        {"algo": "b", "gap": 1.0, "sims": 2, "x_mean": -3.0, "x_ci95": float("nan"), "x_var": float("nan")},
+    ]
+    lines = summary_table(rows, "gap", (("x shown", "x"),), (("Var x", "x_var"),)).splitlines()
+    assert lines[0] == "| algo | gap | sims | x shown | Var x |"
+    assert lines[2:] == ["| a | 0.5 | 3 | 10.0 ± 1.3 | 2 |", "| b | 1 | 2 | -3.0 ± nan | -- |"]
 
 
 def test_group_stats_against_numpy():

@@ -8,7 +8,7 @@ It does not define the gap; here it is the gap g of the `mixture` behaviour
 policy b = (1 - g) pi + g uniform (docs/DESIGN.md, "Behaviour modes"): g = 0 is on-policy, g = 1 a
 uniformly random behaviour. Per gap, over the simulations (seeds):
 
-  rewards: pi's final evaluation return (mean of --eval-episodes episodes of
+  rewards: pi's final evaluation return (mean of `eval_episodes` episodes of
     the target policy at the end of training) and the mean return of the last
     100 behaviour episodes of a run;
   variance of rewards: the sample variance (ddof = 1) of each ACROSS the
@@ -20,9 +20,13 @@ uniformly random behaviour. Per gap, over the simulations (seeds):
 
 Every gap x simulation of an algorithm is ONE compiled program
 (`jax.jit(jax.vmap(...))` over PRNG keys and the traced gap), called once per
-segment (``ris_jax.paper.simulations``). ``analyse`` turns the finished runs
-into rows, verdicts and curves; ``plot`` and ``summary_markdown`` into the
-figure and ``summary.md`` (``experiments/gap_factor.py`` writes them).
+segment. Simulation i uses the same PRNG key at every gap (common random
+numbers): key i of `jax.random.split(PRNGKey(key_seed), seeds)`.
+
+``EXPERIMENT`` is this experiment as a ``ris_jax.paper.simulations.Experiment``:
+``analyse_algo`` turns one algorithm's finished runs into rows, findings, a
+verdict and curves, ``plot`` draws the figure, ``setup`` opens ``summary.md``
+(``experiments/gap_factor.py`` runs it and writes the files).
 """
 
 from __future__ import annotations
@@ -177,6 +181,7 @@ def analyse_algo(algo: str, metrics: dict[str, np.ndarray], gaps, sims: int):
 
 
 def setup(config: TrainConfig, seeds: int, key_seed: int) -> str:
+    """The set-up paragraph of ``summary.md`` (the wall time follows it)."""
     return (
         f"Behaviour b = (1 - g) pi + g uniform; RIS weight form `{config.form}`, beta = {config.beta}; "
         f"{seeds} simulations per gap, {config.env_steps:,} environment steps per run "

@@ -21,16 +21,17 @@ gap `gap`, the paper's RIS weight (eq. 4). Per beta, over the simulations:
 "Stable" is tested with Kruskal-Wallis across the beta groups, "decreasing"
 with Mann-Kendall trend tests against beta. Every beta x simulation of an
 algorithm is ONE compiled program, called once per segment; simulation i uses
-the same PRNG key at every beta (key i of `split(PRNGKey(--key-seed), --seeds)`).
+the same PRNG key at every beta (key i of `split(PRNGKey(key_seed), seeds)`).
 
 RIS-off-PNAC's inverse Fisher defaults to the `unit` structure (one block
 per output unit, Ollivier 2015): the paper's `full` matrix gives the same
 recursion on one 221 x 221 matrix and costs about 10 times as much on a CPU
-(--fisher-structure full).
+(`fisher_structure="full"`).
 
-``analyse`` turns the finished runs into rows, verdicts and the per-run
-numbers; ``plot`` and ``summary_markdown`` into the figures and
-``summary.md`` (``experiments/stable_learning.py`` writes them).
+``EXPERIMENT`` is this experiment as a ``ris_jax.paper.simulations.Experiment``:
+``analyse_algo`` turns one algorithm's finished runs into rows, findings and a
+verdict, ``plot_all`` draws the figures, ``setup`` opens ``summary.md``
+(``experiments/stable_learning.py`` runs it and writes the files).
 """
 
 from __future__ import annotations
@@ -213,6 +214,7 @@ def plot_all(analysis: simulations.Analysis, out: Path) -> None:
 
 
 def setup(config: TrainConfig, seeds: int, key_seed: int) -> str:
+    """The set-up paragraph of ``summary.md`` (the wall time follows it)."""
     return (
         f"Behaviour b = (1 - g) pi + g uniform with g = {config.gap}; RIS weight form `{config.form}`; "
         f"{seeds} simulations per beta, {config.env_steps:,} environment steps per run "
