@@ -209,45 +209,8 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
     report.write_csv(out / "summary.csv", rows, report.SUMMARY_COLUMNS)
     bad = report.nonfinite_runs(results)
     report.write_csv(out / "nonfinite.csv", bad, report.NONFINITE_COLUMNS)
-    save_json(
-        out / "config.json",
-        {
-            **provenance.provenance(),
-            "sweep": {
-                "algos": list(spec.algos),
-                "betas": list(spec.betas),
-                "seeds": spec.seeds,
-                "segments": spec.segments,
-                "env_steps": spec.config.env_steps,
-            },
-            "runs": spec.run_configs(),
-        },
-    )
-    header = (
-        f"# Beta sweep on {spec.config.env}\n\n{spec.config.env_steps:,} environment steps per run, "
-        f"{spec.config.num_envs} parallel envs, behaviour `{spec.config.behaviour}` (gap {spec.config.gap}), "
-        f"weight `{spec.config.weight}` form `{spec.config.form}`, {spec.seeds} seeds; means with Student-t 95% CI over seeds.\n"
-        f"`return_last100`: mean return of the last 100 behaviour episodes of a run; `eval_return`: mean return of "
-        f"{spec.config.eval_episodes} episodes of the target policy pi at the end. Runs that produced a non-finite value "
-        f"are left out of every statistic (`n_seeds` counts the rest) and listed in `nonfinite_seeds` and nonfinite.csv. "
-        f"`wall_s` is each algorithm's wall time in this invocation (compilation included) and is the only column "
-        f"that differs between identical runs.\n\n"
-    )
-    table_columns = (
-        "algo",
-        "beta",
-        "n_seeds",
-        "return_last100_mean",
-        "return_last100_ci95",
-        "eval_return_mean",
-        "eval_return_ci95",
-        "weight_var_mean",
-        "nonfinite_seeds",
-        "wall_s",
-    )
-    (out / "summary.md").write_text(
-        header + report.markdown_table(rows, table_columns) + "\n" + report.beta_effect(results)
-    )
+    save_json(out / "config.json", {**provenance.provenance(), **spec.record()})
+    (out / "summary.md").write_text(report.summary_markdown(spec, rows, results))
     figures = report.plot_sweep(out, spec.config.env, results)
     for row in rows:
         print(

@@ -128,6 +128,30 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]
 markdown_table = analysis.markdown_rows
 
 
+SUMMARY_TABLE_COLUMNS = (
+    "algo", "beta", "n_seeds", "return_last100_mean", "return_last100_ci95", "eval_return_mean", "eval_return_ci95",
+    "weight_var_mean", "nonfinite_seeds", "wall_s",
+)  # fmt: skip
+"""The columns of ``summary.csv`` that ``summary.md`` shows."""
+
+
+def summary_markdown(spec: Any, rows: Sequence[dict[str, Any]], results: dict[str, dict[str, np.ndarray]]) -> str:
+    """``summary.md`` of a sweep (``ris_jax.sweep.SweepSpec`` ``spec``): the set-up, the table of ``summary_rows``
+    (``SUMMARY_TABLE_COLUMNS``) and ``beta_effect``."""
+    config = spec.config
+    header = (
+        f"# Beta sweep on {config.env}\n\n{config.env_steps:,} environment steps per run, "
+        f"{config.num_envs} parallel envs, behaviour `{config.behaviour}` (gap {config.gap}), "
+        f"weight `{config.weight}` form `{config.form}`, {spec.seeds} seeds; means with Student-t 95% CI over seeds.\n"
+        f"`return_last100`: mean return of the last 100 behaviour episodes of a run; `eval_return`: mean return of "
+        f"{config.eval_episodes} episodes of the target policy pi at the end. Runs that produced a non-finite value "
+        f"are left out of every statistic (`n_seeds` counts the rest) and listed in `nonfinite_seeds` and nonfinite.csv. "
+        f"`wall_s` is each algorithm's wall time in this invocation (compilation included) and is the only column "
+        f"that differs between identical runs.\n\n"
+    )
+    return header + markdown_table(rows, SUMMARY_TABLE_COLUMNS) + "\n" + beta_effect(results)
+
+
 def beta_effect(results: dict[str, dict[str, np.ndarray]]) -> str:
     """Markdown: does beta change the outcome? Kruskal-Wallis across betas, and the weights per beta.
 

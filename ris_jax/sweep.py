@@ -133,6 +133,19 @@ class SweepSpec:
             for beta in self.betas
         ]
 
+    def record(self) -> dict[str, Any]:
+        """What ``config.json`` records of the sweep: its axes and budget (``sweep``) and every run (``runs``)."""
+        return {
+            "sweep": {
+                "algos": list(self.algos),
+                "betas": list(self.betas),
+                "seeds": self.seeds,
+                "segments": self.segments,
+                "env_steps": self.config.env_steps,
+            },
+            "runs": self.run_configs(),
+        }
+
     def fingerprint(self) -> dict[str, Any]:
         """Everything that determines the results (compared on resume)."""
         return {
