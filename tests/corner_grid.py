@@ -28,12 +28,9 @@ runs a part of it.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 CLASSIC_ENVS = ("CartPole-v1", "MountainCar-v0", "PendulumDiscrete-v1", "Pendulum-v1")
 VARIANTS: dict[str, dict[str, float]] = {

@@ -21,14 +21,12 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+import sweep_beta  # experiments/ is on pytest's pythonpath (pyproject.toml)
+
+from ris_jax import grid as grid_lib
+from ris_jax import live, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
-
-import sweep_beta  # noqa: E402
-
-from ris_jax import grid as grid_lib  # noqa: E402
-from ris_jax import live, sweep  # noqa: E402
 
 ALGO = "ris-off-pac"
 COMMAND = [
