@@ -6,9 +6,13 @@ from __future__ import annotations
 import importlib.util
 import json
 import re
+import shutil
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+import scipy.stats
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -16,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _load_builder():
     spec = importlib.util.spec_from_file_location("results_tables", ROOT / "experiments" / "results_tables.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 
@@ -35,24 +40,8 @@ def test_every_table_of_results_md_equals_the_one_rebuilt_from_stored_data(rebui
         assert stored[name] == body, f"table {name!r} differs from its stored data: run experiments/results_tables.py"
 
 
-# Subsections merged from the comparison work whose tables are still hand-written (their per-seed data is stored in
-# docs/results/compare_paper/ and docs/results/ppo_peer/); each needs a builder in experiments/results_tables.py.
-HAND_WRITTEN_PENDING = (
-    "### At the paper's budgets, with the same tuning grid for every learner (issue 15)",
-    "### Our PPO against rejax's at identical settings",
-)
-
-
-def _without_pending(text: str) -> str:
-    for heading in HAND_WRITTEN_PENDING:
-        start = text.index(heading)
-        end = min(i for i in (text.find("\n## ", start), text.find("\n### ", start + 1)) if i != -1)
-        text = text[:start] + text[end:]
-    return text
-
-
 def test_no_table_of_results_md_lies_outside_a_generated_block():
-    outside = _without_pending(builder.BLOCK.sub("", builder.RESULTS_MD.read_text()))
+    outside = builder.BLOCK.sub("", builder.RESULTS_MD.read_text())
     separators = [line for line in outside.splitlines() if re.match(r"^\|\s*-", line)]
     assert not separators, f"hand-written tables in RESULTS.md: {separators}"
 
@@ -65,8 +54,8 @@ def test_each_verdict_names_its_budget_seeds_and_stored_file(rebuilt):
         cells = [c.strip() for c in row.split("|")[1:-1]]
         budget, seeds, source = cells[2], cells[3], cells[4]
         assert budget not in ("", "--") and seeds not in ("", "--"), row
-        for path in re.findall(r"`([^`]+)`", source):
-            assert (ROOT / "docs" / path).is_file(), path
+        for pattern in re.findall(r"`([^`]+)`", source):  # a file, or a pattern of files (runs_*.npz)
+            assert any(p.is_file() for p in (ROOT / "docs").glob(pattern)), pattern
 
 
 TRACED_EXPERIMENTS = ("variance_vs_beta", "q_estimators", "gap_factor", "stable_learning")
@@ -82,3 +71,132 @@ def test_stored_runs_record_command_versions_commit_and_code_version(experiment)
         assert re.fullmatch(r"[0-9a-f]{40}", config["git"]["commit"]), path
         assert re.fullmatch(r"[0-9a-f]{16}", config["code_version"]), path
         assert config["packages"]["jax"] and config["packages"]["numpy"], path
+
+
+PAPER_LIMIT = ROOT / "docs" / "results" / "compare_paper" / "limit"
+
+
+def _cells(table: str) -> list[list[str]]:
+    return [[c.strip() for c in line.split("|")[1:-1]] for line in table.splitlines()[2:]]
+
+
+def _limit_text(folder, task):
+    """The time-limit cell the builder writes for ``task``'s rows of the comparison in ``folder``."""
+    comparison = builder.load_comparison(folder)
+    return comparison.limit_text(next(iter(comparison.results[task].values())).run)
+
+
+def test_paper_budget_tables_agree_with_the_raw_arrays_and_with_what_the_comparison_wrote(rebuilt):
+    """Table 1 from the npz by plain NumPy/SciPy, and against table1.csv and tuning.csv (written by compare.py), for
+    every stored comparison folder."""
+    rows = {(r[0], r[1].split(":")[0], r[2]): r for r in _cells(rebuilt["paper_table1"])}
+    expected = set()
+    for folder in builder.comparison_folders():
+        config = json.loads((folder / "config.json").read_text())
+        written = {(r["task"], r["label"]): r for r in builder._read_csv(folder / "table1.csv")}
+        tuned = config["tuning"] is not None
+        picked = {}
+        if tuned:
+            picked = {
+                (r["task"], r["label"]): r for r in builder._read_csv(folder / "tuning.csv") if r["picked"] == "True"
+            }
+            assert set(written) == set(picked)
+        for task, label in written:
+            row = rows[(_limit_text(folder, task), task, label)]
+            expected.add((row[0], task, label))
+            algo = written[(task, label)]["algo"]
+            with np.load(folder / f"runs_{task}_{algo}.npz") as data:
+                seed_means = np.nanmean(data["recent_returns"].astype(np.float64), axis=1)
+                final = data["eval_return"][:, -1].astype(np.float64)
+            half = scipy.stats.t.ppf(0.975, seed_means.size - 1) * seed_means.std(ddof=1) / np.sqrt(seed_means.size)
+            assert row[5] == f"{seed_means.mean():.1f} ± {half:.1f}"
+            assert row[5].split(" ± ")[0] == f"{float(written[(task, label)]['last100_mean']):.1f}"
+            assert row[6].split(" ± ")[0] == f"{final.mean():.1f}"
+            if not tuned:
+                continue
+            with np.load(folder / f"tune_{task}_{algo}.npz") as data:
+                evals, scales, seeds = data["eval_return"].astype(np.float64), data["step_scale"], data["seed"]
+            on_tuning_seeds = np.isin(seeds, config["tuning"]["seeds"])  # joint tuning: the reported seeds ran too
+            tail = evals[:, -max(1, evals.shape[1] // 4) :].mean(axis=1)
+            unique = list(dict.fromkeys(scales.tolist()))
+            best = unique[int(np.argmax([tail[(scales == s) & on_tuning_seeds].mean() for s in unique]))]
+            assert row[4].startswith(f"{best:g}:") and float(picked[(task, label)]["step_scale"]) == best
+    assert set(rows) == expected
+
+
+def test_ppo_peer_table_agrees_with_the_summary_the_benchmark_wrote(rebuilt):
+    summary = {r["side"]: r for r in builder._read_csv(ROOT / "docs" / "results" / "ppo_peer" / "summary.csv")}
+    rows = _cells(rebuilt["ppo_peer"])
+    assert [r[0] for r in rows] == list(summary)
+    for side, _, seeds, final, median, _ in rows:  # summary.csv rounds to 2 decimals, the table to 1
+        mean, half = (float(x) for x in final.split(" ± "))
+        for shown, stored in ((mean, "final_mean"), (half, "final_ci95"), (float(median), "final_median")):
+            assert abs(shown - float(summary[side][stored])) <= 0.05 + 1e-9, (side, stored)
+        assert seeds == summary[side]["seeds"]
+
+
+def test_a_comparison_folder_stored_later_joins_the_tables(tmp_path, monkeypatch):
+    """A new folder under docs/results/compare_*/ (e.g. Humanoid's) is found and tabled without code changes."""
+    config = json.loads((PAPER_LIMIT / "config.json").read_text())
+    later = tmp_path / "compare_later"
+    later.mkdir()
+    config["runs"] = [r for r in config["runs"] if r["task"] == "MountainCar-v0"]
+    (later / "config.json").write_text(json.dumps(config))
+    for record in config["runs"]:
+        for kind in ("runs", "tune"):
+            shutil.copy(PAPER_LIMIT / f"{kind}_MountainCar-v0_{record['algo']}.npz", later)
+    shutil.copytree(PAPER_LIMIT, tmp_path / "compare_paper" / "limit")
+    monkeypatch.setattr(builder, "DATA", tmp_path)
+    folders = builder.comparison_folders()
+    assert folders == [later, tmp_path / "compare_paper" / "limit"]
+    table = builder.paper_table1([builder.load_comparison(f) for f in folders])
+    assert sum(r[1].startswith("MountainCar-v0") for r in _cells(table)) == 2 * len(config["runs"])
+
+
+def test_stored_run_rebuilds_the_run_that_saved_each_program():
+    config = json.loads((PAPER_LIMIT / "config.json").read_text())
+    for record in config["runs"]:
+        run = builder.compare.stored_run(record, config["time_limit"])
+        with np.load(PAPER_LIMIT / f"runs_{run.task}_{run.algo}.npz") as data:
+            assert json.loads(str(data["sweep_fingerprint"])) == json.loads(
+                json.dumps(run.fingerprint(record["seeds"]))
+            )
+        assert run.step_sizes() == record["step_sizes"] and run.step_budget == record["step_budget"]
+    joint = builder.compare.stored_run(config["runs"][0], config["time_limit"], in_tuning_program=True)
+    assert joint.fingerprint(config["seeds"])["in_tuning_program"] is True  # as run_comparison saves a joint run
+    unlimited = {**config["runs"][0], "step_budget": config["runs"][0]["episodes"] * 1000}
+    assert builder.compare.stored_run(unlimited, time_limited=False).episode_steps == 1000
+    with pytest.raises(ValueError, match="step_budget"):
+        builder.compare.stored_run({**unlimited, "step_budget": unlimited["step_budget"] + 1}, time_limited=False)
+
+
+def test_paper_budget_table2_agrees_with_what_the_comparison_wrote(rebuilt):
+    """Raw p-values and probabilities of improvement as compare.py wrote them (table2.csv and
+    probability_of_improvement.csv) in every stored folder; the Holm column by its definition over every defined
+    seed-level p-value of the table."""
+    rows = {(r[0], r[1], r[2]): r for r in _cells(rebuilt["paper_table2"])}
+    tests, poi = {}, {}
+    for folder in builder.comparison_folders():
+        for t in builder._read_csv(folder / "table2.csv"):
+            tests[(_limit_text(folder, t["task"]), t["task"], t["pair"])] = t
+        for r in builder._read_csv(folder / "probability_of_improvement.csv"):
+            if r["task"] == "all":  # the task average: not in the table
+                continue
+            poi[(_limit_text(folder, r["task"]), r["task"], r["ris_algo"], r["baseline"], r["score"])] = r
+    assert set(rows) == set(tests)
+    seed_p = np.array([float(t["p_seed_means"]) for t in tests.values()])
+    defined = np.sort(seed_p[~np.isnan(seed_p)])
+    for key, test in tests.items():
+        row = rows[key]
+        for cell, column in ((row[3], "p_episodes"), (row[4], "p_seed_means")):
+            p = float(test[column])
+            assert cell == "n/a (all values equal)" if np.isnan(p) else cell.startswith(f"{p:.3g} / "), (cell, p)
+        p = float(test["p_seed_means"])
+        if not np.isnan(p):  # Holm: max over the smaller-or-equal p of (m - rank) p, capped at 1
+            rank = int(np.searchsorted(defined, p, side="right"))
+            holm = min(1.0, max((defined.size - j) * defined[j] for j in range(rank)))
+            assert row[4].split(" / ")[1].split(" (")[0] == f"{holm:.3g}"
+        for cell, score in ((row[5], "last100"), (row[6], "final_eval")):
+            r = poi[(key[0], test["task"], test["ris_algo"], test["baseline"], score)]
+            expected = f"{float(r['probability']):.2f} [{float(r['ci_low']):.2f}, {float(r['ci_high']):.2f}]"
+            assert cell == expected
