@@ -1,7 +1,8 @@
 """Training throughput against the hardware limit: bare environment stepping vs RIS learners.
 
 For a total batch of B = runs x num_envs environments, three programs are timed:
-the bare environment (auto-resetting, uniform random actions: the limit), and
+the bare environment (auto-resetting, uniform random actions, each step's
+randomness in one fused draw: the limit), and
 RIS-off-PAC / RIS-off-PNAC training on the same B environments (the whole
 training program: acting, both updates, logging, evaluation). Compilation time
 (``jit(...).lower(...).compile()``) is reported apart from steady state (a
@@ -38,6 +39,8 @@ import jax
 import jax.numpy as jnp
 
 import envs
+from envs import prng
+from ris_jax import policies
 from ris_jax.config import TrainConfig
 from ris_jax.train import make_train
 
@@ -64,20 +67,27 @@ def timed(fn: Callable, *args: Any) -> dict[str, float]:
 
 
 def env_limit_program(env_name: str, batch: int, steps: int) -> Callable[[jax.Array], jax.Array]:
-    """``rollout(key)``: ``steps`` steps of ``batch`` auto-resetting envs with uniform random actions, in one lax.scan."""
+    """``rollout(key)``: ``steps`` steps of ``batch`` auto-resetting envs with uniform random actions, in one lax.scan.
+
+    Each step's randomness (the envs' keys and the actions' uniforms) is one fused
+    draw (``envs.prng.threefry_bits``), as the learner draws its own: drawn through
+    ``jax.random`` (a rolled loop per call on CPU), the limit program spent most of
+    its time in the PRNG and measured the PRNG, not the environment (BENCHMARKS.md, issue 14).
+    """
     base, params = envs.make(env_name)
     env = envs.AutoReset(base)
-    space = base.action_space(params)
+    dist = policies.distribution_for(base.action_space(params))
+    key_width = 2  # a raw uint32 key
 
     def rollout(key):
         obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, batch), params)
 
-        def step(carry, key):
+        def step(carry, step_key):
             state, total = carry
-            act_key, step_key = jax.random.split(key)
-            actions = jax.vmap(space.sample)(jax.random.split(act_key, batch))
+            bits = prng.threefry_bits(step_key, (batch, key_width + dist.num_uniforms))
+            actions = jax.vmap(dist.uniform_from_uniforms)(prng.unit_uniform_from_bits(bits[:, key_width:]))
             obs, state, reward, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(step_key, batch), state, actions, params
+                bits[:, :key_width], state, actions, params
             )
             # Fold the observations into the output so that XLA cannot drop their computation.
             return (state, total + jnp.sum(reward) + 0.0 * jnp.sum(obs)), None
