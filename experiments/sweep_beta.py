@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import logging
 import os
 import signal
 import sys
@@ -27,7 +26,8 @@ import _common
 
 from ris_jax import cli
 from ris_jax.config import ConfigError, TrainConfig
-from ris_jax.sweep import SweepSpec
+from ris_jax.progress import ChunkProgress, messages_to_stderr
+from ris_jax.sweep import DEFAULT_SWEEP, SweepSpec
 
 # What this script writes into --out besides the sweep's own files (ris_jax.sweep); --fresh removes them too.
 REPORT_FILES = (
@@ -35,12 +35,6 @@ REPORT_FILES = (
     "learning_curves.png", "return_vs_beta.png", "weight_variance_vs_beta.png",
 )  # fmt: skip
 STREAM_FOLDERS = ("tensorboard", "wandb")  # what --tensorboard and --wandb write into --out; --fresh removes them
-
-# The default sweep (README, "The default sweep"): the library's defaults with the exact weight form
-# (with the default mixture behaviour eq. 4 keeps every weight within about 20% of 1, so beta barely
-# acts) and 200k env steps per run (the best beta solves CartPole-v1; the sweep fits 5 minutes on 2 cores).
-DEFAULT_CONFIG = TrainConfig(form="exact", total_steps=200_000)
-DEFAULT_SPEC = SweepSpec(DEFAULT_CONFIG, segments=4)
 
 # Fields that a --preset replaces; options given explicitly still win.
 PRESETS: dict[str, dict[str, object]] = {
@@ -89,8 +83,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default=None, help="output folder (default results/sweep_beta/<env>)")
     p.add_argument("--fresh", action="store_true", help="discard what --out holds and start over")
     _common.add_quiet_option(p)
-    cli.add_options(p, DEFAULT_SPEC, exclude=("config",), title="the sweep")
-    cli.add_options(p, DEFAULT_CONFIG, exclude=("algo", "beta"), title="the learner (ris_jax.config.TrainConfig)")
+    cli.add_options(p, DEFAULT_SWEEP, exclude=("config",), title="the sweep")
+    cli.add_options(p, DEFAULT_SWEEP.config, exclude=("algo", "beta"), title="the learner (ris_jax.config.TrainConfig)")
     return p.parse_args(argv)
 
 
@@ -99,9 +93,9 @@ def build_spec(args: argparse.Namespace) -> SweepSpec:
     options = cli.given(args, TrainConfig)
     preset = PRESETS[args.preset]
     if args.preset == "paper" and "fisher_lr" not in options:
-        preset = {**preset, "fisher_lr": options.get("actor_lr", DEFAULT_CONFIG.actor_lr)}
-    config = dataclasses.replace(DEFAULT_CONFIG, **{**preset, **options})
-    return dataclasses.replace(DEFAULT_SPEC, config=config, **cli.given(args, SweepSpec))
+        preset = {**preset, "fisher_lr": options.get("actor_lr", DEFAULT_SWEEP.config.actor_lr)}
+    config = dataclasses.replace(DEFAULT_SWEEP.config, **{**preset, **options})
+    return dataclasses.replace(DEFAULT_SWEEP, config=config, **cli.given(args, SweepSpec))
 
 
 def _error(message: str) -> int:
@@ -121,14 +115,6 @@ def main(argv: list[str] | None = None) -> int:
     if out.exists() and not out.is_dir():
         return _error(f"--out {str(out)!r} exists and is not a folder")
 
-    # Messages of ris_jax.sweep (resumed, damaged file recomputed) go to stderr for this call only.
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("sweep_beta.py: %(message)s"))
-    logger = logging.getLogger("ris_jax")
-    saved_logging = logger.level, logger.propagate
-    logger.addHandler(handler)
-    logger.setLevel(logging.INFO)
-    logger.propagate = False
     stop: list[int] = []
 
     def on_signal(signum, frame):
@@ -146,7 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     handled = (signal.SIGINT, signal.SIGTERM) if threading.current_thread() is threading.main_thread() else ()
     previous = {s: signal.signal(s, on_signal) for s in handled}
     try:
-        return _run(args, spec, out, stop)
+        # Messages of ris_jax.sweep (resumed, damaged file recomputed) go to stderr for this call only.
+        with messages_to_stderr("sweep_beta.py"):
+            return _run(args, spec, out, stop)
     except StopRequested as err:
         print(
             f"sweep_beta.py: stopped by {err}; what was saved before is kept in {out}; run the same command to resume",
@@ -157,8 +145,6 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-        logger.removeHandler(handler)
-        logger.level, logger.propagate = saved_logging
 
 
 def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
@@ -192,7 +178,7 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
         file=sys.stderr,
         flush=True,
     )
-    bar = _common.ChunkProgress({algo: spec.config.num_logs for algo in spec.algos}, quiet=args.quiet)
+    bar = ChunkProgress({algo: spec.config.num_logs for algo in spec.algos}, quiet=args.quiet)
     wall: dict[str, float] = {}
 
     def on_chunk(progress: grid_lib.Progress) -> None:
@@ -223,45 +209,8 @@ def _run(args: argparse.Namespace, spec, out: Path, stop: list[int]) -> int:
     report.write_csv(out / "summary.csv", rows, report.SUMMARY_COLUMNS)
     bad = report.nonfinite_runs(results)
     report.write_csv(out / "nonfinite.csv", bad, report.NONFINITE_COLUMNS)
-    save_json(
-        out / "config.json",
-        {
-            **provenance.provenance(),
-            "sweep": {
-                "algos": list(spec.algos),
-                "betas": list(spec.betas),
-                "seeds": spec.seeds,
-                "segments": spec.segments,
-                "env_steps": spec.config.env_steps,
-            },
-            "runs": spec.run_configs(),
-        },
-    )
-    header = (
-        f"# Beta sweep on {spec.config.env}\n\n{spec.config.env_steps:,} environment steps per run, "
-        f"{spec.config.num_envs} parallel envs, behaviour `{spec.config.behaviour}` (gap {spec.config.gap}), "
-        f"weight `{spec.config.weight}` form `{spec.config.form}`, {spec.seeds} seeds; means with Student-t 95% CI over seeds.\n"
-        f"`return_last100`: mean return of the last 100 behaviour episodes of a run; `eval_return`: mean return of "
-        f"{spec.config.eval_episodes} episodes of the target policy pi at the end. Runs that produced a non-finite value "
-        f"are left out of every statistic (`n_seeds` counts the rest) and listed in `nonfinite_seeds` and nonfinite.csv. "
-        f"`wall_s` is each algorithm's wall time in this invocation (compilation included) and is the only column "
-        f"that differs between identical runs.\n\n"
-    )
-    table_columns = (
-        "algo",
-        "beta",
-        "n_seeds",
-        "return_last100_mean",
-        "return_last100_ci95",
-        "eval_return_mean",
-        "eval_return_ci95",
-        "weight_var_mean",
-        "nonfinite_seeds",
-        "wall_s",
-    )
-    (out / "summary.md").write_text(
-        header + report.markdown_table(rows, table_columns) + "\n" + report.beta_effect(results)
-    )
+    save_json(out / "config.json", {**provenance.provenance(), **spec.record()})
+    (out / "summary.md").write_text(report.summary_markdown(spec, rows, results))
     figures = report.plot_sweep(out, spec.config.env, results)
     for row in rows:
         print(

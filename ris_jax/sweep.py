@@ -60,6 +60,7 @@ from ris_jax.fields import static
 from ris_jax.store import FINGERPRINT_KEY, save_json, save_npz
 
 __all__ = [
+    "DEFAULT_SWEEP",
     "FINGERPRINT_KEY",
     "SweepSpec",
     "config_to_dict",
@@ -132,6 +133,19 @@ class SweepSpec:
             for beta in self.betas
         ]
 
+    def record(self) -> dict[str, Any]:
+        """What ``config.json`` records of the sweep: its axes and budget (``sweep``) and every run (``runs``)."""
+        return {
+            "sweep": {
+                "algos": list(self.algos),
+                "betas": list(self.betas),
+                "seeds": self.seeds,
+                "segments": self.segments,
+                "env_steps": self.config.env_steps,
+            },
+            "runs": self.run_configs(),
+        }
+
     def fingerprint(self) -> dict[str, Any]:
         """Everything that determines the results (compared on resume)."""
         return {
@@ -142,6 +156,13 @@ class SweepSpec:
             "seeds": int(self.seeds),
             "segments": int(self.segments),
         }
+
+
+# The default sweep (README, "The default sweep"; ``experiments/sweep_beta.py`` with no options): the
+# library's defaults with the exact weight form (with the default mixture behaviour eq. 4 keeps every
+# weight within about 20% of 1, so beta barely acts) and 200k env steps per run (the best beta solves
+# CartPole-v1; the sweep fits 5 minutes on 2 cores).
+DEFAULT_SWEEP = SweepSpec(TrainConfig(form="exact", total_steps=200_000), segments=4)
 
 
 _SWEEP_FILES = ("runs_*.npz", "progress_*.npz", "checkpoint_*", "policies")
