@@ -697,7 +697,8 @@ def _stored_tuning(cfg: dict[str, Any]) -> compare.Tuning | None:
 
 def load_comparison(folder: Path) -> StoredComparison:
     """The comparison stored in ``folder``; the multiplier each reported run used must be the one its tuning program's
-    stored scores on the tuning seeds pick (``compare.pick_step_scale``)."""
+    stored scores on the tuning seeds pick (``compare.pick_step_scale``), and a joint-tuned run's file must hold its
+    tuning program's runs of the reported seeds at that multiplier, bit for bit."""
     cfg = _config(folder)
     tuning = _stored_tuning(cfg)
     joint = tuning is not None and tuning.joint
@@ -706,24 +707,25 @@ def load_comparison(folder: Path) -> StoredComparison:
     for record in cfg["runs"]:
         run = compare.stored_run(record, cfg["time_limit"], in_tuning_program=joint)
         name = f"{run.task}_{run.algo}.npz"
+        reported_runs = None
         if tuning is not None:
             scales, program_seeds = tuning.step_scales, tuning.program_seeds(cfg["seeds"])
             untuned = dataclasses.replace(run, step_scale=None, in_tuning_program=False)
             metrics, _ = _stored_program(folder / f"tune_{name}", untuned.fingerprint(program_seeds, scales))
-            # [multipliers x program seeds] rows; the pick reads the tuning seeds only (joint: the reported ones follow).
-            on_tuning_seeds = {
-                k: v.reshape(len(scales), len(program_seeds), *v.shape[1:])[:, : len(tuning.seeds)].reshape(
-                    -1, *v.shape[1:]
-                )
-                for k, v in metrics.items()
-            }
-            scores = compare.tuning_scores(on_tuning_seeds, len(scales))
+            tuning_runs, reported_runs = tuning.split_program(metrics, cfg["seeds"])
+            scores = compare.tuning_scores(tuning_runs, len(scales))
             if compare.pick_step_scale(scores, scales) != run.step_scale:
                 raise ValueError(
                     f"{_rel(folder)} {run.task} {run.algo}: the tuning scores do not pick {run.step_scale}"
                 )
             scores_by_run[(run.task, run.algo)] = scores
         metrics, timing = _stored_program(folder / f"runs_{name}", run.fingerprint(record["seeds"]))
+        if joint:  # its fingerprint names the run, not the program: the numbers must be the program's row
+            row = [float(x) for x in tuning.step_scales].index(run.step_scale)
+            if not compare.same_arrays(metrics, {k: v[row] for k, v in reported_runs.items()}):
+                raise ValueError(
+                    f"{_rel(folder / f'runs_{name}')} is not the reported seeds' row of {_rel(folder / f'tune_{name}')}"
+                )
         results.setdefault(run.task, {})[run.algo] = compare.Result(run, metrics, timing)
     return StoredComparison(folder, cfg, results, scores_by_run)
 

@@ -212,6 +212,18 @@ class Tuning:
         """The seeds of the tuning program: the tuning seeds, then (``joint``) the reported ones."""
         return tuple(self.seeds) + (tuple(int(s) for s in reported_seeds) if self.joint else ())
 
+    def split_program(
+        self, metrics: Mapping[str, np.ndarray], reported_seeds: Sequence[int]
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """A tuning program's metrics, ``[multipliers x program seeds, ...]`` (multiplier slowest, ``run_entry``),
+        split into ``(tuning_runs, reported_runs)``: ``tuning_runs [multipliers x tuning seeds, ...]``, what the pick
+        reads (``tuning_scores``), and ``reported_runs [multipliers, reported seeds, ...]`` (``joint``; without it
+        the reported-seed axis is empty)."""
+        shape = (len(self.step_scales), len(self.program_seeds(reported_seeds)))
+        by_scale = {k: np.asarray(v).reshape(*shape, *np.shape(v)[1:]) for k, v in metrics.items()}
+        tuning = {k: v[:, : len(self.seeds)].reshape(-1, *v.shape[2:]) for k, v in by_scale.items()}
+        return tuning, {k: v[:, len(self.seeds) :] for k, v in by_scale.items()}
+
     def validate(self, reported_seeds: Sequence[int]) -> Tuning:
         scales = self.step_scales
         if not scales or any(not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0) for x in scales):
@@ -708,7 +720,14 @@ def tuning_markdown(rows: Sequence[Mapping[str, Any]], tuning: Tuning) -> str:
         f"**Tuning.** Every learner ran the same step-size multipliers {list(tuning.step_scales)} of its default "
         f"actor and critic step sizes on tuning seeds {list(tuning.seeds)} (disjoint from the reported seeds), all "
         f"multipliers x seeds as one compiled program per learner and task. Score: {TUNING_SCORE}. The picked "
-        "multiplier (bold) is the one every reported run of that learner uses.\n"
+        "multiplier (bold) is the one every reported run of that learner uses."
+        + (
+            " Joint tuning: the reported seeds ran in the same program, at every multiplier; the scores and the pick "
+            "read the tuning seeds' runs only."
+            if tuning.joint
+            else ""
+        )
+        + "\n"
     )
     return caption + "\n" + _markdown(["Task", "Algorithm", "multiplier", "step sizes", "score", "worst seed"], body)
 
@@ -754,6 +773,16 @@ def load_result(path: Path, run: Run, seeds: Sequence[int], step_scales: Sequenc
     arrays.pop("seed", None)
     arrays.pop("step_scale", None)
     return arrays, timing
+
+
+def same_arrays(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray]) -> bool:
+    """Bit for bit: the same names, and under each the same dtype, shape and bytes (a NaN equals itself)."""
+    return a.keys() == b.keys() and all(
+        (x := np.asarray(a[k])).dtype == (y := np.asarray(b[k])).dtype
+        and x.shape == y.shape
+        and x.tobytes() == y.tobytes()
+        for k in a
+    )
 
 
 def _as_tuples(value: Any) -> Any:
@@ -811,11 +840,8 @@ def run_comparison(
             )
             reused += was_reused
             say(_timing_line(timing, was_reused))
-            by_scale = {
-                k: v.reshape(len(tuning.step_scales), len(program_seeds), *v.shape[1:]) for k, v in metrics.items()
-            }
-            tuned = {k: v[:, : len(tuning.seeds)].reshape(-1, *v.shape[2:]) for k, v in by_scale.items()}
-            scores = tuning_scores(tuned, len(tuning.step_scales))
+            tuning_runs, reported_runs = tuning.split_program(metrics, spec.seeds)
+            scores = tuning_scores(tuning_runs, len(tuning.step_scales))
             picked = pick_step_scale(scores, tuning.step_scales)
             rows += tuning_rows(run, scores, tuning.step_scales, picked)
             notes = (*run.notes, f"step-size multiplier {picked:g} (tuned)")
@@ -824,9 +850,13 @@ def run_comparison(
             run = dataclasses.replace(run, step_scale=picked, notes=notes, in_tuning_program=tuning.joint)
             if tuning.joint:
                 row = [float(x) for x in tuning.step_scales].index(picked)
-                reported = {k: v[row, len(tuning.seeds) :] for k, v in by_scale.items()}
+                reported = {k: v[row] for k, v in reported_runs.items()}
                 path = out / f"runs_{run.task}_{run.algo}.npz"
-                if load_result(path, run, spec.seeds) is None:
+                # The file's fingerprint names the run, not the tuning program it was cut from: one left by
+                # another program (other tuning seeds or multipliers) can differ in its low bits. Rewritten
+                # only when it differs, so a stored result that is this program's row stays untouched.
+                saved = load_result(path, run, spec.seeds)
+                if saved is None or not same_arrays(saved[0], reported):
                     save_result(path, run, spec.seeds, reported, timing)
                 results.setdefault(run.task, {})[run.algo] = Result(run, reported, timing)
                 continue

@@ -17,7 +17,7 @@ import numpy as np
 import optax
 import pytest
 
-from ris_jax import compare, loop
+from ris_jax import compare, loop, store
 from ris_jax.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -202,16 +202,21 @@ def test_tuned_reported_run_equals_a_run_with_the_step_sizes_set_directly(tuned)
     np.testing.assert_allclose(metrics["eval_return"], tuned_returns, rtol=1e-5)
 
 
-def test_joint_tuning_reports_its_own_runs_at_the_multiplier_picked_on_the_tuning_seeds(tmp_path):
+JOINT_ARGS = [*TUNED_ARGS[:3], "a3c", *TUNED_ARGS[5:], "--tune-joint"]  # one learner: one compile
+
+
+@pytest.fixture(scope="module")
+def joint(tmp_path_factory):
+    out = tmp_path_factory.mktemp("joint")
+    assert _load_script().main([*JOINT_ARGS, "--out", str(out)]) == 0
+    return out
+
+
+def test_joint_tuning_reports_its_own_runs_at_the_multiplier_picked_on_the_tuning_seeds(joint):
     """--tune-joint: one program runs every multiplier on tuning + reported seeds; the pick sees the tuning seeds only."""
-    args = [*TUNED_ARGS, "--out", str(tmp_path)]
-    args[args.index("ris-off-pac")] = "a3c"  # one learner: one compile
-    args.remove("a3c")
-    script = _load_script()
-    assert script.main([*args, "--tune-joint"]) == 0
-    config = json.loads((tmp_path / "config.json").read_text())
+    config = json.loads((joint / "config.json").read_text())
     (entry,) = config["runs"]
-    with np.load(tmp_path / "tune_CartPole-v0_a3c.npz") as tune, np.load(tmp_path / "runs_CartPole-v0_a3c.npz") as runs:
+    with np.load(joint / "tune_CartPole-v0_a3c.npz") as tune, np.load(joint / "runs_CartPole-v0_a3c.npz") as runs:
         assert list(tune["seed"]) == [100, 101, 0, 1] * 2 and list(tune["step_scale"]) == [0.5] * 4 + [2.0] * 4
         evals = tune["eval_return"].astype(np.float64).reshape(2, 4, -1)
         finite = np.all(tune["nonfinite"] == 0, axis=1).reshape(2, 4)
@@ -221,6 +226,23 @@ def test_joint_tuning_reports_its_own_runs_at_the_multiplier_picked_on_the_tunin
         assert list(runs["seed"]) == [0, 1]
         np.testing.assert_array_equal(runs["eval_return"], tune["eval_return"][4 * row + 2 : 4 * row + 4])
     assert any("joint" in note for note in entry["notes"])
+    assert "reported seeds ran in the same program" in (joint / "tuning.md").read_text()
     # A second call reuses the one program.
-    assert script.main([*args, "--tune-joint"]) == 0
-    assert json.loads((tmp_path / "config.json").read_text())["programs_reused"] == 1
+    assert _load_script().main([*JOINT_ARGS, "--out", str(joint)]) == 0
+    assert json.loads((joint / "config.json").read_text())["programs_reused"] == 1
+
+
+def test_joint_tuning_rewrites_a_reported_file_that_is_not_its_programs_row(joint):
+    """A runs_ file of a joint comparison names the run, not the program it was cut from: one left by another tuning
+    program (other tuning seeds or multipliers: other low bits at the same multiplier) must not stand in for this
+    program's row."""
+    runs_path, tune_path = joint / "runs_CartPole-v0_a3c.npz", joint / "tune_CartPole-v0_a3c.npz"
+    with np.load(runs_path) as data:
+        stale = {k: np.asarray(data[k]) for k in data.files}
+    stale["eval_return"] = stale["eval_return"] + np.float32(1.0)  # same fingerprint, other numbers
+    store.save_npz(runs_path, stale)
+    assert _load_script().main([*JOINT_ARGS, "--out", str(joint)]) == 0
+    scale = json.loads((joint / "config.json").read_text())["runs"][0]["step_scale"]
+    with np.load(tune_path) as tune, np.load(runs_path) as runs:
+        row = (tune["step_scale"] == scale) & np.isin(tune["seed"], [0, 1])
+        np.testing.assert_array_equal(runs["eval_return"], tune["eval_return"][row])

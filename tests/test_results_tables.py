@@ -153,6 +153,25 @@ def test_a_comparison_folder_stored_later_joins_the_tables(tmp_path, monkeypatch
     assert sum(r[1].startswith("MountainCar-v0") for r in _cells(table)) == 2 * len(config["runs"])
 
 
+HUMANOID = ROOT / "docs" / "results" / "compare_humanoid" / "limit"
+
+
+def test_a_joint_tuned_reported_file_must_be_its_tuning_programs_row(tmp_path, monkeypatch):
+    """A joint comparison's runs_ file carries the run's fingerprint, which does not name the tuning program: numbers
+    other than the program's reported-seed row at the picked multiplier are refused, not tabled."""
+    folder = tmp_path / "docs" / "results" / HUMANOID.relative_to(ROOT / "docs" / "results")
+    shutil.copytree(HUMANOID, folder)
+    monkeypatch.setattr(builder, "ROOT", tmp_path)
+    assert json.loads((folder / "config.json").read_text())["tuning"]["joint"] is True
+    path = folder / "runs_Humanoid_a3c.npz"
+    with np.load(path) as data:
+        stale = {k: np.asarray(data[k]) for k in data.files}
+    stale["eval_return"] = np.nextafter(stale["eval_return"], np.float32(np.inf))  # one ulp: another program's bits
+    builder.store.save_npz(path, stale)
+    with pytest.raises(ValueError, match="is not the reported seeds' row of"):
+        builder.load_comparison(folder)
+
+
 def test_stored_run_rebuilds_the_run_that_saved_each_program():
     config = json.loads((PAPER_LIMIT / "config.json").read_text())
     for record in config["runs"]:
