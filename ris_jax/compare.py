@@ -822,8 +822,10 @@ def run_comparison(
 
     With ``spec.tuning``, each (task, algorithm) first runs its tuning program
     (``tune_<task>_<algo>.npz``), then its reported seeds at the picked
-    multiplier (``runs_<task>_<algo>.npz``); without, the reported seeds at the
-    defaults. The caller holds ``store.folder_lock(out)``.
+    multiplier (``runs_<task>_<algo>.npz``); with ``Tuning.joint`` the reported
+    seeds ran inside the tuning program, and ``runs_<task>_<algo>.npz`` is its
+    row at the picked multiplier (no second program). Without tuning, the
+    reported seeds at the defaults. The caller holds ``store.folder_lock(out)``.
     """
     results: dict[str, dict[str, Result]] = {}
     rows: list[dict[str, Any]] = []
