@@ -1256,11 +1256,15 @@ def settings_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
             if len(normalised) == 1
             else "differs between rows, see the column"
         )
-        + ". Evaluation (Table 1b): every learner samples from its policy except SAC, which acts with its "
-        "deterministic mean action (its usual protocol; SAC runs only on Pendulum-v1 here, continuous actions, "
-        "where no other learner is). Networks differ: the RIS learners' 24-unit ReLU layer is the paper's, the "
-        "baselines' (64, 64) tanh their implementations' defaults; the matched-capacity row gives RIS-off-PAC the "
-        "baselines' networks.\n"
+        + ". Evaluation (Table 1b, column `evaluation`): every learner samples from its policy"
+        + (
+            " except SAC, which acts with its deterministic mean action (its usual protocol)"
+            if any(r["algo"] == "sac" for r in rows)
+            else ""
+        )
+        + ". Networks differ (columns `hidden_sizes`, `activation`): the RIS learners' 24-unit ReLU layer is the "
+        "paper's, each baseline's its implementation's default; the matched-capacity row gives RIS-off-PAC the "
+        "on-policy baselines' (64, 64) tanh networks.\n"
     )
     return caption + "\n" + _markdown(columns, body)
 

@@ -143,6 +143,19 @@ def test_bad_tuning_or_time_limit_raises_before_compiling(changes, words):
         compare.plan_runs(_spec(**changes))
 
 
+def test_settings_caption_says_what_the_rows_hold():
+    """SAC runs beside other learners (Pendulum-v1, Humanoid): the caption names its evaluation protocol only where it
+    has a row, and claims nothing about where it runs."""
+
+    def row(task, algo):
+        return {c: "" for c in compare.SETTINGS_COLUMNS} | {"task": task, "algo": algo, "normalize_observations": True}
+
+    with_sac = compare.settings_markdown([row("Pendulum-v1", "sac"), row("Pendulum-v1", "ris-off-pac")])
+    assert "except SAC, which acts with its deterministic mean action" in with_sac
+    assert "no other learner" not in with_sac and "only on Pendulum" not in with_sac
+    assert "SAC" not in compare.settings_markdown([row("Humanoid", "ppo"), row("Humanoid", "a3c")]).split("\n\n")[0]
+
+
 def test_ris_hyperparameters_scale_the_actor_and_critic_steps_only():
     run = next(r for r in compare.plan_runs(_spec(tasks=("CartPole-v0",))) if r.algo == "ris-off-pac")
     hyper = compare._hyper(run, np.array([0.3, 3.0]))
