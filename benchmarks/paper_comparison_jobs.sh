@@ -8,7 +8,10 @@
 #
 #   bash benchmarks/paper_comparison_jobs.sh ROOT [PARALLEL [PATTERN]]
 #
-# PATTERN (a grep -E pattern over "MODE TASK ALGO") picks some of the jobs, e.g. "^limit MountainCar".
+# PATTERN (a grep -E pattern over "MODE TASK ALGO") picks some of the jobs, e.g. "^limit MountainCar";
+# the default picks every classic-control job, and "Humanoid" the Humanoid ones (a GPU's work). Humanoid's
+# folders are collected apart from the classic ones (their own budget, tuning seeds and joint tuning), and
+# tabled with the command the README gives for the Humanoid rows.
 #
 # SAC and every Humanoid job run on the accelerator when one is visible, everything else on the CPU
 # (JAX_PLATFORMS=cpu): small networks, one environment step at a time. The Humanoid jobs (pattern
@@ -16,9 +19,9 @@
 # (--tune-joint: one MJX compile per learner) at HUMANOID_EPISODES episodes (default: the paper's 5,000)
 # with HUMANOID_TUNE_SEEDS tuning seeds (default 3), all of them at once on the one accelerator.
 set -uo pipefail
-root=${1:?usage: paper_comparison_jobs.sh ROOT [PARALLEL]}
+root=${1:?usage: paper_comparison_jobs.sh ROOT [PARALLEL [PATTERN]]}
 parallel=${2:-8}
-pattern=${3:-.}
+pattern=${3:-"^[a-z]+ (CartPole|MountainCar|Pendulum)"}
 here=$(cd "$(dirname "$0")/.." && pwd)
 mkdir -p "$root"
 
