@@ -18,11 +18,14 @@ environment steps (an upper bound on what that many episodes take; see
 every learner first runs the same step-size multipliers on tuning seeds
 100.. (``tune_<task>_<algo>.npz``, ``tuning.csv/md``) and the reported seeds
 then run at the best one; ``settings.csv/md`` lists every row's settings.
+``--tune-joint`` runs the reported seeds inside the tuning program (one
+compile per learner, for Humanoid's MJX programs on a GPU); the multiplier is
+still picked on the tuning seeds alone.
 
     python experiments/compare.py                                  # fast CPU preset (3 classic tasks)
     python experiments/compare.py --preset paper                   # the paper's budgets (300/100/1000), tuned
     python experiments/compare.py --preset paper --no-time-limit   # ... episodes without a time limit
-    python experiments/compare.py --envs Humanoid --preset paper   # Humanoid, 5000 episodes (GPU)
+    python experiments/compare.py --envs Humanoid --preset paper --tune-seeds 3 --tune-joint  # Humanoid (GPU)
     python experiments/compare.py --beta-from results/sweep_beta/CartPole-v1/summary.csv
 """
 
