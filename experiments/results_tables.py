@@ -1,4 +1,4 @@
-"""Every table of docs/RESULTS.md, rebuilt from the raw data stored in docs/results/.
+"""Every table of docs/RESULTS.md, and README.md's tables whose data is stored, rebuilt from docs/results/.
 
 Each table sits in RESULTS.md between ``<!-- table:NAME -->`` and ``<!-- /table:NAME -->``;
 ``build_tables()`` recomputes all of them from the stored per-run / per-seed / per-MDP files
@@ -6,9 +6,10 @@ Each table sits in RESULTS.md between ``<!-- table:NAME -->`` and ``<!-- /table:
 drift from its data. The comparison's tables read every folder under ``docs/results/compare_*/``
 that holds a ``config.json`` and ``runs_*.npz`` (``compare_paper/limit``, later ``nolimit``,
 Humanoid's), so a comparison stored in that layout joins them on the next run of this script.
-``tests/test_results_tables.py`` fails when a block differs.
+README.md's generated blocks (``README_SECTIONS``: the default sweep's table) use the same markers.
+``tests/test_results_tables.py`` fails when a block of either file differs.
 
-    python experiments/results_tables.py           # rewrite the blocks of docs/RESULTS.md
+    python experiments/results_tables.py           # rewrite the blocks of docs/RESULTS.md and README.md
     python experiments/results_tables.py --check   # exit 1 if any block differs
 
 The paper's statements are numbered as printed (the paper's Lemmas 1-3, Propositions 1-3,
@@ -39,6 +40,7 @@ from ris_jax.stats import holm, kruskal, mean_ci95
 ROOT = Path(__file__).resolve().parents[1]
 
 RESULTS_MD = ROOT / "docs" / "RESULTS.md"
+README_MD = ROOT / "README.md"
 DATA = ROOT / "docs" / "results"
 ALPHA = 0.05
 BLOCK = re.compile(r"<!-- table:(?P<name>[\w-]+) -->\n(?P<body>.*?)<!-- /table:(?P=name) -->", re.S)
@@ -533,6 +535,40 @@ def cartpole_sweeps() -> tuple[str, list[dict[str, str]]]:
         ["setting", "algo", "finite runs", "pi's final eval per beta (mean over seeds)", "behaviour last-100"], rows
     )
     return table, verdicts
+
+
+README_SWEEP_BETAS = (0.0, 0.2, 0.5, 0.8, 1.0)
+"""The betas of the default sweep that README.md shows (all 11 are in docs/results/sweep_default/summary.md)."""
+
+
+def readme_sweep_default() -> str:
+    """README's table of the default sweep (``make sweep``), rebuilt from its per-run arrays: per algorithm and beta
+    of ``README_SWEEP_BETAS``, over the finite seeds, pi's final evaluation and the mean of the last (up to 100)
+    behaviour episodes with Student-t 95% half-widths, and the run's mean weight variance averaged over seeds."""
+    folder = DATA / "sweep_default"
+    rows = []
+    for algo in json.loads((folder / "sweep_spec.json").read_text())["algos"]:
+        runs = _sweep_runs(folder, algo)
+        ok = _finite(runs)
+        behaviour = np.nanmean(runs["recent_returns"].astype(np.float64), axis=1)
+        for beta in README_SWEEP_BETAS:
+            picked = np.isclose(runs["beta"], beta) & ok
+            evals = runs["eval_return"][picked, -1].astype(np.float64)
+            weight_var = runs["weight_var"][picked].astype(np.float64).mean(axis=1)
+            cells = [f"{m:.1f} (± {h:.1f})" for m, h in (mean_ci95(evals), mean_ci95(behaviour[picked]))]
+            rows.append([algo, f"{beta:.1f}", *cells, f"{weight_var.mean():.3f}"])
+    headers = [
+        "algorithm",
+        "beta",
+        "eval return of pi (95% CI)",
+        "last 100 behaviour episodes (95% CI)",
+        "weight variance",
+    ]
+    return markdown_table(headers, rows)
+
+
+README_SECTIONS: dict[str, Callable[[], str]] = {"sweep_default": readme_sweep_default}
+"""The generated blocks of README.md, by name (same markers as RESULTS.md's)."""
 
 
 # --------------------------------------------------------------------------- the stored comparison
@@ -1112,8 +1148,13 @@ def build_tables() -> dict[str, str]:
     return tables
 
 
+def build_readme_tables() -> dict[str, str]:
+    """``{block name: markdown}`` for every generated block of README.md."""
+    return {name: section() for name, section in README_SECTIONS.items()}
+
+
 def blocks(text: str) -> dict[str, str]:
-    """The generated blocks of a RESULTS.md text, ``{name: body}``."""
+    """The generated blocks of a markdown text (RESULTS.md, README.md), ``{name: body}``."""
     return {m["name"]: m["body"] for m in BLOCK.finditer(text)}
 
 
@@ -1121,22 +1162,26 @@ def rewrite(text: str, tables: dict[str, str]) -> str:
     """``text`` with the body of each block replaced by ``tables[name]``; a block without a table is an error."""
     missing = sorted(set(blocks(text)) - set(tables))
     if missing:
-        raise KeyError(f"RESULTS.md has blocks that no builder makes: {missing}")
+        raise KeyError(f"the file has blocks that no builder makes: {missing}")
     return BLOCK.sub(lambda m: f"<!-- table:{m['name']} -->\n{tables[m['name']]}<!-- /table:{m['name']} -->", text)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--check", action="store_true", help="exit 1 if a block of RESULTS.md differs")
+    parser.add_argument("--check", action="store_true", help="exit 1 if a block of RESULTS.md or README.md differs")
     args = parser.parse_args(argv)
-    text = RESULTS_MD.read_text()
-    new = rewrite(text, build_tables())
-    if args.check:
-        if new != text:
-            print("docs/RESULTS.md differs from the tables rebuilt from docs/results/", file=sys.stderr)
-            return 1
-        return 0
-    RESULTS_MD.write_text(new)
+    differ = []
+    for path, tables in ((RESULTS_MD, build_tables()), (README_MD, build_readme_tables())):
+        text = path.read_text()
+        new = rewrite(text, tables)
+        if new == text:
+            continue
+        differ.append(path.relative_to(ROOT).as_posix())
+        if not args.check:
+            path.write_text(new)
+    if args.check and differ:
+        print(f"{', '.join(differ)} differ from the tables rebuilt from docs/results/", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -200,3 +200,148 @@ def test_paper_budget_table2_agrees_with_what_the_comparison_wrote(rebuilt):
             r = poi[(key[0], test["task"], test["ris_algo"], test["baseline"], score)]
             expected = f"{float(r['probability']):.2f} [{float(r['ci_low']):.2f}, {float(r['ci_high']):.2f}]"
             assert cell == expected
+
+
+# --------------------------------------------------------------------------- README.md
+
+README = ROOT / "README.md"
+SWEEP_DEFAULT = ROOT / "docs" / "results" / "sweep_default"
+
+
+def _readme_words() -> str:
+    """README.md with every run of whitespace made one space, so that a sentence reads the same across line breaks."""
+    return " ".join(README.read_text().split())
+
+
+def test_every_generated_block_of_readme_equals_the_one_rebuilt_from_stored_data():
+    stored = builder.blocks(README.read_text())
+    rebuilt = builder.build_readme_tables()
+    assert sorted(stored) == sorted(rebuilt), "README.md blocks and builders differ"
+    for name, body in rebuilt.items():
+        assert stored[name] == body, f"README block {name!r} differs from its stored data: run experiments/results_tables.py"
+
+
+def test_readme_sweep_table_agrees_with_the_summary_the_sweep_wrote():
+    """The rebuilt table against summary.csv, which sweep_beta.py wrote when it ran (to its own rounding)."""
+    summary = {(r["algo"], float(r["beta"])): r for r in builder._read_csv(SWEEP_DEFAULT / "summary.csv")}
+    rows = _cells(builder.build_readme_tables()["sweep_default"])
+    assert [(a, float(b)) for a, b, *_ in rows] == [
+        (algo, beta) for algo in ("ris-off-pac", "ris-off-pnac") for beta in builder.README_SWEEP_BETAS
+    ]
+    for algo, beta, evaluation, behaviour, weight_var in rows:
+        stored = summary[(algo, float(beta))]
+        for cell, name in ((evaluation, "eval_return"), (behaviour, "return_last100")):
+            assert cell == f"{float(stored[f'{name}_mean']):.1f} (± {float(stored[f'{name}_ci95']):.1f})", (algo, beta)
+        assert weight_var == f"{float(stored['weight_var_mean']):.3f}", (algo, beta)
+
+
+def _json(*parts: str) -> dict:
+    return json.loads(ROOT.joinpath("docs", "results", *parts).read_text())
+
+
+def _summary(*parts: str) -> list[dict[str, str]]:
+    return builder._read_csv(ROOT.joinpath("docs", "results", *parts))
+
+
+def test_readme_sweep_prose_numbers_equal_the_stored_files():
+    """The default sweep's Kruskal-Wallis p-values (SciPy on the per-run arrays), wall times (summary.csv), the
+    setting's selection (selection/*.csv) and the paper preset's numbers (preset_paper/)."""
+    words = _readme_words()
+    p = {}
+    for algo in ("ris-off-pac", "ris-off-pnac"):
+        with np.load(SWEEP_DEFAULT / f"runs_{algo}.npz") as data:
+            final, betas = data["eval_return"][:, -1].astype(np.float64), data["beta"]
+        p[algo] = scipy.stats.kruskal(*(final[betas == b] for b in np.unique(betas))).pvalue
+    assert f"p = {p['ris-off-pac']:.2f} for PAC, p = {p['ris-off-pnac']:.2f} for PNAC" in words
+    wall = {r["algo"]: float(r["wall_s"]) for r in _summary("sweep_default", "summary.csv")}
+    assert f"PAC {wall['ris-off-pac']:.1f} s, PNAC {wall['ris-off-pnac']:.0f} s" in words
+    beta0 = {
+        form: float(_summary("sweep_default", "selection", f"{form}_0.3.csv")[0]["weight_var_mean"])
+        for form in ("paper", "exact")
+    }
+    assert f"(variance {beta0['paper']:.3f} at beta 0)" in words
+    assert f"the exact ratio at the same gap gives {beta0['exact']:.3f}" in words
+    preset = _summary("preset_paper", "summary.csv")
+    pac = [r for r in preset if r["algo"] == "ris-off-pac"]
+    behaviour = {(float(r["return_last100_mean"]), float(r["return_last100_ci95"])) for r in pac}
+    assert len(behaviour) == 1  # the behaviour network learns the same at every beta: pi's beta does not touch it
+    ((mean, half),) = behaviour
+    evals = [float(r["eval_return_mean"]) for r in pac]
+    default = [
+        float(r["eval_return_mean"])
+        for r in _summary("sweep_default", "summary.csv")
+        if float(r["beta"]) in {float(r["beta"]) for r in preset}
+    ]
+    assert (
+        f"(last 100 behaviour episodes {mean:.0f} ± {half:.0f}) but pi does not (final evaluation "
+        f"{min(evals):.0f}-{max(evals):.0f} at every beta, against {min(default):.0f}-{max(default):.0f} for the "
+        "default above)" in words
+    )
+    nonfinite = _summary("preset_paper", "nonfinite.csv")
+    pnac_runs = [r for r in preset if r["algo"] == "ris-off-pnac"]
+    assert all(r["n_seeds"] == "0" for r in pnac_runs) and len(nonfinite) == 5 * len(pnac_runs)
+    updates = [int(r["first_nonfinite_update"]) for r in nonfinite]
+    assert f"every RIS-off-PNAC run went non-finite, between updates {min(updates)} and {max(updates)}" in words
+
+
+def test_readme_humanoid_and_host_control_numbers_equal_the_stored_files():
+    words = _readme_words()
+    sweep = {float(r["beta"]): float(r["eval_return_mean"]) for r in _summary("gpu", "humanoid_sweep_summary.csv")}
+    assert (
+        f"pi's evaluation return {sweep[0.0]:.0f} (beta 0), {sweep[0.25]:.0f} (0.25), {sweep[0.5]:.0f} (0.5), "
+        f"{sweep[1.0]:.0f} (1)" in words
+    )
+    wall = {float(r["wall_s"]) for r in _summary("gpu", "humanoid_sweep_summary.csv")}
+    assert len(wall) == 1 and f"in one program, {wall.pop():.0f} s including compilation" in words
+    rows = {r["program"]: r for r in _json("gpu", "throughput_gpu.json")["rows"] if r["runs"] in (1, 16)}
+    curve = rows["brax ppo"]["curve"]
+    assert curve[-1]["env_steps"] == 5_242_880
+    assert f"brax's PPO after the same steps: {curve[-1]['eval_return']:.0f}" in words
+    pac = rows["ris-off-pac"]
+    # brax PPO's steady rate from its second progress call on, as BENCHMARKS.md computes it.
+    ppo_rate = (curve[-1]["env_steps"] - curve[2]["env_steps"]) / (curve[-1]["wall_s"] - curve[2]["wall_s"])
+    assert (
+        f"Training runs at {pac['steps_per_s'] / 1e3:.0f}k env steps/s, {100 * pac['fraction_of_limit']:.0f}% of the "
+        f"bare MJX stepping rate and {pac['steps_per_s'] / ppo_rate:.1f}x brax PPO's" in words
+    )
+    t = _json("gpu", "2026-12-16-h100", "time_to_500.json")
+    final = np.asarray(t["ris"]["curve"][-1]["eval_return"], np.float64)
+    half = scipy.stats.t.ppf(0.975, final.size - 1) * final.std(ddof=1) / np.sqrt(final.size)
+    assert f"one brax PPO run passes it after {t['brax_ppo']['seconds_to_target']:.1f} s" in words
+    assert (
+        f"{t['ris']['seeds']} RIS-off-PAC runs (beta 0.5) in one program take "
+        f"{t['ris']['compile_s'] + t['ris']['run_s']:.0f} s for 5.24M steps each and end at a mean of "
+        f"{final.mean():.0f} [{final.mean() - half:.0f}, {final.mean() + half:.0f}]" in words
+    )
+    ratio = {
+        algo: _json("host_control", f"cpu_{algo}.json")["algos"][f"ris-off-{algo}"]["per_chunk_over_one_call_time"]
+        for algo in ("pac", "pnac")
+    }
+    assert f"they took {ratio['pac']:.2f}x (PAC) and {ratio['pnac']:.2f}x (PNAC) the time" in words
+
+
+def test_readme_comparison_headline_equals_the_rebuilt_tables(rebuilt):
+    """The paper-budget comparison's headline against RESULTS.md's Tables 1 and 2, rebuilt from the per-seed files."""
+    words = _readme_words()
+    table1 = {(r[1].split(":")[0], r[2]): r for r in _cells(rebuilt["paper_table1"]) if r[0].endswith("steps")}
+
+    def behaviour(task: str, label: str) -> tuple[float, float]:
+        mean, half = table1[(task, label)][5].split(" ± ")
+        return float(mean), float(half)
+
+    pendulum = {label: behaviour(task, label)[0] for task, label in table1 if task == "Pendulum-v1"}
+    discrete = [m for label, m in pendulum.items() if label != "SAC"]
+    ris = [m for label, m in pendulum.items() if label.startswith("RIS")]
+    assert sorted(discrete)[: len(ris)] == sorted(ris)  # "the RIS rows lowest"
+    assert (
+        f"SAC, on continuous actions, scores {pendulum['SAC']:.0f} and every discrete learner {max(discrete):.0f} to "
+        f"{min(discrete):.0f}, the RIS rows lowest" in words
+    )
+    mean, half = behaviour("Humanoid", "RIS-off-PAC")
+    assert (
+        f"RIS-off-PAC's behaviour episodes average {mean:.0f} [{mean - half:.0f}, {mean + half:.0f}] against A3C's "
+        f"{behaviour('Humanoid', 'A3C (as A2C)')[0]:.0f} and PPO's {behaviour('Humanoid', 'PPO')[0]:.0f}" in words
+    )
+    (test,) = [r for r in _cells(rebuilt["paper_table2"]) if r[1] == "Humanoid" and r[2] == "RIS-off-PAC vs. PPO"]
+    raw, holm = (float(x) for x in test[4].split(" (")[0].split(" / "))
+    assert f"(p {raw:.2g} against PPO before Holm, {holm:.2g} after)" in words

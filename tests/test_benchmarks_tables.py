@@ -1,0 +1,362 @@
+"""BENCHMARKS.md agrees with the raw files stored in docs/results/: each number of a checked table equals the stored
+value rounded as the table prints it. Files only: no benchmark runs here.
+
+Checked: the tables of issue 14's CPU sections (the batched inverse-Fisher update, where RIS-off-PAC's time goes,
+the fused randomness), the older CPU training-throughput table, per-chunk host control, and the GPU sections whose
+raw JSON/CSV is stored (time to 500 on an H100, the H200 CartPole and Humanoid throughput, the 2026-12-13 H100
+throughput and Humanoid learning). Tables without stored raw data carry "(no stored raw data)" in BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.stats
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "docs" / "results"
+BENCHMARKS = (ROOT / "BENCHMARKS.md").read_text()
+NUMBER = re.compile(r"-?\d[\d,]*(?:\.\d+)?")
+
+
+def section(heading: str) -> str:
+    """The text of BENCHMARKS.md from the line ``heading`` to the next heading of the same or a higher level."""
+    lines = BENCHMARKS.splitlines()
+    starts = [i for i, line in enumerate(lines) if line.strip() == heading]
+    assert len(starts) == 1, f"BENCHMARKS.md has {len(starts)} headings {heading!r}"
+    level = len(heading) - len(heading.lstrip("#"))
+    ends = [i for i in range(starts[0] + 1, len(lines)) if re.match(rf"#{{1,{level}}} ", lines[i])]
+    return "\n".join(lines[starts[0] : ends[0] if ends else len(lines)])
+
+
+def tables(text: str) -> list[list[list[str]]]:
+    """Every markdown table of ``text``, as rows of stripped cells, header and separator dropped."""
+    out, current = [], []
+    for line in [*text.splitlines(), ""]:
+        if line.startswith("|"):
+            current.append([c.strip() for c in line.strip().strip("|").split("|")])
+        elif current:
+            out.append(current[2:])
+            current = []
+    return out
+
+
+def numbers(cell: str) -> list[str]:
+    """The numbers of a cell as printed (bold marks dropped): ``'0.552 (22.6)'`` -> ``['0.552', '22.6']``."""
+    return NUMBER.findall(cell.replace("**", ""))
+
+
+def assert_rounded(shown: str, value: float, scale: float = 1.0) -> None:
+    """``shown`` (as printed: ``'4.319'``, ``'93,000'``, ``'2,947'``) is ``value / scale`` rounded to its last digit;
+    comma-grouped trailing zeros (``'93,000'``) are rounding, not digits."""
+    digits = shown.replace(",", "")
+    x = value / scale
+    if "." in digits:
+        decimals = len(digits.split(".")[1])
+        assert f"{x:.{decimals}f}" == digits, (shown, value)
+    else:
+        zeros = len(digits) - len(digits.rstrip("0")) if "," in shown else 0
+        assert round(x, -zeros) == int(digits), (shown, value)
+
+
+def programs(path: Path, runs: int | None = None, num_envs: int | None = None) -> dict[str, dict]:
+    """``{program: row}`` of a ``benchmarks/throughput.py`` JSON, the rows of one layout."""
+    rows = json.loads(path.read_text())["rows"]
+    return {
+        r["program"]: r
+        for r in rows
+        if (runs is None or r["runs"] == runs) and (num_envs is None or r.get("num_envs") == num_envs)
+    }
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def check_speed_cells(cells: list[str], stored: dict[str, dict], pnac_compile: bool = True) -> None:
+    """``env limit | PAC (rate, compile) | PAC / limit | PNAC (rate[, compile]) | PNAC / limit`` of one row."""
+    limit, pac, pnac = stored["env limit"], stored["ris-off-pac"], stored["ris-off-pnac"]
+    assert_rounded(numbers(cells[0])[0], limit["steps_per_s"], 1e6)
+    rate, compile_s = numbers(cells[1])
+    assert_rounded(rate, pac["steps_per_s"], 1e6)
+    assert_rounded(compile_s, pac["compile_s"])
+    assert_rounded(numbers(cells[2])[0], pac["fraction_of_limit"])
+    shown = numbers(cells[3])
+    assert_rounded(shown[0], pnac["steps_per_s"], 1e6)
+    if pnac_compile:
+        assert_rounded(shown[1], pnac["compile_s"])
+    assert_rounded(numbers(cells[4])[0], pnac["fraction_of_limit"])
+
+
+# --------------------------------------------------------------------------- issue 14, CPU
+
+
+def test_pac_speed_pairs_under_load_equal_their_json():
+    rows = tables(section("#### Speed before and after (2-core CPU, under heavy load)"))[0]
+    run = {"1": "", "2": "_run2"}
+    assert [(r[0], r[1]) for r in rows] == [("1", "before"), ("1", "after"), ("2", "before"), ("2", "after")]
+    for pair, code, *cells in rows:
+        check_speed_cells(cells, programs(DATA / "pac_speed" / f"throughput_cpu_{code}{run[pair]}.json", 16, 64))
+
+
+def test_pac_speed_on_the_idle_machine_equals_its_json():
+    heading = "#### On the otherwise idle machine, after all of issue 14's merges (2026-12-16, 08:04-08:06 UTC)"
+    rows = tables(section(heading))[0]
+    files = {"1": "idle_16x64.json", "2": "idle_16x64_b.json"}
+    assert [r[0] for r in rows] == list(files)
+    for run, *cells in rows:
+        check_speed_cells(cells, programs(DATA / "pac_speed" / files[run], 16, 64))
+
+
+PROFILE_PIECES = {
+    "actor network, log-probs": ("actor network, log-probs, scores",),
+    "env step": ("env step (AutoReset, CartPole)",),
+    "critic network and TD error": ("critic network and TD error",),
+    "update step: other": ("update step: other",),
+    "Adam": ("Adam (actor, critic)",),
+    "randomness": ("randomness (Threefry)",),
+    "metrics and episode bookkeeping": ("metrics and episode bookkeeping",),
+    "outside the update loop": ("outside the update loop (init, evaluation, chunk metrics)",),
+    "RIS weight; mixture sample, log b": ("RIS weight", "behaviour: mixture sample, log b"),
+}
+"""Each row of the fused profile's table (by the start of its label) and the pieces of profile_after.json it sums."""
+
+
+def test_fused_randomness_profile_and_speed_equal_their_json():
+    text = section("#### The environment's randomness fused too (branch pac-speed2, 2026-12-16)")
+    profile, speed = tables(text)
+    before = json.loads((DATA / "pac_speed" / "profile_before.json").read_text())
+    after = json.loads((DATA / "pac_speed" / "profile_after.json").read_text())
+    pieces = {p["piece"]: p for p in after["ris-off-pac"]["pieces"]}
+    assert sorted(n for names in PROFILE_PIECES.values() for n in names) == sorted(pieces)
+    assert len(profile) == len(PROFILE_PIECES)
+    for label, share, thunks in profile:
+        (prefix,) = [p for p in PROFILE_PIECES if label.startswith(p)]
+        picked = [pieces[name] for name in PROFILE_PIECES[prefix]]
+        assert_rounded(numbers(share)[0], sum(p["share"] for p in picked), 0.01)
+        assert int(thunks) == sum(p["thunks_per_update"] for p in picked)
+    assert (
+        f"RIS-off-PAC **{after['ris-off-pac']['thunks_per_update']} thunks per update** "
+        f"(was {before['ris-off-pac']['thunks_per_update']}), the env limit {after['env limit']['thunks_per_update']} "
+        f"per step (was {before['env limit']['thunks_per_update']})" in " ".join(text.split())
+    )
+    assert [(r[0], r[1].split()[0]) for r in speed] == [(str(i), c) for i in range(1, 5) for c in ("before", "after")]
+    for pair, code, *cells in speed:
+        stored = programs(DATA / "pac_speed" / f"fused_16x64_{code.split()[0]}_{pair}.json", 16, 64)
+        check_speed_cells(cells, stored, pnac_compile=False)
+
+
+def test_batched_inverse_fisher_throughput_equals_its_json():
+    rows = tables(section("### RIS-off-PNAC with the batched inverse-Fisher update (issue #14)"))[0]
+    assert len(rows) == 8
+    stored = {}
+    for run, layout, code, *_ in rows:
+        runs, envs = (int(x) for x in layout.split(" x "))
+        path = DATA / "ng_batched" / f"throughput_cpu_{code}{'' if run == '1' else '_run2'}.json"
+        stored[(run, layout, code)] = programs(path, runs, envs)
+    for run, layout, code, limit, pac, pnac, of_limit, speedup in rows:
+        here = stored[(run, layout, code)]
+        assert_rounded(numbers(limit)[0], here["env limit"]["steps_per_s"], 1e6)
+        assert_rounded(numbers(pac)[0], here["ris-off-pac"]["steps_per_s"], 1e6)
+        rate, compile_s = numbers(pnac)
+        assert_rounded(rate, here["ris-off-pnac"]["steps_per_s"], 1e6)
+        assert_rounded(compile_s, here["ris-off-pnac"]["compile_s"])
+        assert_rounded(numbers(of_limit)[0], here["ris-off-pnac"]["fraction_of_limit"], 0.01)
+        if code == "after":
+            ratio = here["ris-off-pnac"]["steps_per_s"] / stored[(run, layout, "before")]["ris-off-pnac"]["steps_per_s"]
+            assert_rounded(numbers(speedup)[0], ratio)
+        else:
+            assert speedup == ""
+
+
+def _per_seed(name: str) -> dict[tuple[str, str], dict[str, str]]:
+    return {(r["beta"], r["seed"]): r for r in read_csv(DATA / "ng_batched" / f"per_seed_{name}.csv")}
+
+
+def test_does_learning_change_equals_the_per_seed_csvs():
+    """Means over the 30 runs, and the paired after - before difference (Student-t CI, paired t-test by SciPy)."""
+    text = section("#### Does learning change?")
+    rows = {r[0]: r for r in tables(text)[0]}
+    columns = ("eval_return_final", "eval_return_mean_over_chunks", "return_last100")
+    runs = {label: _per_seed(name) for label, name in
+            (("PNAC before", "pnac_before"), ("PNAC after", "pnac_after"), ("PAC (reference)", "pac"))}  # fmt: skip
+    for label, by_run in runs.items():
+        assert len(by_run) == 30
+        for cell, column in zip(rows[label][1:4], columns, strict=True):
+            assert_rounded(cell, float(np.mean([float(r[column]) for r in by_run.values()])))
+        assert int(rows[label][4]) == sum(r["finite"] != "True" for r in by_run.values())
+    before, after = runs["PNAC before"], runs["PNAC after"]
+    assert before.keys() == after.keys()
+    paired = rows["after - before (paired by beta and seed, 95% CI)"]
+    for cell, column in zip(paired[1:4], columns, strict=True):
+        x = np.array([float(after[k][column]) for k in before])
+        y = np.array([float(before[k][column]) for k in before])
+        diff = x - y
+        half = scipy.stats.t.ppf(0.975, diff.size - 1) * diff.std(ddof=1) / np.sqrt(diff.size)
+        mean, half_shown, p = numbers(cell)
+        assert_rounded(mean, diff.mean())
+        assert_rounded(half_shown, half)
+        assert_rounded(p, scipy.stats.ttest_rel(x, y).pvalue)
+    per_beta = " ".join(text.split())
+    for words, by_run in (("before", before), ("after", after), ("PAC", runs["PAC (reference)"])):
+        means = [np.mean([float(r["eval_return_final"]) for (b, _), r in by_run.items() if float(b) == beta])
+                 for beta in (0.0, 0.5, 1.0)]  # fmt: skip
+        assert f"{words} {' / '.join(f'{m:.0f}' for m in means)}" in per_beta
+
+
+def test_cpu_training_throughput_equals_throughput_cpu_json():
+    rows = tables(section("### Training throughput vs the environment limit (CartPole-v1)"))[0]
+    path = DATA / "throughput_cpu.json"
+    assert [r[0] for r in rows] == ["1", "8", "64", "512"]
+    for runs, batch, limit, pac, pac_share, pnac, pnac_share in rows:
+        stored = programs(path, int(runs))
+        assert stored["env limit"]["batch"] == int(batch.replace(",", ""))
+        assert_rounded(limit, stored["env limit"]["steps_per_s"], 1e6)
+        for rate_cell, share_cell, algo in ((pac, pac_share, "ris-off-pac"), (pnac, pnac_share, "ris-off-pnac")):
+            if algo not in stored:
+                assert not numbers(rate_cell) and not share_cell, (runs, algo)  # "not run (minutes)"
+                continue
+            rate, compile_s = numbers(rate_cell)
+            assert_rounded(rate, stored[algo]["steps_per_s"], 1e6)
+            assert_rounded(compile_s, stored[algo]["compile_s"])
+            assert_rounded(numbers(share_cell)[0], stored[algo]["fraction_of_limit"], 0.01)
+
+
+def test_per_chunk_host_control_equals_its_json():
+    rows = tables(section("## Per-chunk host control (2-core CPU, 2026-12-16)"))[0]
+    files = {"RIS-off-PAC": ("cpu_pac.json", "ris-off-pac"), "RIS-off-PNAC (full Fisher)": ("cpu_pnac.json", "ris-off-pnac")}
+    assert [r[0] for r in rows] == list(files)
+    for label, chunks, repeats, one_call, per_chunk, ratio in rows:
+        name, algo = files[label]
+        stored = json.loads((DATA / "host_control" / name).read_text())
+        timing = stored["algos"][algo]
+        assert int(chunks) == stored["chunks"] and int(repeats) == len(timing["one_call_s"])
+        for cell, key in ((one_call, "one_call_s"), (per_chunk, "per_chunk_s")):
+            shown = numbers(cell)
+            assert len(shown) == len(timing[key])
+            for text, value in zip(shown, timing[key], strict=True):
+                assert_rounded(text, value)
+        assert_rounded(ratio, timing["per_chunk_over_one_call_time"])
+
+
+# --------------------------------------------------------------------------- GPU
+
+
+@pytest.fixture(scope="module")
+def time_to_500() -> dict:
+    return json.loads((DATA / "gpu" / "2026-12-16-h100" / "time_to_500.json").read_text())
+
+
+def test_time_to_500_table_equals_its_json(time_to_500):
+    text = section("## Humanoid on one H100: time to an evaluation return of 500 (2026-12-16)")
+    ris_row, ppo_row = tables(text)[0]
+    ris, ppo = time_to_500["ris"], time_to_500["brax_ppo"]
+    assert int(ris_row[1].split()[0]) == ris["seeds"]
+    assert_rounded(ris_row[2], ris["compile_s"])
+    assert ris["seconds_to_target_of_mean"] is None and "not reached" in ris_row[3]
+    assert_rounded(re.search(r"\(([\d.]+) s after compilation\)", ris_row[3])[1], ris["run_s"])
+    reached = [s for s in ris["seconds_to_target_per_seed"] if s is not None]
+    median, hits, seeds = re.search(r"after a median ([\d.]+) s \((\d+) of (\d+) seeds", ris_row[3]).groups()
+    assert_rounded(median, float(np.median(reached)))
+    assert (int(hits), int(seeds)) == (len(reached), ris["seeds"])
+    final = np.asarray(ris["curve"][-1]["eval_return"], np.float64)
+    half = scipy.stats.t.ppf(0.975, final.size - 1) * final.std(ddof=1) / np.sqrt(final.size)
+    mean, low, high = re.search(r"mean ([\d.]+), 95% CI \[([\d.]+), ([\d.]+)\]", ris_row[4]).groups()
+    above, of = re.search(r"(\d+) of (\d+) seeds >= 500", ris_row[4]).groups()
+    rate = re.search(r"([\d,]+) env steps/s", ris_row[4])[1]
+    assert_rounded(mean, final.mean())
+    assert_rounded(low, final.mean() - half)
+    assert_rounded(high, final.mean() + half)
+    assert (int(above), int(of)) == (int((final >= time_to_500["target"]).sum()), final.size)
+    assert_rounded(rate, ris["env_steps_per_s"])
+    curve = ppo["curve"]
+    first = next(p for p in curve if p["eval_return"] >= time_to_500["target"])
+    assert_rounded(numbers(ppo_row[2])[0], curve[0]["wall_s"])
+    assert_rounded(re.search(r"([\d.]+) s from the start", ppo_row[3])[1], ppo["seconds_to_target"])
+    assert_rounded(re.search(r"at ([\d.]+)M steps", ppo_row[3])[1], first["env_steps"], 1e6)
+    last, last_steps, last_wall, ppo_rate = numbers(ppo_row[4].split("from the third")[0])
+    assert_rounded(last, curve[-1]["eval_return"])
+    assert_rounded(last_steps, curve[-1]["env_steps"], 1e6)
+    assert_rounded(last_wall, curve[-1]["wall_s"])
+    assert_rounded(ppo_rate, ppo["steps_per_s"])
+
+
+GPU_PROGRAMS = {"env limit": "env limit", "RIS-off-PAC training": "ris-off-pac", "RIS-off-PNAC training": "ris-off-pnac"}
+"""The start of a GPU table's program label and the program's name in the JSON."""
+
+
+def _program(label: str) -> str:
+    (program,) = [p for start, p in GPU_PROGRAMS.items() if label.startswith(start)]
+    return program
+
+
+def test_h200_cartpole_throughput_equals_its_json():
+    rows = tables(section("### CartPole-v1 sweeps, 1k to 64k envs in one program"))[0]
+    path = DATA / "gpu" / "2026-12-16" / "throughput_gpu_cartpole.json"
+    assert len(rows) == 9
+    for label, layout, batch, compile_s, rate, share in rows:
+        runs, envs = (int(x) for x in layout.split(" x "))
+        stored = programs(path, runs, envs)[_program(label)]
+        assert stored["batch"] == int(batch.replace(",", ""))
+        assert_rounded(compile_s, stored["compile_s"])
+        assert_rounded(numbers(rate)[0], stored["steps_per_s"], 1e6)
+        assert_rounded(numbers(share)[0], stored.get("fraction_of_limit", 1.0), 0.01)
+
+
+def _brax_rate(curve: list[dict], first: int) -> float:
+    """brax PPO's env steps per second from progress call ``first`` (0-based) to the last, as BENCHMARKS computes it."""
+    return (curve[-1]["env_steps"] - curve[first]["env_steps"]) / (curve[-1]["wall_s"] - curve[first]["wall_s"])
+
+
+@pytest.mark.parametrize(
+    ("heading", "path", "first_call"),
+    [
+        ("### Humanoid (MJX)", DATA / "gpu" / "2026-12-16" / "throughput_gpu.json", 2),
+        ("### Training throughput vs the environment limit, and vs brax PPO", DATA / "gpu" / "throughput_gpu.json", 2),
+    ],
+)
+def test_humanoid_gpu_throughput_equals_its_json(heading, path, first_call):
+    """The H200 (2026-12-16) and H100 (2026-12-13) Humanoid tables; brax PPO's rate from its progress curve, as the
+    sections say (the JSON's own ``steps_per_s`` includes compilation)."""
+    rows = tables(section(heading))[0]
+    for label, layout, batch, compile_s, rate, share in rows:
+        runs = int(layout.split(" x ")[0])
+        if label.startswith("brax PPO"):
+            stored = programs(path, runs)["brax ppo"]
+            assert_rounded(numbers(compile_s)[0], stored["curve"][0]["wall_s"])
+            assert_rounded(rate, _brax_rate(stored["curve"], first_call))
+            continue
+        stored = programs(path, runs)[_program(label)]
+        assert stored["batch"] == int(batch.replace(",", ""))
+        assert_rounded(compile_s, stored["compile_s"])
+        assert_rounded(rate, stored["steps_per_s"])
+        assert_rounded(numbers(share)[0], stored.get("fraction_of_limit", 1.0), 0.01)
+
+
+def test_humanoid_learning_tables_equal_their_summaries():
+    pac_table, pnac_table = tables(section("### Humanoid learning, 5,242,880 env steps per run"))
+    for table, name in ((pac_table, "humanoid_sweep_summary.csv"), (pnac_table, "humanoid_pnac_summary.csv")):
+        summary = {float(r["beta"]): r for r in read_csv(DATA / "gpu" / name)}
+        rows = [r for r in table if r[1]]
+        assert [float(r[1]) for r in rows] == list(summary)
+        for _, beta, seeds, evaluation, behaviour in rows:
+            stored = summary[float(beta)]
+            assert int(seeds.split()[0]) == int(stored["n_seeds"])
+            shown = numbers(evaluation)
+            assert_rounded(shown[0], float(stored["eval_return_mean"]))
+            if len(shown) > 1:
+                assert_rounded(shown[1], float(stored["eval_return_ci95"]))
+            shown = numbers(behaviour)
+            assert_rounded(shown[0], float(stored["return_last100_mean"]))
+            if len(shown) > 1:
+                assert_rounded(shown[1], float(stored["return_last100_ci95"]))
+    (brax,) = [r for r in pac_table if not r[1]]
+    curve = programs(DATA / "gpu" / "throughput_gpu.json")["brax ppo"]["curve"]
+    assert curve[-1]["env_steps"] == 5_242_880
+    assert_rounded(numbers(brax[3])[0], curve[-1]["eval_return"])
