@@ -1176,7 +1176,7 @@ def main(argv=None) -> int:
         new = rewrite(text, tables)
         if new == text:
             continue
-        differ.append(path.relative_to(ROOT).as_posix())
+        differ.append(path.name)
         if not args.check:
             path.write_text(new)
     if args.check and differ:

@@ -230,7 +230,10 @@ def test_cpu_training_throughput_equals_throughput_cpu_json():
 
 def test_per_chunk_host_control_equals_its_json():
     rows = tables(section("## Per-chunk host control (2-core CPU, 2026-12-16)"))[0]
-    files = {"RIS-off-PAC": ("cpu_pac.json", "ris-off-pac"), "RIS-off-PNAC (full Fisher)": ("cpu_pnac.json", "ris-off-pnac")}
+    files = {
+        "RIS-off-PAC": ("cpu_pac.json", "ris-off-pac"),
+        "RIS-off-PNAC (full Fisher)": ("cpu_pnac.json", "ris-off-pnac"),
+    }
     assert [r[0] for r in rows] == list(files)
     for label, chunks, repeats, one_call, per_chunk, ratio in rows:
         name, algo = files[label]
@@ -246,6 +249,26 @@ def test_per_chunk_host_control_equals_its_json():
 
 
 # --------------------------------------------------------------------------- GPU
+
+
+def test_gpu_comparison_session_times_equal_done_txt_and_the_stored_programs():
+    """The section has no table: its wall times (done.txt) and each Humanoid program's compile and run times (the
+    ``timing_*`` of its stored runs npz) as its sentences print them."""
+    words = " ".join(
+        section("## The comparison's Humanoid and Pendulum programs on one H100 (2026-12-16, later session)").split()
+    )
+    done = [
+        line.split() for line in (DATA / "gpu" / "2026-12-16-h100-comparison" / "done.txt").read_text().splitlines()
+    ]
+    walls = {(task, algo): int(wall.removeprefix("wall_s=")) for _, task, algo, rc, wall in done if rc == "rc=0"}
+    pendulum = [w for (task, _), w in walls.items() if task == "Pendulum-v1"]
+    assert f"the seven Pendulum-v1 processes ({min(pendulum)}-{max(pendulum)} s each)" in words and len(pendulum) == 7
+    timing = {}
+    for algo in ("ris-off-pac", "a3c", "ppo"):
+        with np.load(DATA / "compare_humanoid" / "limit" / f"runs_Humanoid_{algo}.npz") as data:
+            timing[algo] = (float(data["timing_compile_s"]), float(data["timing_run_s"]))
+    for algo, label in (("ris-off-pac", "Humanoid RIS-off-PAC"), ("a3c", "A3C"), ("ppo", "PPO")):
+        assert f"{label} (compile {timing[algo][0]:.0f} s, run {timing[algo][1]:.0f} s)" in words, algo
 
 
 @pytest.fixture(scope="module")
@@ -287,7 +310,11 @@ def test_time_to_500_table_equals_its_json(time_to_500):
     assert_rounded(ppo_rate, ppo["steps_per_s"])
 
 
-GPU_PROGRAMS = {"env limit": "env limit", "RIS-off-PAC training": "ris-off-pac", "RIS-off-PNAC training": "ris-off-pnac"}
+GPU_PROGRAMS = {
+    "env limit": "env limit",
+    "RIS-off-PAC training": "ris-off-pac",
+    "RIS-off-PNAC training": "ris-off-pnac",
+}
 """The start of a GPU table's program label and the program's name in the JSON."""
 
 

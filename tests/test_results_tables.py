@@ -218,7 +218,25 @@ def test_every_generated_block_of_readme_equals_the_one_rebuilt_from_stored_data
     rebuilt = builder.build_readme_tables()
     assert sorted(stored) == sorted(rebuilt), "README.md blocks and builders differ"
     for name, body in rebuilt.items():
-        assert stored[name] == body, f"README block {name!r} differs from its stored data: run experiments/results_tables.py"
+        assert stored[name] == body, (
+            f"README block {name!r} differs from its stored data: run experiments/results_tables.py"
+        )
+
+
+def test_check_fails_on_a_changed_readme_block_and_the_rewrite_restores_it(tmp_path, monkeypatch):
+    readme = tmp_path / "README.md"
+    edited = README.read_text().replace("| ris-off-pac | 0.0 | 454.3 ", "| ris-off-pac | 0.0 | 454.4 ", 1)
+    assert edited != README.read_text()
+    readme.write_text(edited)
+    results = tmp_path / "RESULTS.md"
+    results.write_text(builder.RESULTS_MD.read_text())
+    monkeypatch.setattr(builder, "README_MD", readme)
+    monkeypatch.setattr(builder, "RESULTS_MD", results)  # nothing in the repository is written
+    # RESULTS.md's own blocks stand in for its (slower) rebuild: this test is about README.md.
+    monkeypatch.setattr(builder, "build_tables", lambda: builder.blocks(results.read_text()))
+    assert builder.main(["--check"]) == 1
+    assert builder.main([]) == 0
+    assert readme.read_text() == README.read_text()
 
 
 def test_readme_sweep_table_agrees_with_the_summary_the_sweep_wrote():
