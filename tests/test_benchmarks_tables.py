@@ -147,9 +147,22 @@ def test_fused_randomness_profile_and_speed_equal_their_json():
         f"per step (was {before['env limit']['thunks_per_update']})" in " ".join(text.split())
     )
     assert [(r[0], r[1].split()[0]) for r in speed] == [(str(i), c) for i in range(1, 5) for c in ("before", "after")]
+    rates = {}
     for pair, code, *cells in speed:
         stored = programs(DATA / "pac_speed" / f"fused_16x64_{code.split()[0]}_{pair}.json", 16, 64)
         check_speed_cells(cells, stored, pnac_compile=False)
+        for program, row in stored.items():
+            rates.setdefault((code.split()[0], program), []).append(row["steps_per_s"] / 1e6)
+
+    def span(code: str, program: str) -> str:
+        return f"{min(rates[(code, program)]):.1f}-{max(rates[(code, program)]):.1f}M"
+
+    words = " ".join(text.split())
+    assert f"It is now the environment's own rate: {span('after', 'env limit')} steps/s below" in words
+    assert (
+        f"RIS-off-PAC itself runs **{span('after', 'ris-off-pac')} steps/s, against {span('before', 'ris-off-pac')} "
+        "before**" in words
+    )
 
 
 def test_batched_inverse_fisher_throughput_equals_its_json():

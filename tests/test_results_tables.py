@@ -271,6 +271,12 @@ def test_readme_sweep_prose_numbers_equal_the_stored_files():
             final, betas = data["eval_return"][:, -1].astype(np.float64), data["beta"]
         p[algo] = scipy.stats.kruskal(*(final[betas == b] for b in np.unique(betas))).pvalue
     assert f"p = {p['ris-off-pac']:.2f} for PAC, p = {p['ris-off-pnac']:.2f} for PNAC" in words
+    weight_var = {
+        (r["algo"], float(r["beta"])): float(r["weight_var_mean"]) for r in _summary("sweep_default", "summary.csv")
+    }
+    at_zero = {f"{weight_var[(algo, 0.0)]:.2f}" for algo in p}
+    assert len(at_zero) == 1 and all(weight_var[(algo, 1.0)] == 0 for algo in p)
+    assert f"beta does change the update (weight variance {at_zero.pop()} at beta 0, 0 at beta 1)" in words
     wall = {r["algo"]: float(r["wall_s"]) for r in _summary("sweep_default", "summary.csv")}
     assert f"PAC {wall['ris-off-pac']:.1f} s, PNAC {wall['ris-off-pnac']:.0f} s" in words
     beta0 = {
