@@ -4,7 +4,9 @@ value rounded as the table prints it. Files only: no benchmark runs here.
 Checked: the tables of issue 14's CPU sections (the batched inverse-Fisher update, where RIS-off-PAC's time goes,
 the fused randomness), the older CPU training-throughput table, per-chunk host control, and the GPU sections whose
 raw JSON/CSV is stored (time to 500 on an H100, the H200 CartPole and Humanoid throughput, the 2026-12-13 H100
-throughput and Humanoid learning). Tables without stored raw data carry "(no stored raw data)" in BENCHMARKS.md.
+throughput and Humanoid learning), and the numbers of the sentences of sections whose raw files are stored (the GPU
+comparison session's times, the non-finite PNAC runs, brax PPO's progress calls, the fused limit's range). Tables and
+numbers without stored raw data carry "(no stored raw data)" in BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -323,6 +325,41 @@ def test_time_to_500_table_equals_its_json(time_to_500):
     assert_rounded(ppo_rate, ppo["steps_per_s"])
 
 
+def _min_eig(record: dict, runs: np.ndarray) -> float:
+    """The smallest eigenvalue over every inverse-Fisher block of ``runs`` (a mask) in one pnac_health.py record."""
+    return min(float(np.min(np.asarray(v, np.float64)[runs])) for k, v in record.items() if k.endswith("/min_eig"))
+
+
+def test_pnac_nonfinite_humanoid_runs_equal_the_health_and_replay_files():
+    """The numbers of the section's sentences (no table): where the blocks lost definiteness and when a run went
+    non-finite (pnac_health_unit.json), and the H100 reproduction and replay (health.json, replay_auto.json)."""
+    words = " ".join(section("### RIS-off-PNAC on Humanoid: the non-finite runs").split())
+    health = json.loads((DATA / "gpu" / "2026-12-16" / "pnac_health_unit.json").read_text())
+    betas = np.asarray(health["betas"])
+    records = health["records"]
+    lost = next(r for r in records if _min_eig(r, betas == 1.0) < 0)
+    assert (
+        f"lost positive-definiteness after {lost['update']} updates (smallest eigenvalue {_min_eig(lost, betas == 1.0):.1f};"
+        in words
+    )
+    broken = next(i for i, r in enumerate(records) if any(r["nonfinite"]))
+    assert sum(n > 0 for n in records[broken]["nonfinite"]) == 1
+    assert (
+        f"one run's parameters went non-finite in chunk {records[broken]['chunk']} (updates "
+        f"{records[broken - 1]['update'] + 1}-{records[broken]['update']})" in words
+    )
+    replay = json.loads((DATA / "gpu" / "2026-12-16-h100" / "replay_auto.json").read_text())
+    assert min(_min_eig(r, betas == 0.0) for r in records) >= replay["floor"] - 1e-5  # "stayed at the floor"
+    reproduced = json.loads((DATA / "gpu" / "2026-12-16-h100" / "health.json").read_text())["records"]
+    every_run = np.ones(len(reproduced[-1]["nonfinite"]), bool)
+    assert (
+        f"reproduced the loss (smallest eigenvalue {_min_eig(reproduced[-1], every_run):.0f} by update "
+        f"{reproduced[-1]['update']};" in words
+    )
+    direct = replay["health"]["fisher1/min_eig"]
+    assert replay["form"] == "auto" and f'replayed its chunk ({direct:.1f} with the "direct" form' in words
+
+
 GPU_PROGRAMS = {
     "env limit": "env limit",
     "RIS-off-PAC training": "ris-off-pac",
@@ -377,6 +414,14 @@ def test_humanoid_gpu_throughput_equals_its_json(heading, path, first_call):
         assert_rounded(compile_s, stored["compile_s"])
         assert_rounded(rate, stored["steps_per_s"])
         assert_rounded(numbers(share)[0], stored.get("fraction_of_limit", 1.0), 0.01)
+
+
+def test_h200_brax_progress_calls_equal_its_json():
+    words = " ".join(section("### Humanoid (MJX)").split())
+    ppo = programs(DATA / "gpu" / "2026-12-16" / "throughput_gpu.json")["brax ppo"]
+    calls = "; ".join(f"{p['env_steps']:,} / {p['eval_return']:.1f} / {p['wall_s']:.1f}" for p in ppo["curve"])
+    assert f"(env steps, eval return, wall s from the start): {calls}." in words
+    assert f"`steps_per_s` ({round(ppo['steps_per_s'], -3):,.0f}," in words
 
 
 def test_humanoid_learning_tables_equal_their_summaries():
