@@ -445,3 +445,40 @@ def test_humanoid_learning_tables_equal_their_summaries():
     curve = programs(DATA / "gpu" / "throughput_gpu.json")["brax ppo"]["curve"]
     assert curve[-1]["env_steps"] == 5_242_880
     assert_rounded(numbers(brax[3])[0], curve[-1]["eval_return"])
+
+
+CHECKED_SECTIONS = (
+    "#### Speed before and after (2-core CPU, under heavy load)",
+    "#### On the otherwise idle machine, after all of issue 14's merges (2026-12-16, 08:04-08:06 UTC)",
+    "#### The environment's randomness fused too (branch pac-speed2, 2026-12-16)",
+    "### RIS-off-PNAC with the batched inverse-Fisher update (issue #14)",
+    "#### Does learning change?",
+    "### Training throughput vs the environment limit (CartPole-v1)",
+    "## Per-chunk host control (2-core CPU, 2026-12-16)",
+    "## Humanoid on one H100: time to an evaluation return of 500 (2026-12-16)",
+    "### CartPole-v1 sweeps, 1k to 64k envs in one program",
+    "### Humanoid (MJX)",
+    "### Training throughput vs the environment limit, and vs brax PPO",
+    "### Humanoid learning, 5,242,880 env steps per run",
+)
+"""The headings under which the tests above check every table against its stored file."""
+
+
+def test_every_table_is_checked_against_a_stored_file_or_marked_as_having_none():
+    """A table is checked here (its nearest heading is in CHECKED_SECTIONS) or its caption, the text between the
+    heading (or the previous table) and the table, says "no stored raw data"."""
+    heading, caption, unchecked = None, [], []
+    in_table = False
+    for line in BENCHMARKS.splitlines():
+        if line.startswith("#"):
+            heading, caption = line.strip(), []
+        elif line.startswith("|"):
+            if not in_table and heading not in CHECKED_SECTIONS and "no stored raw data" not in " ".join(caption):
+                unchecked.append((heading, line))
+            in_table = True
+            continue
+        elif in_table:
+            caption = []
+        in_table = False
+        caption.append(line)
+    assert not unchecked, f"tables neither checked against docs/results/ nor marked: {unchecked}"

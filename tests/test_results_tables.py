@@ -223,6 +223,24 @@ def test_every_generated_block_of_readme_equals_the_one_rebuilt_from_stored_data
         )
 
 
+README_TABLES_OF_NO_RESULT = ("| path | what |", "| experiment | command |")
+"""The header rows of README's tables that hold no measured number (the layout, the commands)."""
+
+
+def test_every_readme_table_of_results_is_generated_or_marked_as_having_no_stored_data():
+    """Outside the generated blocks, a table is one of README_TABLES_OF_NO_RESULT or its caption (the paragraph just
+    before it) says "no stored raw data"."""
+    paragraphs = builder.BLOCK.sub("", README.read_text()).split("\n\n")
+    unmarked = [
+        text.splitlines()[0]
+        for before, text in zip(paragraphs, paragraphs[1:], strict=False)
+        if text.startswith("|")
+        and text.splitlines()[0] not in README_TABLES_OF_NO_RESULT
+        and "no stored raw data" not in " ".join(before.split())
+    ]
+    assert not unmarked, f"README tables neither generated nor marked: {unmarked}"
+
+
 def test_check_fails_on_a_changed_readme_block_and_the_rewrite_restores_it(tmp_path, monkeypatch):
     readme = tmp_path / "README.md"
     edited = README.read_text().replace("| ris-off-pac | 0.0 | 454.3 ", "| ris-off-pac | 0.0 | 454.4 ", 1)
