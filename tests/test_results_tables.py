@@ -386,6 +386,15 @@ def test_readme_comparison_headline_equals_the_rebuilt_tables(rebuilt):
         f"RIS-off-PAC's behaviour episodes average {mean:.0f} [{mean - half:.0f}, {mean + half:.0f}] against A3C's "
         f"{behaviour('Humanoid', 'A3C (as A2C)')[0]:.0f} and PPO's {behaviour('Humanoid', 'PPO')[0]:.0f}" in words
     )
+    unlimited = {}
+    for row in _cells(rebuilt["paper_table1"]):
+        if row[0].startswith("none"):  # the no-time-limit reading: each learner's mean over its seeds
+            unlimited.setdefault(row[1].split(":")[0], []).append(float(row[5].split(" ± ")[0]))
+    cartpole, mountaincar = unlimited["CartPole-v0"], unlimited["MountainCar-v0"]
+    assert (
+        f"CartPole-v0 scores {min(cartpole):.0f}-{max(cartpole):.0f} and MountainCar-v0 {max(mountaincar):.0f} to "
+        f"{min(mountaincar):.0f}" in words
+    )
     (test,) = [r for r in _cells(rebuilt["paper_table2"]) if r[1] == "Humanoid" and r[2] == "RIS-off-PAC vs. PPO"]
     raw, holm = (float(x) for x in test[4].split(" (")[0].split(" / "))
     assert f"(p {raw:.2g} against PPO before Holm, {holm:.2g} after)" in words
