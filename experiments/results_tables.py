@@ -574,16 +574,24 @@ README_SECTIONS: dict[str, Callable[[], str]] = {"sweep_default": readme_sweep_d
 # --------------------------------------------------------------------------- the stored comparison
 
 
-def _p_values(md: str, heading: str) -> list[tuple[str, str, float]]:
-    """``(pair, task, p)`` of one p-value table of the stored table2.md (3 significant digits as stored)."""
-    lines = md.split(f"| p-value ({heading})", 1)[1].splitlines()
-    tasks = [c.strip() for c in lines[0].split("|")[1:-1]]
-    out = []
-    for line in lines[2:]:
+def _stored_table(md: str, start: str) -> tuple[list[str], list[list[str]]]:
+    """Header cells and body rows of the first markdown table at or after ``start`` in a stored report."""
+    lines = md[md.index(start) :].splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith("|"))
+    rows = []
+    for line in lines[first + 2 :]:
         if not line.startswith("|"):
             break
-        cells = [c.strip() for c in line.split("|")[1:-1]]
-        for task, cell in zip(tasks, cells[1:], strict=True):
+        rows.append([c.strip() for c in line.split("|")[1:-1]])
+    return [c.strip() for c in lines[first].split("|")[1:-1]], rows
+
+
+def _p_values(md: str, heading: str) -> list[tuple[str, str, float]]:
+    """``(pair, task, p)`` of one p-value table of the stored table2.md (3 significant digits as stored)."""
+    header, rows = _stored_table(md, f"| p-value ({heading})")
+    out = []
+    for cells in rows:
+        for task, cell in zip(header[1:], cells[1:], strict=True):
             number = re.match(r"\d[\d.]*(e[-+]?\d+)?", cell)
             if number:
                 out.append((cells[0], task, float(number.group())))
@@ -592,14 +600,10 @@ def _p_values(md: str, heading: str) -> list[tuple[str, str, float]]:
 
 def _poi_cells(md: str, score_line: str) -> dict[tuple[str, str], tuple[float, float, float]]:
     """``{(pair, task): (P, low, high)}`` of one table of the stored probability_of_improvement.md."""
-    lines = md.split(score_line, 1)[1].strip().splitlines()
-    tasks = [c.strip() for c in lines[0].split("|")[1:-1]][1:]
+    header, rows = _stored_table(md, score_line)
     out = {}
-    for line in lines[2:]:
-        if not line.startswith("|"):
-            break
-        cells = [c.strip() for c in line.split("|")[1:-1]]
-        for task, cell in zip(tasks, cells[1:], strict=True):
+    for cells in rows:
+        for task, cell in zip(header[1:], cells[1:], strict=True):
             match = re.fullmatch(r"([\d.]+) \[([\d.]+), ([\d.]+)\]", cell)
             if match:
                 out[(cells[0].replace(" > ", " vs. "), task)] = tuple(float(x) for x in match.groups())
