@@ -1234,7 +1234,7 @@ def settings_rows(results: Results) -> list[dict[str, Any]]:
                     "hidden_sizes": "x".join(str(h) for h in config.hidden_sizes),
                     "activation": config.activation,
                     "num_envs": config.num_envs,
-                    "normalize_observations": getattr(config, "normalize_observations", "no option"),
+                    "normalize_observations": config.normalize_observations,
                     "evaluation": evaluation_protocol(algo),
                     "beta": "" if run.beta is None else run.beta,
                 }
