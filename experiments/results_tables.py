@@ -817,7 +817,7 @@ def paper_table1(comparisons: list[StoredComparison]) -> str:
                     f"{step}: {sizes}",
                     _pm(r["last100_mean"], r["last100_ci95_seeds"]),
                     _pm(r["final_eval_mean"], r["final_eval_ci95_seeds"]),
-                    f"{r['n_seeds']} of {len(by_algo[algo].good)}",
+                    _finite_seeds_cell(by_algo[algo], r["n_seeds"]),
                 ]
             )
     headers = [
@@ -831,6 +831,14 @@ def paper_table1(comparisons: list[StoredComparison]) -> str:
         "finite seeds",
     ]
     return markdown_table(headers, rows)
+
+
+def _finite_seeds_cell(result: compare.Result, finite: int) -> str:
+    """``"finite of all"`` seeds, and how many of the finite ones finished an episode where not all did (a seed
+    without one has no last-100 mean: Table 1's CI is then over fewer seeds, ``nan`` over one)."""
+    with_episode = result.scores("last100").size
+    cell = f"{finite} of {len(result.good)}"
+    return cell if with_episode == finite else f"{cell} ({with_episode} with a finished episode)"
 
 
 def _corrected_tests(comparisons: list[StoredComparison]) -> list[tuple[StoredComparison, str, dict[str, Any]]]:
