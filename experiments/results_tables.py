@@ -697,7 +697,10 @@ class StoredComparison:
         return bool(self.cfg["time_limit"])
 
     def limit_text(self, run: compare.Run) -> str:
-        return f"{run.time_limit} steps" if self.time_limited else f"none (step cap {run.step_budget:,})"
+        """The reading of this comparison: its time limit, and "untuned" where no tuning grid ran (rows of a tuned
+        and an untuned comparison of the same task stay apart)."""
+        limit = f"{run.time_limit} steps" if self.time_limited else f"none (step cap {run.step_budget:,})"
+        return limit if self.cfg["tuning"] is not None else f"{limit}, untuned"
 
 
 def comparison_folders() -> list[Path]:
