@@ -12,7 +12,8 @@ In ONE process, side by side, at 16 runs (betas) x 64 envs of CartPole-v1:
     the 16 runs as the sweep vmaps it; P = the CartPole actor's parameter count, N = 64 scores):
       V = G^-1 U^T [P,P]x[P,N], the capacitance U V [N,P]x[P,N], V C^-1 [P,N]x[N,N], the rank-N
       correction (V C^-1) V^T [P,N]x[N,P];
-    the library's whole update (``batched_sherman_morrison``) and one elementwise pass over the 16
+    the library's whole update (``batched_sherman_morrison``), the rest of it (its capacitance
+    inverse by block elimination, its symmetrise-and-damp pass) and one elementwise pass over the 16
     inverses (the memory floor: read and write them once); and a large square matmul, this machine's
     best attainable rate. Each is jitted; a timing is the fastest of ``--repeats`` batches of
     ``--calls`` back-to-back calls (dispatched asynchronously), per call, so a call's dispatch (also
@@ -88,6 +89,7 @@ def woodbury_inputs(runs: int, params: int, scores: int) -> dict[str, jax.Array]
         "g_inv": g_inv,
         "roots": roots,
         "v": v,
+        "capacitance": capacitance,
         "capacitance_inverse": jnp.linalg.inv(capacitance),
         "grad": jax.random.normal(keys[2], (runs, params)),
     }
@@ -100,16 +102,26 @@ def matmul(a: jax.Array, b: jax.Array) -> jax.Array:
 def product_rates(runs: int, params: int, scores: int, calls: int, repeats: int) -> list[dict[str, Any]]:
     """Per-call time and GFLOP/s of each product of the library's update, of the whole update, and of references."""
     x = woodbury_inputs(runs, params, scores)
-    g_inv, roots, v, c_inv = x["g_inv"], x["roots"], x["v"], x["capacitance_inverse"]
+    g_inv, roots, v, c_inv, capacitance = (x[k] for k in ("g_inv", "roots", "v", "capacitance_inverse", "capacitance"))
     roots_t, v_t, weighted = jnp.swapaxes(roots, 1, 2), jnp.swapaxes(v, 1, 2), jnp.matmul(v, c_inv)
     p, n, r = params, scores, runs
     update = jax.vmap(lambda g, u: natural_gradient.batched_sherman_morrison(g, u, 0.01, damping=0.02))
+    inverse, symmetrise = natural_gradient._inverse_of_spd_above_identity, natural_gradient._symmetrise
     cases = [
         ("V = G^-1 U^T", matmul, (g_inv, roots_t), 2 * p * p * n),
         ("capacitance U V", matmul, (roots, v), 2 * n * n * p),
         ("V C^-1", matmul, (v, c_inv), 2 * p * n * n),
         ("rank-N correction (V C^-1) V^T", matmul, (weighted, v_t), 2 * p * p * n),
         ("library update (batched_sherman_morrison)", update, (g_inv, roots), None),
+        # The library's update beyond its four products: the capacitance inverse (block elimination) and
+        # the symmetrise-and-damp pass over the updated inverses.
+        ("capacitance inverse (library block elimination)", jax.vmap(inverse), (capacitance,), None),
+        (
+            "symmetrise and damp (library)",
+            jax.vmap(lambda g: natural_gradient._damp(symmetrise(g), 0.7)),
+            (g_inv,),
+            None,
+        ),
         ("direction G^-1 g", jax.vmap(natural_gradient.natural_direction), (g_inv, x["grad"]), 2 * p * p),
         # One read and one write of the 16 inverses, as the damping pass does: the memory floor.
         ("elementwise pass over G^-1", lambda g: 0.98 * g + 0.02, (g_inv,), None),
