@@ -2,7 +2,7 @@
 value rounded as the table prints it. Files only: no benchmark runs here.
 
 Checked: the tables of issue 14's CPU sections (the batched inverse-Fisher update, where RIS-off-PAC's time goes,
-the fused randomness), the older CPU training-throughput table, per-chunk host control, the Q-estimator saves, and the GPU sections whose
+the fused randomness, whether the targets can be reached), the older CPU training-throughput table, per-chunk host control, the Q-estimator saves, and the GPU sections whose
 raw JSON/CSV is stored (time to 500 on an H100, the H200 CartPole and Humanoid throughput, the 2026-12-13 H100
 throughput and Humanoid learning), and the numbers of the sentences of sections whose raw files are stored (the GPU
 comparison session's times, the non-finite PNAC runs, brax PPO's progress calls, the fused limit's range). Tables and
@@ -229,6 +229,114 @@ def test_one_hash_per_draw_speed_profile_and_ranges_equal_their_json():
         in words
     )
     assert f"RIS-off-PNAC is unchanged within the noise ({span(changed, 'ris-off-pnac', 2)})" in words
+
+
+FLOOR14 = "#### Whether the targets can be reached on this CPU (issue #14)"
+FLOOR_PROGRAMS = ("floor: library update", "floor: fused network", "floor: fused network, written-out gradient")
+
+
+def _floor14(name: str) -> dict:
+    return json.loads((DATA / "floor14" / f"{name}.json").read_text())
+
+
+def _loads(cell: str, record: dict) -> None:
+    """``'1.93, 1.71'``: the 1-minute load averages the run recorded before and after."""
+    assert numbers(cell) == [record["load_before"].split()[0], record["load_after"].split()[0]]
+
+
+def test_targets_on_this_cpu_floor_and_roofline_equal_their_json():
+    text = section(FLOOR14)
+    speed, thunks, products, minimum, verdict = tables(text)
+    floors = {run: _floor14(f"pac_floor_{run}") for run in "1234"}
+    roofs = {run: _floor14(f"roofline_{run}") for run in "1234"}
+
+    assert [r[0] for r in speed] == list(floors)
+    for run, load, limit, *cells in speed:
+        rows = {r["program"]: r for r in floors[run]["rows"]}
+        _loads(load, floors[run])
+        assert_rounded(numbers(limit)[0], rows["env limit"]["steps_per_s"], 1e6)
+        assert len(cells) == 1 + len(FLOOR_PROGRAMS)
+        for program, cell in zip(("ris-off-pac", *FLOOR_PROGRAMS), cells):
+            rate, fraction = numbers(cell)
+            assert_rounded(rate, rows[program]["steps_per_s"], 1e6)
+            assert_rounded(fraction, rows[program]["fraction_of_limit"])
+
+    assert [r[0] for r in thunks] == list(FLOOR_PROGRAMS)
+    for program, count, times in thunks:
+        shown = numbers(times)
+        assert len(shown) == len(floors)
+        for value, record in zip(shown, floors.values()):
+            (row,) = [r for r in record["rows"] if r["program"] == program]
+            profile = record["profiles"][program]
+            assert int(count) == profile["thunks_per_update"]
+            assert_rounded(value, profile["thunk_time_s"] * 1e6 / (row["env_steps"] / row["batch"]))
+
+    stored = {run: {p["case"]: p for p in roofs[run]["products"]} for run in "34"}
+    assert [r[0] for r in products] == list(stored["3"]) == list(stored["4"])
+    for case, *cells in products:
+        for (us, gflops), run in zip((cells[0:2], cells[2:4]), "34"):
+            assert_rounded(us, stored[run][case]["seconds"], 1e-6)
+            if stored[run][case].get("gflops"):
+                assert_rounded(gflops, stored[run][case]["gflops"])
+            else:
+                assert gflops == ""
+
+    flops = roofs["3"]["verdict"]["minimum_flops_per_run"]
+    assert all(r["verdict"]["minimum_flops_per_run"] == flops for r in roofs.values())
+    assert [r[0] for r in minimum] == list(flops)
+    for part, shown in minimum:
+        assert_rounded(shown, flops[part])
+
+    assert [r[0] for r in verdict] == list(roofs)
+    milliseconds = (
+        "budget_s_per_update_at_0.05x",
+        "pnac_s_per_update",
+        "library_update_s",
+        "four_products_s",
+    )
+    for run, load, limit, pac, pnac, *cells in verdict:
+        record = roofs[run]
+        rows, v = {r["program"]: r for r in record["programs"]}, record["verdict"]
+        _loads(load, record)
+        assert_rounded(numbers(limit)[0], rows["env limit"]["steps_per_s"], 1e6)
+        assert_rounded(numbers(pac)[0], rows["ris-off-pac"]["steps_per_s"], 1e6)
+        rate, fraction = numbers(pnac)
+        assert_rounded(rate, rows["ris-off-pnac"]["steps_per_s"], 1e6)
+        assert_rounded(fraction, rows["ris-off-pnac"]["fraction_of_limit"])
+        for key, cell in zip(milliseconds, cells):
+            assert_rounded(cell, v[key], 1e-3)
+        assert_rounded(cells[4], v["best_gflops"])
+        assert_rounded(cells[5], v["minimum_s_per_update_at_best_rate"], 1e-3)
+
+    words = " ".join(text.split())
+    per_update = {r["verdict"]["minimum_flops_per_update"] for r in roofs.values()}
+    assert f"So {per_update.pop() / 1e6:.1f} MFLOP per update of 16 runs." in words
+
+    def span(values, fmt: str = ".2f") -> str:
+        return f"{min(values):{fmt}}-{max(values):{fmt}}"
+
+    verdicts = [r["verdict"] for r in roofs.values()]
+    over = [v["pnac_s_per_update"] / v["budget_s_per_update_at_0.05x"] for v in verdicts]
+    assert f"({span(over)}x the budget)" in words
+    minimum_ms = [1e3 * v["minimum_s_per_update_at_best_rate"] for v in verdicts]
+    share = [100 * v["minimum_s_per_update_at_best_rate"] / v["budget_s_per_update_at_0.05x"] for v in verdicts]
+    assert f"({span(minimum_ms)} ms per update) is {span(share, '.0f')}% of the 0.05x budget" in words
+    with_pass = [
+        1e3 * (v["minimum_s_per_update_at_best_rate"] + v["pac_s_per_update"])
+        + 1e3 * {p["case"]: p for p in r["products"]}["elementwise pass over G^-1"]["seconds"]
+        for v, r in zip(verdicts, roofs.values())
+    ]
+    assert f"gives {span(with_pass)} ms" in words
+
+    def own_part(record: dict) -> tuple[float, float]:
+        """us per update of the fastest floor beyond the env limit's, and that as a multiple of the limit's."""
+        rows = {r["program"]: r for r in record["rows"]}
+        env = 1024 / rows["env limit"]["steps_per_s"] * 1e6
+        return 1024 / rows[FLOOR_PROGRAMS[-1]]["steps_per_s"] * 1e6 - env, env
+
+    parts = [own_part(floors[run]) for run in "34"]
+    assert f"part ({span([p for p, _ in parts], '.0f')} us) is {parts[0][0] / parts[0][1]:.1f}x" in words
+    assert f"part ({span([p for p, _ in parts], '.0f')} us) is {parts[1][0] / parts[1][1]:.1f}x" in words
 
 
 def test_batched_inverse_fisher_throughput_equals_its_json():
@@ -533,6 +641,7 @@ CHECKED_SECTIONS = (
     "#### On the otherwise idle machine, after all of issue 14's merges (2026-12-16, 08:04-08:06 UTC)",
     "#### The environment's randomness fused too (branch pac-speed2, 2026-12-16)",
     ONE_HASH,
+    FLOOR14,
     "### RIS-off-PNAC with the batched inverse-Fisher update (issue #14)",
     "#### Does learning change?",
     "### Training throughput vs the environment limit (CartPole-v1)",
