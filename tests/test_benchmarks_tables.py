@@ -327,6 +327,21 @@ def test_targets_on_this_cpu_floor_and_roofline_equal_their_json():
         for v, r in zip(verdicts, roofs.values())
     ]
     assert f"gives {span(with_pass)} ms" in words
+    woodbury = ("V = G^-1 U^T", "capacitance U V", "V C^-1", "rank-N correction (V C^-1) V^T")
+    attained, needed, at_attained, at_attained_with_pass = [], [], [], []
+    for v, r, total in zip(verdicts, roofs.values(), with_pass):
+        cases = {p["case"]: p for p in r["products"]}
+        rate = sum(cases[c]["flops"] for c in woodbury) / sum(cases[c]["seconds"] for c in woodbury)
+        left_s = v["budget_s_per_update_at_0.05x"] - (total / 1e3 - v["minimum_s_per_update_at_best_rate"])
+        attained.append(rate / 1e9)
+        needed.append(v["minimum_flops_per_update"] / left_s / 1e9)
+        at_attained.append(1e3 * v["minimum_flops_per_update"] / rate)
+        at_attained_with_pass.append(at_attained[-1] + total - 1e3 * v["minimum_s_per_update_at_best_rate"])
+    assert f"must run at {span(needed, '.0f')} GFLOP/s (run by run)" in words
+    assert f"these very shapes at {span(attained, '.0f')} (the four together)" in words
+    assert f"takes {span(at_attained)} ms, and with the pass and PAC's time {span(at_attained_with_pass)} ms" in words
+    faster = [need / rate for need, rate in zip(needed, attained)]
+    assert f"kernel {span(faster, '.1f')}x faster than XLA's CPU dot on these shapes, run by run)" in words
 
     def own_part(record: dict) -> tuple[float, float]:
         """us per update of the fastest floor beyond the env limit's, and that as a multiple of the limit's."""
