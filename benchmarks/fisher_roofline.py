@@ -148,10 +148,6 @@ def square_rates(sizes: list[int], repeats: int) -> list[dict[str, Any]]:
     return rows
 
 
-def loadavg() -> str:
-    return Path("/proc/loadavg").read_text().strip()
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=int, default=16)
@@ -166,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.steps_per_run, args.repeats, args.calls, args.square = 64 * 2 * 4, 2, 5, [512]
     throughput.REPEATS = args.repeats
-    load_before = loadavg()
+    load_before = throughput.loadavg()
     print(f"load {load_before}", flush=True)
     config = TrainConfig(
         env="CartPole-v1", num_envs=args.num_envs, num_logs=2, eval_episodes=1, total_steps=args.steps_per_run
@@ -213,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         f"(its four products {1e3 * verdict['four_products_s']:.3f} ms)",
         flush=True,
     )
-    load_after = loadavg()
+    load_after = throughput.loadavg()
     print(f"load {load_after}", flush=True)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

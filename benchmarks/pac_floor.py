@@ -49,7 +49,6 @@ import jax.numpy as jnp
 import optax
 import pac_profile
 import throughput
-from fisher_roofline import loadavg
 
 from ris_jax import behaviour, losses, provenance, train
 from ris_jax.config import TrainConfig
@@ -230,8 +229,10 @@ def check_written_out_gradient(config: TrainConfig) -> float:
         v_next=jax.random.normal(keys[6], (n,)),
         beta=jnp.asarray(0.3),
     )
-    reference = fused_gradient_autodiff(model, p, batch)
-    written = fused_gradient_written_out(model, p, batch)
+    # Compiled, as in the floors (op by op, the two gradients take seconds of dispatch).
+    reference, written = jax.jit(
+        lambda p, batch: (fused_gradient_autodiff(model, p, batch), fused_gradient_written_out(model, p, batch))
+    )(p, batch)
     error = max(float(jnp.max(jnp.abs(written[k] - reference[k]))) for k in reference)
     scale = max(float(jnp.max(jnp.abs(reference[k]))) for k in reference)
     if error > 1e-5 * scale:
@@ -260,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.steps_per_run, args.repeats = 64 * 2 * 4, 2
     throughput.REPEATS = args.repeats
-    load_before = loadavg()
+    load_before = throughput.loadavg()
     print(f"load {load_before}", flush=True)
     config = TrainConfig(
         env="CartPole-v1", num_envs=args.num_envs, num_logs=2, eval_episodes=1, total_steps=args.steps_per_run
@@ -288,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{1e6 * profiles[name]['thunk_time_s'] / config.num_updates:.1f} us of thunk time per update",
                 flush=True,
             )
-    load_after = loadavg()
+    load_after = throughput.loadavg()
     print(f"load {load_after}", flush=True)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -270,6 +270,11 @@ def _fmt(row: dict[str, Any]) -> str:
     )
 
 
+def loadavg() -> str:
+    """``/proc/loadavg`` as it reads (1, 5 and 15-minute load averages, ...): how shared the machine was."""
+    return Path("/proc/loadavg").read_text().strip()
+
+
 def machine() -> dict[str, Any]:
     cpu = platform.processor()
     try:
