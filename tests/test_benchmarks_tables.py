@@ -233,6 +233,10 @@ def test_one_hash_per_draw_speed_profile_and_ranges_equal_their_json():
 
 FLOOR14 = "#### Whether the targets can be reached on this CPU (issue #14)"
 FLOOR_PROGRAMS = ("floor: library update", "floor: fused network", "floor: fused network, written-out gradient")
+FLOOR14_RUNS = ("1", "2", "3", "4", "5", "6")
+FLOOR14_PRODUCT_RUNS = ("3", "4", "5", "6")
+"""The runs of docs/results/floor14/ in the section's tables; the products table shows those of fisher_roofline.py's
+final rows (runs 1-2 lack the capacitance-inverse and symmetrise-and-damp rows)."""
 
 
 def _floor14(name: str) -> dict:
@@ -247,8 +251,8 @@ def _loads(cell: str, record: dict) -> None:
 def test_targets_on_this_cpu_floor_and_roofline_equal_their_json():
     text = section(FLOOR14)
     speed, thunks, products, minimum, verdict = tables(text)
-    floors = {run: _floor14(f"pac_floor_{run}") for run in "1234"}
-    roofs = {run: _floor14(f"roofline_{run}") for run in "1234"}
+    floors = {run: _floor14(f"pac_floor_{run}") for run in FLOOR14_RUNS}
+    roofs = {run: _floor14(f"roofline_{run}") for run in FLOOR14_RUNS}
 
     assert [r[0] for r in speed] == list(floors)
     for run, load, limit, *cells in speed:
@@ -271,17 +275,18 @@ def test_targets_on_this_cpu_floor_and_roofline_equal_their_json():
             assert int(count) == profile["thunks_per_update"]
             assert_rounded(value, profile["thunk_time_s"] * 1e6 / (row["env_steps"] / row["batch"]))
 
-    stored = {run: {p["case"]: p for p in roofs[run]["products"]} for run in "34"}
-    assert [r[0] for r in products] == list(stored["3"]) == list(stored["4"])
+    stored = {run: {p["case"]: p for p in roofs[run]["products"]} for run in FLOOR14_PRODUCT_RUNS}
+    assert all([r[0] for r in products] == list(cases) for cases in stored.values())
     for case, *cells in products:
-        for (us, gflops), run in zip((cells[0:2], cells[2:4]), "34"):
+        assert len(cells) == 2 * len(stored)
+        for us, gflops, run in zip(cells[0::2], cells[1::2], stored):
             assert_rounded(us, stored[run][case]["seconds"], 1e-6)
             if stored[run][case].get("gflops"):
                 assert_rounded(gflops, stored[run][case]["gflops"])
             else:
                 assert gflops == ""
 
-    flops = roofs["3"]["verdict"]["minimum_flops_per_run"]
+    flops = roofs["1"]["verdict"]["minimum_flops_per_run"]
     assert all(r["verdict"]["minimum_flops_per_run"] == flops for r in roofs.values())
     assert [r[0] for r in minimum] == list(flops)
     for part, shown in minimum:
@@ -343,15 +348,50 @@ def test_targets_on_this_cpu_floor_and_roofline_equal_their_json():
     faster = [need / rate for need, rate in zip(needed, attained)]
     assert f"kernel {span(faster, '.1f')}x faster than XLA's CPU dot on these shapes, run by run)" in words
 
-    def own_part(record: dict) -> tuple[float, float]:
-        """us per update of the fastest floor beyond the env limit's, and that as a multiple of the limit's."""
-        rows = {r["program"]: r for r in record["rows"]}
-        env = 1024 / rows["env limit"]["steps_per_s"] * 1e6
-        return 1024 / rows[FLOOR_PROGRAMS[-1]]["steps_per_s"] * 1e6 - env, env
+    held, collapsed = ("1", "3", "4", "6"), ("2", "5")  # runs whose limit program held, and those it collapsed in
 
-    parts = [own_part(floors[run]) for run in "34"]
-    assert f"part ({span([p for p, _ in parts], '.0f')} us) is {parts[0][0] / parts[0][1]:.1f}x" in words
-    assert f"part ({span([p for p, _ in parts], '.0f')} us) is {parts[1][0] / parts[1][1]:.1f}x" in words
+    def fastest_floor(run: str) -> tuple[float, float]:
+        """(steps/s of the run's fastest floor, of its env limit)."""
+        rows = {r["program"]: r for r in floors[run]["rows"]}
+        return max(rows[p]["steps_per_s"] for p in FLOOR_PROGRAMS), rows["env limit"]["steps_per_s"]
+
+    fastest = {run: fastest_floor(run) for run in FLOOR14_RUNS}
+    fastest_limit_call = {
+        run: min(r["run_s_all"]) for run in FLOOR14_RUNS for r in floors[run]["rows"] if r["program"] == "env limit"
+    }
+    assert max(fastest_limit_call[run] for run in held) < min(fastest_limit_call[run] for run in collapsed)
+    slow = " and ".join(f"{fastest_limit_call[run]:.3f}" for run in collapsed)
+    assert (
+        f"took {slow} s against {span([fastest_limit_call[run] for run in held], '.3f')} s in runs 1, 3, 4 and 6"
+        in words
+    )
+    shown = ", ".join(f"{fastest[run][0] / fastest[run][1]:.2f}x" for run in held[:-1])
+    last = fastest[held[-1]][0] / fastest[held[-1]][1]
+    assert f"reached {shown} and {last:.2f}x of its run's limit" in words
+    assert f"at most {max(fastest[run][0] / fastest[run][1] for run in collapsed):.2f}x." in words
+    all_rows = [r for record in floors.values() for r in record["rows"]]
+    floor_rates = [r["steps_per_s"] / 1e6 for r in all_rows if r["program"] in FLOOR_PROGRAMS]
+    pac_rates = [r["steps_per_s"] / 1e6 for r in all_rows if r["program"] == "ris-off-pac"]
+    assert f"The floors ran {span(floor_rates)}M steps/s and the library's RIS-off-PAC {span(pac_rates)}M." in words
+    update_us = [1024 / fastest[run][0] * 1e6 for run in held]
+    env_us = [1024 / fastest[run][1] * 1e6 for run in held]
+    own_us = [u - e for u, e in zip(update_us, env_us)]
+    assert f"took {span(update_us, '.0f')} us per 1,024 env steps" in words
+    assert f"own step took {span(env_us, '.0f')} us" in words
+    own = [o / e for o, e in zip(own_us, env_us)]
+    assert f"own part ({span(own_us, '.0f')} us) is {span(own, '.1f')}x the env step" in words
+    errors = {f"{record['written_out_gradient_max_abs_error']:.1e}" for record in floors.values()}
+    assert errors == {"2.4e-07"} and "largest difference 2.4e-07" in words
+
+    budget_share = {
+        case: [
+            100 * stored[run][case]["seconds"] / roofs[run]["verdict"]["budget_s_per_update_at_0.05x"] for run in stored
+        ]
+        for case in ("capacitance inverse (library block elimination)", "symmetrise and damp (library)")
+    }
+    capacitance, symmetrise = budget_share.values()
+    assert f"{span(capacitance, '.0f')}% of the budget, runs 3-6)" in words
+    assert f"{span(symmetrise, '.0f')}%, against" in words
 
 
 def test_batched_inverse_fisher_throughput_equals_its_json():
