@@ -5,14 +5,19 @@ The command line of ``ris_jax.paper.variance_vs_beta`` (what is sampled and
 measured is written there): one flag per field of ``VarianceConfig``. Writes
 ``variance_vs_beta.csv``, ``per_simulation.npz`` (the per-simulation
 statistics behind every mean), ``variance_vs_beta.png``, ``summary.md`` and
-``config.json`` into ``--out``.
+``config.json`` into ``--out``. The finished blocks of betas are saved at most
+every 30 s, at a stop and after the last block
+(``progress_variance_vs_beta.npz``, removed once the final files are written):
+the same command, after a signal or a kill, resumes from the last save with the
+arrays of an uninterrupted run bit for bit. The first SIGINT/SIGTERM stops once
+the current block is saved, a second at once; either exits with status
+128 + signal (``_common.run_stoppable``).
 
     python experiments/variance_vs_beta.py --out results/variance_vs_beta
 """
 
 from __future__ import annotations
 
-import sys
 import time
 
 import _common
@@ -43,19 +48,30 @@ def build_config(args) -> experiment.VarianceConfig:
 
 
 def main(argv=None) -> int:
-    import numpy as np
-
+    """Run and write the experiment; 0 when done, 2 on bad options, 128 + signal when a signal stopped it."""
     args = parse_args(argv)
     config = build_config(args)
     out = _common.prepare_out(args.out)
+
+    def body(should_stop) -> int:
+        with _common.saving_in(out):
+            return _run(args, config, out, should_stop)
+
+    return _common.run_stoppable("variance_vs_beta.py", out, body, unit="block")
+
+
+def _run(args, config: experiment.VarianceConfig, out, should_stop) -> int:
+    """The simulations (saved as they go, resumed from the last save), then the files; the save goes last."""
+    import numpy as np
+
     start = time.time()
-    _common.progress(
+    say = lambda message: _common.progress(message, args.quiet)  # noqa: E731
+    say(
         f"variance_vs_beta: {config.seeds} simulations x {len(config.betas)} betas x "
-        f"{config.samples} samples, seed {config.key_seed}",
-        args.quiet,
+        f"{config.samples} samples, seed {config.key_seed}"
     )
-    results = experiment.simulate(config)
-    _common.progress(f"simulated in {time.time() - start:.1f} s", args.quiet)
+    results = experiment.simulate(config, say, out_dir=out, should_stop=should_stop)
+    say(f"simulated in {time.time() - start:.1f} s")
     rows = experiment.summarise(results, config.betas)
     _common.write_csv(out / "variance_vs_beta.csv", rows)
     # The per-simulation statistics behind every mean of the CSV ([betas, sims], IS [1, sims]).
@@ -71,9 +87,10 @@ def main(argv=None) -> int:
     _common.write_config(
         out / "config.json", {**record, "num_actions": experiment.NUM_ACTIONS, "wall_time_s": round(elapsed, 2)}
     )
-    _common.progress(f"wrote {out}/variance_vs_beta.csv, .png, summary.md, config.json ({elapsed:.1f} s)", args.quiet)
+    experiment.remove_saves(out)  # only once every final file is written
+    say(f"wrote {out}/variance_vs_beta.csv, .png, summary.md, config.json ({elapsed:.1f} s)")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    _common.exit_with(main())

@@ -355,7 +355,8 @@ class Stopped(Exception):
     """A run stopped at the caller's request (``should_stop``) once its finished ``unit``s were saved.
 
     ``unit`` is "chunk" for a grid; "program" for a caller that stops between
-    whole programs (``ris_jax.compare.run_comparison``).
+    whole programs (``ris_jax.compare.run_comparison``); "block" for one that
+    stops between blocks of betas (``ris_jax.paper.variance_vs_beta.simulate``).
     """
 
     def __init__(self, name: str, done: int, total: int, unit: str = "chunk"):

@@ -14,6 +14,8 @@
   unreadable, of another fingerprint, or fails the caller's check is reported with
   ONE one-line message, ``ignoring <file>: <why>; recomputing <what>``, through the
   ``ris_jax.store`` logger, removed, and recomputed by the caller.
+- **Save schedule** (``SaveSchedule``): when a run that saves its running state as it goes saves (at most
+  every so many seconds, and whenever it must: a stop, the last unit of work).
 - **Checkpoints** (``Checkpoints``): orbax checkpoints of a batch of run states
   after a number of logging chunks, beside an atomically written progress file
   that names the last checkpoint saved whole.
@@ -30,6 +32,7 @@ import logging
 import os
 import secrets
 import shutil
+import time
 import zipfile
 import zlib
 from collections.abc import Callable, Iterator
@@ -174,6 +177,26 @@ def load_npz(
         return None
     data.pop(FINGERPRINT_KEY)
     return data
+
+
+class SaveSchedule:
+    """When a run that saves its running state after units of work (chunks, blocks) saves.
+
+    ``due(must)`` is true when ``must`` (a stop, the last unit) or when ``interval_s``
+    seconds have passed since the last ``saved()`` (or since construction); 0 saves
+    after every unit. A kill then loses at most ``interval_s`` of work, and the saves'
+    cost is bounded by the interval, not by how fast the units are.
+    """
+
+    def __init__(self, interval_s: float):
+        self.interval_s = interval_s
+        self._saved_at = time.monotonic()
+
+    def due(self, must: bool) -> bool:
+        return must or time.monotonic() - self._saved_at >= self.interval_s
+
+    def saved(self) -> None:
+        self._saved_at = time.monotonic()
 
 
 # --------------------------------------------------------------------------- folders

@@ -1,7 +1,9 @@
-"""Runs an experiment script in a subprocess and sends it a real signal once a file it writes appears.
+"""Runs an experiment script in a subprocess and sends it a real signal once a file it writes appears; a
+``should_stop`` that asks for a stop after a given number of units.
 
-Shared by the tests of the scripts' signal handling (``experiments/_common.run_stoppable``):
-``tests/test_compare.py`` and ``tests/test_paper_experiments.py``.
+Shared by the tests of the scripts' signal handling (``experiments/_common.run_stoppable``) and of resuming:
+``tests/test_compare.py``, ``tests/test_paper_experiments.py``, ``tests/test_q_estimators_resume.py`` and
+``tests/test_variance_vs_beta_resume.py``.
 """
 
 from __future__ import annotations
@@ -12,6 +14,17 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
+
+
+def stop_after(units: int):
+    """A ``should_stop`` that turns true when asked after unit ``units`` (chunk, block: it is asked once per unit)."""
+    asked = []
+
+    def should_stop() -> bool:
+        asked.append(None)
+        return len(asked) >= units
+
+    return should_stop
 
 
 def subprocess_env(cache: Path | None = None) -> dict[str, str]:

@@ -50,17 +50,6 @@ def reference(config):
         return {b: experiment.run(config, b) for b in config.behaviours}
 
 
-def _stop_after(chunks: int):
-    """A ``should_stop`` that turns true when asked after chunk ``chunks``."""
-    asked = []
-
-    def should_stop() -> bool:
-        asked.append(None)
-        return len(asked) >= chunks
-
-    return should_stop
-
-
 def _assert_same(got: experiment.QResult, expected: experiment.QResult) -> None:
     assert got.errors.dtype == expected.errors.dtype and got.errors.tobytes() == expected.errors.tobytes()
     assert (got.truncated, got.labels, got.mean_q_sq, got.mean_length) == expected[1:5]
@@ -74,7 +63,11 @@ def _assert_same(got: experiment.QResult, expected: experiment.QResult) -> None:
 def test_stopped_after_chunk_k_resumes_to_the_uninterrupted_run(
     config, reference, tmp_path, caplog, stopped_after, save_interval_s
 ):
-    path, stop_after, saved_when_asked = experiment.save_path(tmp_path, "uniform"), _stop_after(stopped_after), []
+    path, stop_after, saved_when_asked = (
+        experiment.save_path(tmp_path, "uniform"),
+        stop_signal.stop_after(stopped_after),
+        [],
+    )
 
     def should_stop() -> bool:
         with np.load(path) if path.exists() else contextlib.nullcontext({"chunks_done": 0}) as saved:
@@ -114,7 +107,7 @@ def test_a_damaged_or_foreign_save_is_reported_and_recomputed(config, reference,
     assert message.endswith("); recomputing q_estimators uniform from the start")
     # The other behaviour's save (another fingerprint) in its place.
     with pytest.raises(Stopped):
-        experiment.run(config, "different", out_dir=tmp_path, should_stop=_stop_after(1))
+        experiment.run(config, "different", out_dir=tmp_path, should_stop=stop_signal.stop_after(1))
     experiment.save_path(tmp_path, "different").replace(path)
     caplog.clear()
     with caplog.at_level(logging.INFO, logger="ris_jax"):

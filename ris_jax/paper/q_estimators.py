@@ -329,7 +329,7 @@ def run(
             _log.info("q_estimators %s: resuming after chunk %d of %d", behaviour, done, num_chunks)
     chunk = _compiled_chunk(plan)
     betas = np.asarray(config.betas, np.float64)
-    saved_at = time.monotonic()
+    schedule = store.SaveSchedule(save_interval_s)
     for index in range(done, num_chunks):
         start = time.perf_counter()
         first = index * per_call
@@ -345,11 +345,11 @@ def run(
         progress(f"  {behaviour}: episodes {first + per_call}/{config.episodes} ({seconds:.1f} s)")
         last = index + 1 == num_chunks
         stop = not last and should_stop is not None and should_stop()
-        if path is not None and (last or stop or time.monotonic() - saved_at >= save_interval_s):
+        if path is not None and schedule.due(last or stop):
             counts = {"chunks_done": index + 1, "truncated": truncated, "total_length": total_length}
             counts = {name: np.asarray(value) for name, value in {**counts, "seconds": seconds}.items()}
             store.save_result(path, {**_flat_tables(tables), **counts, "errors": errors}, fingerprint)
-            saved_at = time.monotonic()
+            schedule.saved()
         if stop:
             raise Stopped(f"behaviour {behaviour}", index + 1, num_chunks)
     if not np.all(np.isfinite(errors)):

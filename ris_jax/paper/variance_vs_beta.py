@@ -19,10 +19,12 @@ what is sampled inside a simulation, so here, precisely:
 Each quantity is averaged over the simulations ("mean variance"), with a
 Student-t 95% CI. mu_beta is `ris_weight` with form "paper" (eq. 4) and
 "exact" (Yamada et al.); ordinary IS (pi/b) is the beta-independent
-reference. Everything runs in one jitted, vmapped call.
+reference. One jitted program, vmapped over the simulations and over a block
+of ``betas_per_call`` betas, is called once per block of betas.
 
 ``VarianceConfig`` says what runs (validated at construction); ``simulate``
-runs it; ``summarise``, ``findings``, ``plot`` and ``summary_markdown`` turn the
+runs it, saving the finished blocks as it goes so that a stopped or killed run
+resumes (``save_path``, ``remove_saves``); ``summarise``, ``findings``, ``plot`` and ``summary_markdown`` turn the
 per-simulation statistics into the CSV rows, the verdict, the figure and
 ``summary.md`` (``experiments/variance_vs_beta.py`` writes them).
 """
@@ -30,6 +32,9 @@ per-simulation statistics into the CSV rows, the verdict, the figure and
 from __future__ import annotations
 
 import dataclasses
+import functools
+import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -37,9 +42,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ris_jax import fields, figures
+from ris_jax import fields, figures, store
 from ris_jax.analysis import markdown_rows
+from ris_jax.config import config_to_dict
 from ris_jax.errors import ConfigError
+from ris_jax.grid import Stopped, wait_interruptibly
 from ris_jax.stats import mean_ci95
 from ris_jax.weights import is_weight, ris_weight
 
@@ -47,11 +54,23 @@ NUM_ACTIONS = 5
 PAPER_SIMS = 1000
 DEFAULT_BETAS = tuple(round(0.05 * i, 2) for i in range(21))
 ESTIMATORS = ("ris-paper", "ris-exact", "is")
+STATISTICS = ("weight_var", "estimate_var", "exact_estimate_var", "bias", "exact_second_moment")
+"""What ``simulate`` measures per estimator: its keys are ``<estimator>/<statistic>``, and ``theorem1``."""
 # The summary's table: (header, key of the CSV row).
 TABLE_COLUMNS = (
-    "estimator", "beta", ("weight var", "mean_weight_var"), ("estimate var (sampled)", "mean_estimate_var"),
-    ("estimate var (exact)", "mean_exact_estimate_var"), ("bias", "mean_bias"), ("Theorem 1", "mean_theorem1"),
-)  # fmt: skip
+    "estimator",
+    "beta",
+    ("weight var", "mean_weight_var"),
+    ("estimate var (sampled)", "mean_estimate_var"),
+    ("estimate var (exact)", "mean_exact_estimate_var"),
+    ("bias", "mean_bias"),
+    ("Theorem 1", "mean_theorem1"),
+)
+# At most one save of the finished blocks per this many seconds (and always at a stop and after the last block): a
+# kill loses at most 30 s, and a save (at most a few MB at the paper's size) is rare next to the blocks' time.
+SAVE_INTERVAL_S = 30.0
+
+_log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +87,12 @@ class VarianceConfig:
         1.0, "standard deviation of the random policy logits", check=fields.check_non_negative
     )
     key_seed: int = fields.static(0, "PRNG seed of the simulations", check=fields.check_integer)
+    betas_per_call: int = fields.static(
+        7,
+        "betas per compiled call, the unit a stopped run resumes from (the last call is padded); the bits of a result "
+        "depend on it, and 7 gives those of docs/results/variance_vs_beta/",
+        check=fields.check_positive_int,
+    )
 
     def __post_init__(self):
         fields.check_fields(self)
@@ -76,16 +101,22 @@ class VarianceConfig:
         # Rows, figures and verdicts run along increasing beta, whatever order the betas were given in.
         object.__setattr__(self, "betas", tuple(sorted(self.betas)))
 
+    @property
+    def block_size(self) -> int:
+        """Betas per call: ``betas_per_call``, or every beta when there are fewer."""
+        return min(self.betas_per_call, len(self.betas))
 
-def simulate(config: VarianceConfig) -> dict[str, np.ndarray]:
-    """All simulations for all betas, in one jitted, vmapped call; returns per-simulation statistics.
+    @property
+    def num_blocks(self) -> int:
+        return -(-len(self.betas) // self.block_size)
 
-    Returns a dict of arrays: for each estimator in ESTIMATORS, "<est>/weight_var",
-    "<est>/estimate_var", "<est>/exact_estimate_var", "<est>/bias" and
-    "<est>/exact_second_moment" of shape [B, N] ([1, N] for "is"; B betas, N
-    simulations), and "theorem1" [B, N].
+
+@functools.cache
+def _compiled_block(num_samples: int, gamma: float, logit_scale: float):
+    """jit: (simulation keys [N, 2], betas [C]) -> ``{<estimator>/<statistic>: [C, N], "theorem1": [C, N]}``.
+
+    Simulation i draws from key i alone, the same draws at every beta (common random numbers).
     """
-    num_samples, gamma, logit_scale = config.samples, config.gamma, config.logit_scale
 
     def one_simulation(sim_key, beta):
         k_pi, k_b, k_r, k_a = jax.random.split(sim_key, 4)
@@ -119,11 +150,96 @@ def simulate(config: VarianceConfig) -> dict[str, np.ndarray]:
         out["theorem1"] = jnp.mean(2.0 * gamma * (1.0 - gamma) * (1.0 - beta) / mixture**2)
         return out
 
+    return jax.jit(lambda keys, betas: jax.vmap(lambda beta: jax.vmap(lambda k: one_simulation(k, beta))(keys))(betas))
+
+
+def save_path(out_dir: str | Path) -> Path:
+    """Where ``simulate`` saves the finished blocks (removed by ``remove_saves``)."""
+    return Path(out_dir) / "progress_variance_vs_beta.npz"
+
+
+def remove_saves(out_dir: str | Path) -> None:
+    """Remove the saved blocks, once the experiment's final files are written."""
+    save_path(out_dir).unlink(missing_ok=True)
+
+
+def _names() -> list[str]:
+    """The keys of ``simulate``'s statistics, in the order the compiled program returns them (sorted)."""
+    return sorted([f"{est}/{name}" for est in ESTIMATORS for name in STATISTICS] + ["theorem1"])
+
+
+def _save_problem(data: dict[str, np.ndarray], config: VarianceConfig) -> str | None:
+    """Why ``data`` is no save of the finished blocks of ``config``'s run, or None."""
+    missing = sorted({"blocks_done", *_names()} - set(data))
+    if missing:
+        return f"it lacks {missing}"
+    done = int(data["blocks_done"])
+    if not 1 <= done <= config.num_blocks:
+        return f"blocks_done={done} is not between 1 and {config.num_blocks}"
+    expected = (min(done * config.block_size, len(config.betas)), config.seeds)
+    for name in _names():
+        if data[name].shape != expected:
+            return f"{name} has shape {data[name].shape}, expected {expected}"
+    return None
+
+
+def simulate(
+    config: VarianceConfig,
+    progress: Callable[[str], None] = lambda message: None,
+    out_dir: str | Path | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    save_interval_s: float = SAVE_INTERVAL_S,
+) -> dict[str, np.ndarray]:
+    """All simulations for all betas, one compiled call per block of ``config.block_size`` betas.
+
+    Returns a dict of arrays: for each estimator in ESTIMATORS, "<est>/weight_var",
+    "<est>/estimate_var", "<est>/exact_estimate_var", "<est>/bias" and
+    "<est>/exact_second_moment" of shape [B, N] ([1, N] for "is"; B betas, N
+    simulations), and "theorem1" [B, N]. ``progress`` gets a line after every block.
+
+    Every call has the same shape (the last block is padded with its last beta,
+    whose rows are dropped), so the program compiles once, and a beta's numbers do
+    not depend on which block computed it. With ``out_dir`` (the caller holds
+    ``store.folder_lock(out_dir)``) the finished blocks are saved as
+    ``save_path(out_dir)`` after a block once ``save_interval_s`` have passed since
+    the last save (0: after every block), after the last block and at a stop,
+    fingerprinted by the config and the code version; a run finds them there and
+    resumes after the last saved block, with the arrays of an uninterrupted run bit
+    for bit. A damaged or foreign file is reported (``store.discard``) and
+    recomputed. ``should_stop()``, asked after every block but the last, stops the
+    run, once that block is saved, by raising ``ris_jax.grid.Stopped`` (unit "block").
+    """
+    size, num_blocks, num_betas = config.block_size, config.num_blocks, len(config.betas)
+    betas = np.asarray(config.betas, np.float32)
+    padded = np.concatenate([betas, np.full(num_blocks * size - num_betas, betas[-1], np.float32)])
     sim_keys = jax.random.split(jax.random.PRNGKey(config.key_seed), config.seeds)
-    per_beta = jax.vmap(lambda beta: jax.vmap(lambda k: one_simulation(k, beta))(sim_keys))
-    results = jax.jit(per_beta)(jnp.asarray(config.betas, jnp.float32))
+    program = _compiled_block(config.samples, config.gamma, config.logit_scale)
+    done, results = 0, {name: np.zeros((0, config.seeds), np.float32) for name in _names()}
+    path = None if out_dir is None else save_path(out_dir)
+    fingerprint = store.fingerprint_text({"experiment": "variance_vs_beta", "config": config_to_dict(config)})
+    if path is not None:
+        check = functools.partial(_save_problem, config=config)
+        saved = store.load_npz(path, fingerprint, "variance_vs_beta from the start", check=check)
+        if saved is not None:
+            done = int(saved.pop("blocks_done"))
+            results = {name: saved[name] for name in _names()}
+            _log.info("variance_vs_beta: resuming after block %d of %d", done, num_blocks)
+    schedule = store.SaveSchedule(save_interval_s)
+    for index in range(done, num_blocks):
+        outputs = program(sim_keys, padded[index * size : (index + 1) * size])
+        wait_interruptibly(outputs)  # a caller's signal handler runs meanwhile (a second signal stops at once)
+        kept = min(size, num_betas - index * size)
+        results = {name: np.concatenate([results[name], np.asarray(outputs[name])[:kept]]) for name in results}
+        progress(f"  betas {min((index + 1) * size, num_betas)}/{num_betas}")
+        last = index + 1 == num_blocks
+        stop = not last and should_stop is not None and should_stop()
+        if path is not None and schedule.due(last or stop):
+            store.save_result(path, {**results, "blocks_done": np.asarray(index + 1)}, fingerprint)
+            schedule.saved()
+        if stop:
+            raise Stopped("variance_vs_beta", index + 1, num_blocks, unit="block")
     # IS does not depend on beta: keep one row.
-    return {k: (v[:1] if k.startswith("is/") else v) for k, v in jax.device_get(results).items()}
+    return {k: (v[:1] if k.startswith("is/") else v) for k, v in results.items()}
 
 
 def summarise(results: dict[str, np.ndarray], betas) -> list[dict[str, Any]]:
