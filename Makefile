@@ -4,6 +4,8 @@
 # and the lock's own maintenance:
 #   make lock    re-resolve uv.lock on purpose (newest versions pyproject.toml allows)
 #   make gpu-wheels  download the locked Python 3.12 x86-64 wheels into .whl/ for an offline GPU machine
+# and the documentation's generated tables:
+#   make tables  rebuild the tables of docs/RESULTS.md and README.md from docs/results/ (python -m docs.tables)
 PYTHON ?= python3
 # uv itself is pinned, in a venv of its own, so that the tool reading the lock
 # is as fixed as the lock.
@@ -16,7 +18,7 @@ STAMP := $(VENV)/.installed
 export UV_PYTHON_DOWNLOADS := never
 export UV_PROJECT_ENVIRONMENT := $(VENV)
 
-.PHONY: sweep test venv lock gpu-wheels clean
+.PHONY: sweep test venv lock gpu-wheels tables clean
 
 venv: $(STAMP)
 
@@ -42,6 +44,10 @@ lock: | $(UV)
 
 gpu-wheels: $(STAMP)
 	$(VENV)/bin/python benchmarks/gpu_wheels.py
+
+# `python -m docs.tables --check` only checks (exit 1 if a table differs from its stored data).
+tables: $(STAMP)
+	$(VENV)/bin/python -m docs.tables
 
 clean:
 	rm -rf $(VENV) $(TOOLS) *.egg-info

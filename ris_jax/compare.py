@@ -64,6 +64,9 @@ Every program runs on the one grid runner (``program_grid``: a
 by default as one call, the program the stored results were made with; with
 ``ComparisonSpec.segments`` in segments, checkpointed and resumable. Everything
 here but ``run_entry`` is host-side NumPy: it runs on finished results.
+``load_comparison`` reads a stored comparison folder back into its results
+(``stored_run`` rebuilds each run from its ``config.json`` record), checking
+every file against the run it claims to hold.
 """
 
 from __future__ import annotations
@@ -856,6 +859,91 @@ def stored_run(record: Mapping[str, Any], time_limited: bool, in_tuning_program:
     if run.step_budget != budget:
         raise ValueError(f"{run.task} {run.algo}: step_budget {budget} is not {episodes} budgeted episodes")
     return run
+
+
+@dataclasses.dataclass(frozen=True)
+class StoredComparison:
+    """One stored comparison (the folder ``run_comparison`` wrote) rebuilt from its per-seed files, no training.
+
+    Attributes:
+      folder: the folder (``config.json``, ``runs_<task>_<algo>.npz``, ``tune_<task>_<algo>.npz``).
+      cfg: its ``config.json``.
+      results: ``{task: {algo: Result}}`` of the reported seeds.
+      tuning: ``{(task, algo): scores [multipliers, tuning seeds]}`` (``tuning_scores``); empty without tuning.
+    """
+
+    folder: Path
+    cfg: Mapping[str, Any]
+    results: Mapping[str, Mapping[str, Result]]
+    tuning: Mapping[tuple[str, str], np.ndarray]
+
+    @property
+    def time_limited(self) -> bool:
+        return bool(self.cfg["time_limit"])
+
+
+def stored_tuning(cfg: Mapping[str, Any]) -> Tuning | None:
+    """The ``Tuning`` a comparison's ``config.json`` records (None: untuned); files written before joint tuning
+    existed lack ``joint``: False."""
+    if cfg["tuning"] is None:
+        return None
+    names = {f.name for f in dataclasses.fields(Tuning)}
+    return Tuning(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg["tuning"].items() if k in names})
+
+
+def _stored_program(path: Path, fingerprint: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """``(metrics, timing)`` of a saved program whose fingerprint is ``fingerprint`` (code version aside: stored
+    results outlive the code that made them); a file of another run is an error, and is never removed."""
+    from ris_jax import store
+
+    with np.load(path) as data:
+        arrays = {k: np.asarray(data[k]) for k in data.files}
+    saved = json.loads(str(arrays.pop(store.FINGERPRINT_KEY)))
+    saved = saved.get("spec", saved) if "code_version" in saved else saved  # newer files carry the code version
+    if saved != json.loads(json.dumps(fingerprint)):
+        raise ValueError(f"{path} holds another run than config.json records: {store.differences(saved, fingerprint)}")
+    timing = {k.removeprefix("timing_"): float(arrays.pop(k)) for k in list(arrays) if k.startswith("timing_")}
+    arrays.pop("seed")
+    arrays.pop("step_scale", None)
+    return arrays, timing
+
+
+def load_comparison(folder: Path) -> StoredComparison:
+    """The comparison stored in ``folder``, each program checked against the ``config.json`` record of its run.
+
+    The multiplier each reported run used must be the one its tuning program's
+    stored scores on the tuning seeds pick (``pick_step_scale``), and a
+    joint-tuned run's file must hold its tuning program's runs of the reported
+    seeds at that multiplier, bit for bit; otherwise ``ValueError`` names the file.
+    """
+    folder = Path(folder)
+    cfg = json.loads((folder / "config.json").read_text())
+    tuning = stored_tuning(cfg)
+    joint = tuning is not None and tuning.joint
+    results: dict[str, dict[str, Result]] = {}
+    scores_by_run = {}
+    for record in cfg["runs"]:
+        run = stored_run(record, cfg["time_limit"], in_tuning_program=joint)
+        name = f"{run.task}_{run.algo}.npz"
+        reported_runs = None
+        if tuning is not None:
+            scales, program_seeds = tuning.step_scales, tuning.program_seeds(cfg["seeds"])
+            untuned = dataclasses.replace(run, step_scale=None, in_tuning_program=False)
+            metrics, _ = _stored_program(folder / f"tune_{name}", untuned.fingerprint(program_seeds, scales))
+            tuning_runs, reported_runs = tuning.split_program(metrics, cfg["seeds"])
+            scores = tuning_scores(tuning_runs, len(scales))
+            if pick_step_scale(scores, scales) != run.step_scale:
+                raise ValueError(f"{folder} {run.task} {run.algo}: the tuning scores do not pick {run.step_scale}")
+            scores_by_run[(run.task, run.algo)] = scores
+        metrics, timing = _stored_program(folder / f"runs_{name}", run.fingerprint(record["seeds"]))
+        if joint:  # its fingerprint names the run, not the program: the numbers must be the program's row
+            row = [float(x) for x in tuning.step_scales].index(run.step_scale)
+            if not same_arrays(metrics, {k: v[row] for k, v in reported_runs.items()}):
+                raise ValueError(
+                    f"{folder / f'runs_{name}'} is not the reported seeds' row of {folder / f'tune_{name}'}"
+                )
+        results.setdefault(run.task, {})[run.algo] = Result(run, metrics, timing)
+    return StoredComparison(folder, cfg, results, scores_by_run)
 
 
 def run_comparison(

@@ -3,45 +3,36 @@ per-run, per-seed or per-MDP files (no training) and must equal the one in RESUL
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.stats
 
+from docs.tables import build, stored, sweeps
+from docs.tables.comparison import comparison_folders, limit_text, paper_table1
+from ris_jax import compare, store
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load_builder():
-    spec = importlib.util.spec_from_file_location("results_tables", ROOT / "experiments" / "results_tables.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-builder = _load_builder()
 
 
 @pytest.fixture(scope="module")
 def rebuilt():
-    return builder.build_tables()
+    return build.build_tables()
 
 
 def test_every_table_of_results_md_equals_the_one_rebuilt_from_stored_data(rebuilt):
-    stored = builder.blocks(builder.RESULTS_MD.read_text())
-    assert sorted(stored) == sorted(rebuilt), "RESULTS.md blocks and builders differ"
+    in_file = build.blocks(stored.RESULTS_MD.read_text())
+    assert sorted(in_file) == sorted(rebuilt), "RESULTS.md blocks and builders differ"
     for name, body in rebuilt.items():
-        assert stored[name] == body, f"table {name!r} differs from its stored data: run experiments/results_tables.py"
+        assert in_file[name] == body, f"table {name!r} differs from its stored data: run python -m docs.tables"
 
 
 def test_no_table_of_results_md_lies_outside_a_generated_block():
-    outside = builder.BLOCK.sub("", builder.RESULTS_MD.read_text())
+    outside = build.BLOCK.sub("", stored.RESULTS_MD.read_text())
     separators = [line for line in outside.splitlines() if re.match(r"^\|\s*-", line)]
     assert not separators, f"hand-written tables in RESULTS.md: {separators}"
 
@@ -82,8 +73,8 @@ def _cells(table: str) -> list[list[str]]:
 
 def _limit_text(folder, task):
     """The time-limit cell the builder writes for ``task``'s rows of the comparison in ``folder``."""
-    comparison = builder.load_comparison(folder)
-    return comparison.limit_text(next(iter(comparison.results[task].values())).run)
+    comparison = compare.load_comparison(folder)
+    return limit_text(comparison, next(iter(comparison.results[task].values())).run)
 
 
 def test_paper_budget_tables_agree_with_the_raw_arrays_and_with_what_the_comparison_wrote(rebuilt):
@@ -91,14 +82,14 @@ def test_paper_budget_tables_agree_with_the_raw_arrays_and_with_what_the_compari
     every stored comparison folder."""
     rows = {(r[0], r[1].split(":")[0], r[2]): r for r in _cells(rebuilt["paper_table1"])}
     expected = set()
-    for folder in builder.comparison_folders():
+    for folder in comparison_folders():
         config = json.loads((folder / "config.json").read_text())
-        written = {(r["task"], r["label"]): r for r in builder._read_csv(folder / "table1.csv")}
+        written = {(r["task"], r["label"]): r for r in stored.read_csv(folder / "table1.csv")}
         tuned = config["tuning"] is not None
         picked = {}
         if tuned:
             picked = {
-                (r["task"], r["label"]): r for r in builder._read_csv(folder / "tuning.csv") if r["picked"] == "True"
+                (r["task"], r["label"]): r for r in stored.read_csv(folder / "tuning.csv") if r["picked"] == "True"
             }
             assert set(written) == set(picked)
         for task, label in written:
@@ -127,13 +118,13 @@ def test_paper_budget_tables_agree_with_the_raw_arrays_and_with_what_the_compari
 
 
 def test_ppo_peer_table_agrees_with_the_summary_the_benchmark_wrote(rebuilt):
-    summary = {r["side"]: r for r in builder._read_csv(ROOT / "docs" / "results" / "ppo_peer" / "summary.csv")}
+    summary = {r["side"]: r for r in stored.read_csv(ROOT / "docs" / "results" / "ppo_peer" / "summary.csv")}
     rows = _cells(rebuilt["ppo_peer"])
     assert [r[0] for r in rows] == list(summary)
     for side, _, seeds, final, median, _ in rows:  # summary.csv rounds to 2 decimals, the table to 1
         mean, half = (float(x) for x in final.split(" ± "))
-        for shown, stored in ((mean, "final_mean"), (half, "final_ci95"), (float(median), "final_median")):
-            assert abs(shown - float(summary[side][stored])) <= 0.05 + 1e-9, (side, stored)
+        for shown, column in ((mean, "final_mean"), (half, "final_ci95"), (float(median), "final_median")):
+            assert abs(shown - float(summary[side][column])) <= 0.05 + 1e-9, (side, column)
         assert seeds == summary[side]["seeds"]
 
 
@@ -148,47 +139,46 @@ def test_a_comparison_folder_stored_later_joins_the_tables(tmp_path, monkeypatch
         for kind in ("runs", "tune"):
             shutil.copy(PAPER_LIMIT / f"{kind}_MountainCar-v0_{record['algo']}.npz", later)
     shutil.copytree(PAPER_LIMIT, tmp_path / "compare_paper" / "limit")
-    monkeypatch.setattr(builder, "DATA", tmp_path)
-    folders = builder.comparison_folders()
+    monkeypatch.setattr(stored, "DATA", tmp_path)
+    folders = comparison_folders()
     assert folders == [later, tmp_path / "compare_paper" / "limit"]
-    table = builder.paper_table1([builder.load_comparison(f) for f in folders])
+    table = paper_table1([compare.load_comparison(f) for f in folders])
     assert sum(r[1].startswith("MountainCar-v0") for r in _cells(table)) == 2 * len(config["runs"])
 
 
 HUMANOID = ROOT / "docs" / "results" / "compare_humanoid" / "limit"
 
 
-def test_a_joint_tuned_reported_file_must_be_its_tuning_programs_row(tmp_path, monkeypatch):
+def test_a_joint_tuned_reported_file_must_be_its_tuning_programs_row(tmp_path):
     """A joint comparison's runs_ file carries the run's fingerprint, which does not name the tuning program: numbers
     other than the program's reported-seed row at the picked multiplier are refused, not tabled."""
-    folder = tmp_path / "docs" / "results" / HUMANOID.relative_to(ROOT / "docs" / "results")
+    folder = tmp_path / "limit"
     shutil.copytree(HUMANOID, folder)
-    monkeypatch.setattr(builder, "ROOT", tmp_path)
     assert json.loads((folder / "config.json").read_text())["tuning"]["joint"] is True
     path = folder / "runs_Humanoid_a3c.npz"
     with np.load(path) as data:
         stale = {k: np.asarray(data[k]) for k in data.files}
     stale["eval_return"] = np.nextafter(stale["eval_return"], np.float32(np.inf))  # one ulp: another program's bits
-    builder.store.save_npz(path, stale)
+    store.save_npz(path, stale)
     with pytest.raises(ValueError, match="is not the reported seeds' row of"):
-        builder.load_comparison(folder)
+        compare.load_comparison(folder)
 
 
 def test_stored_run_rebuilds_the_run_that_saved_each_program():
     config = json.loads((PAPER_LIMIT / "config.json").read_text())
     for record in config["runs"]:
-        run = builder.compare.stored_run(record, config["time_limit"])
+        run = compare.stored_run(record, config["time_limit"])
         with np.load(PAPER_LIMIT / f"runs_{run.task}_{run.algo}.npz") as data:
             assert json.loads(str(data["sweep_fingerprint"])) == json.loads(
                 json.dumps(run.fingerprint(record["seeds"]))
             )
         assert run.step_sizes() == record["step_sizes"] and run.step_budget == record["step_budget"]
-    joint = builder.compare.stored_run(config["runs"][0], config["time_limit"], in_tuning_program=True)
+    joint = compare.stored_run(config["runs"][0], config["time_limit"], in_tuning_program=True)
     assert joint.fingerprint(config["seeds"])["in_tuning_program"] is True  # as run_comparison saves a joint run
     unlimited = {**config["runs"][0], "step_budget": config["runs"][0]["episodes"] * 1000}
-    assert builder.compare.stored_run(unlimited, time_limited=False).episode_steps == 1000
+    assert compare.stored_run(unlimited, time_limited=False).episode_steps == 1000
     with pytest.raises(ValueError, match="step_budget"):
-        builder.compare.stored_run({**unlimited, "step_budget": unlimited["step_budget"] + 1}, time_limited=False)
+        compare.stored_run({**unlimited, "step_budget": unlimited["step_budget"] + 1}, time_limited=False)
 
 
 def test_paper_budget_table2_agrees_with_what_the_comparison_wrote(rebuilt):
@@ -197,10 +187,10 @@ def test_paper_budget_table2_agrees_with_what_the_comparison_wrote(rebuilt):
     seed-level p-value of the table."""
     rows = {(r[0], r[1], r[2]): r for r in _cells(rebuilt["paper_table2"])}
     tests, poi = {}, {}
-    for folder in builder.comparison_folders():
-        for t in builder._read_csv(folder / "table2.csv"):
+    for folder in comparison_folders():
+        for t in stored.read_csv(folder / "table2.csv"):
             tests[(_limit_text(folder, t["task"]), t["task"], t["pair"])] = t
-        for r in builder._read_csv(folder / "probability_of_improvement.csv"):
+        for r in stored.read_csv(folder / "probability_of_improvement.csv"):
             if r["task"] == "all":  # the task average: not in the table
                 continue
             poi[(_limit_text(folder, r["task"]), r["task"], r["ris_algo"], r["baseline"], r["score"])] = r
@@ -235,13 +225,11 @@ def _readme_words() -> str:
 
 
 def test_every_generated_block_of_readme_equals_the_one_rebuilt_from_stored_data():
-    stored = builder.blocks(README.read_text())
-    rebuilt = builder.build_readme_tables()
-    assert sorted(stored) == sorted(rebuilt), "README.md blocks and builders differ"
+    in_file = build.blocks(README.read_text())
+    rebuilt = build.build_readme_tables()
+    assert sorted(in_file) == sorted(rebuilt), "README.md blocks and builders differ"
     for name, body in rebuilt.items():
-        assert stored[name] == body, (
-            f"README block {name!r} differs from its stored data: run experiments/results_tables.py"
-        )
+        assert in_file[name] == body, f"README block {name!r} differs from its stored data: run python -m docs.tables"
 
 
 README_TABLES_OF_NO_RESULT = ("| path | what |", "| experiment | command |")
@@ -251,7 +239,7 @@ README_TABLES_OF_NO_RESULT = ("| path | what |", "| experiment | command |")
 def test_every_readme_table_of_results_is_generated_or_marked_as_having_no_stored_data():
     """Outside the generated blocks, a table is one of README_TABLES_OF_NO_RESULT or its caption (the paragraph just
     before it) says "no stored raw data"."""
-    paragraphs = builder.BLOCK.sub("", README.read_text()).split("\n\n")
+    paragraphs = build.BLOCK.sub("", README.read_text()).split("\n\n")
     unmarked = [
         text.splitlines()[0]
         for before, text in zip(paragraphs, paragraphs[1:], strict=False)
@@ -268,28 +256,31 @@ def test_check_fails_on_a_changed_readme_block_and_the_rewrite_restores_it(tmp_p
     assert edited != README.read_text()
     readme.write_text(edited)
     results = tmp_path / "RESULTS.md"
-    results.write_text(builder.RESULTS_MD.read_text())
-    monkeypatch.setattr(builder, "README_MD", readme)
-    monkeypatch.setattr(builder, "RESULTS_MD", results)  # nothing in the repository is written
+    results.write_text(stored.RESULTS_MD.read_text())
+    monkeypatch.setattr(stored, "README_MD", readme)
+    monkeypatch.setattr(stored, "RESULTS_MD", results)  # nothing in the repository is written
     # RESULTS.md's own blocks stand in for its (slower) rebuild: this test is about README.md.
-    monkeypatch.setattr(builder, "build_tables", lambda: builder.blocks(results.read_text()))
-    assert builder.main(["--check"]) == 1
-    assert builder.main([]) == 0
+    monkeypatch.setattr(build, "build_tables", lambda: build.blocks(results.read_text()))
+    assert build.main(["--check"]) == 1
+    assert build.main([]) == 0
     assert readme.read_text() == README.read_text()
 
 
 def test_readme_sweep_table_agrees_with_the_summary_the_sweep_wrote():
     """The rebuilt table against summary.csv, which sweep_beta.py wrote when it ran (to its own rounding)."""
-    summary = {(r["algo"], float(r["beta"])): r for r in builder._read_csv(SWEEP_DEFAULT / "summary.csv")}
-    rows = _cells(builder.build_readme_tables()["sweep_default"])
+    summary = {(r["algo"], float(r["beta"])): r for r in stored.read_csv(SWEEP_DEFAULT / "summary.csv")}
+    rows = _cells(build.build_readme_tables()["sweep_default"])
     assert [(a, float(b)) for a, b, *_ in rows] == [
-        (algo, beta) for algo in ("ris-off-pac", "ris-off-pnac") for beta in builder.README_SWEEP_BETAS
+        (algo, beta) for algo in ("ris-off-pac", "ris-off-pnac") for beta in sweeps.README_SWEEP_BETAS
     ]
     for algo, beta, evaluation, behaviour, weight_var in rows:
-        stored = summary[(algo, float(beta))]
+        written = summary[(algo, float(beta))]
         for cell, name in ((evaluation, "eval_return"), (behaviour, "return_last100")):
-            assert cell == f"{float(stored[f'{name}_mean']):.1f} (± {float(stored[f'{name}_ci95']):.1f})", (algo, beta)
-        assert weight_var == f"{float(stored['weight_var_mean']):.3f}", (algo, beta)
+            assert cell == f"{float(written[f'{name}_mean']):.1f} (± {float(written[f'{name}_ci95']):.1f})", (
+                algo,
+                beta,
+            )
+        assert weight_var == f"{float(written['weight_var_mean']):.3f}", (algo, beta)
 
 
 def _json(*parts: str) -> dict:
@@ -297,7 +288,7 @@ def _json(*parts: str) -> dict:
 
 
 def _summary(*parts: str) -> list[dict[str, str]]:
-    return builder._read_csv(ROOT.joinpath("docs", "results", *parts))
+    return stored.read_csv(ROOT.joinpath("docs", "results", *parts))
 
 
 def test_readme_sweep_prose_numbers_equal_the_stored_files():

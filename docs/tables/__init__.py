@@ -1,0 +1,30 @@
+"""Every table of docs/RESULTS.md, and README.md's tables whose data is stored, rebuilt from docs/results/.
+
+Each table sits in RESULTS.md between ``<!-- table:NAME -->`` and ``<!-- /table:NAME -->``;
+``build.build_tables()`` recomputes all of them from the stored per-run / per-seed / per-MDP files
+(no training), and the verdict table from the same numbers, so no number in a table can
+drift from its data. The comparison's tables read every folder under ``docs/results/compare_*/``
+that holds a ``config.json`` and ``runs_*.npz`` (``compare_paper/limit``, later ``nolimit``,
+Humanoid's), so a comparison stored in that layout joins them on the next run.
+README.md's generated blocks (``build.README_SECTIONS``: the default sweep's table) use the same markers.
+``tests/test_results_tables.py`` fails when a block of either file differs.
+
+    python -m docs.tables           # rewrite the blocks of docs/RESULTS.md and README.md (or: make tables)
+    python -m docs.tables --check   # exit 1 if any block differs
+
+These builders are tied to this repository's docs layout, so they live here and not in the
+``ris_jax`` library; what is general (reading a stored comparison back, ``ris_jax.compare.load_comparison``;
+trend tests, ``ris_jax.stats.trend``) is the library's. One module per responsibility:
+
+- ``stored``: where the stored results are and how their files are read.
+- ``cells``: how the tables write numbers, and the significance level of their verdicts.
+- ``claims``: the paper-claim tables (variance versus beta, Q-estimators, gap factor, stable learning).
+- ``sweeps``: the CartPole-v1 sweep tables (RESULTS.md's and README.md's).
+- ``comparison``: the comparison's tables and verdicts (the old aggregates, the paper budgets, our PPO
+  against rejax's, the Kruskal-Wallis separation).
+- ``verdicts``: the derived verdicts and the verdict table, in the paper's printed order.
+- ``build``: which builder makes which block, and the block rewriting (``main``: the command line).
+
+The paper's statements are numbered as printed (the paper's Lemmas 1-3, Propositions 1-3,
+Theorems 1-4; its Lemmas share the Theorem counter, which is reset before Theorem 1).
+"""

@@ -1,0 +1,83 @@
+"""Which builder makes which generated block of RESULTS.md and README.md, and the block rewriting;
+``main`` is the command line (``python -m docs.tables [--check]``)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Callable
+
+from docs.tables import claims, comparison, stored, sweeps
+from docs.tables.verdicts import verdict_table
+
+BLOCK = re.compile(r"<!-- table:(?P<name>[\w-]+) -->\n(?P<body>.*?)<!-- /table:(?P=name) -->", re.S)
+"""A generated block: its name and its body (the table) between the markers."""
+
+
+SECTIONS: dict[str, Callable[[], tuple[str, list[dict[str, str]]]]] = {
+    "variance_vs_beta": claims.variance_vs_beta,
+    "q_estimators": claims.q_estimators,
+    "gap_factor": claims.gap_factor,
+    "stable_learning": claims.stable_learning,
+    "cartpole_sweeps": sweeps.cartpole_sweeps,
+    "paper_table1": comparison.paper_budget_table1,
+    "paper_table2": comparison.paper_budget_table2,
+    "kruskal_separation": comparison.kruskal_separation,
+    "ppo_peer": comparison.ppo_peer,
+    "comparison_holm": comparison.comparison_holm,
+}
+"""The builders of RESULTS.md's blocks, by block name: each returns its table and its verdict rows."""
+
+README_SECTIONS: dict[str, Callable[[], str]] = {"sweep_default": sweeps.readme_sweep_default}
+"""The generated blocks of README.md, by name (same markers as RESULTS.md's)."""
+
+
+def build_tables() -> dict[str, str]:
+    """``{block name: markdown}`` for every generated block of RESULTS.md, the verdict table included."""
+    tables, verdicts = {}, []
+    for name, section in SECTIONS.items():
+        tables[name], rows = section()
+        verdicts += rows
+    tables["verdicts"] = verdict_table(verdicts)
+    return tables
+
+
+def build_readme_tables() -> dict[str, str]:
+    """``{block name: markdown}`` for every generated block of README.md."""
+    return {name: section() for name, section in README_SECTIONS.items()}
+
+
+def blocks(text: str) -> dict[str, str]:
+    """The generated blocks of a markdown text (RESULTS.md, README.md), ``{name: body}``."""
+    return {m["name"]: m["body"] for m in BLOCK.finditer(text)}
+
+
+def rewrite(text: str, tables: dict[str, str]) -> str:
+    """``text`` with the body of each block replaced by ``tables[name]``; a block without a table is an error."""
+    missing = sorted(set(blocks(text)) - set(tables))
+    if missing:
+        raise KeyError(f"the file has blocks that no builder makes: {missing}")
+    return BLOCK.sub(lambda m: f"<!-- table:{m['name']} -->\n{tables[m['name']]}<!-- /table:{m['name']} -->", text)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m docs.tables",
+        description="Rebuild the generated tables of docs/RESULTS.md and README.md from docs/results/.",
+    )
+    parser.add_argument("--check", action="store_true", help="exit 1 if a block of RESULTS.md or README.md differs")
+    args = parser.parse_args(argv)
+    differ = []
+    for path, tables in ((stored.RESULTS_MD, build_tables()), (stored.README_MD, build_readme_tables())):
+        text = path.read_text()
+        new = rewrite(text, tables)
+        if new == text:
+            continue
+        differ.append(path.name)
+        if not args.check:
+            path.write_text(new)
+    if args.check and differ:
+        print(f"{', '.join(differ)} differ from the tables rebuilt from docs/results/", file=sys.stderr)
+        return 1
+    return 0
