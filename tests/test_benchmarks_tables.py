@@ -351,7 +351,7 @@ def test_gpu_comparison_session_times_equal_done_txt_and_the_stored_programs():
     """The section has no table: its wall times (done.txt) and each Humanoid program's compile and run times (the
     ``timing_*`` of its stored runs npz) as its sentences print them."""
     words = " ".join(
-        section("## The comparison's Humanoid and Pendulum programs on one H100 (2026-12-16, later session)").split()
+        section("## The comparison's Humanoid and Pendulum programs on one H100 (2026-12-16, 08:59-09:17 UTC)").split()
     )
     done = [
         line.split() for line in (DATA / "gpu" / "2026-12-16-h100-comparison" / "done.txt").read_text().splitlines()
