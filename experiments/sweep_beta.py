@@ -28,9 +28,15 @@ from ris_jax.sweep import DEFAULT_SWEEP, SweepSpec
 
 # What this script writes into --out besides the sweep's own files (ris_jax.sweep); --fresh removes them too.
 REPORT_FILES = (
-    "summary.csv", "summary.md", "nonfinite.csv", "config.json", "curves.csv",
-    "learning_curves.png", "return_vs_beta.png", "weight_variance_vs_beta.png",
-)  # fmt: skip
+    "summary.csv",
+    "summary.md",
+    "nonfinite.csv",
+    "config.json",
+    "curves.csv",
+    "learning_curves.png",
+    "return_vs_beta.png",
+    "weight_variance_vs_beta.png",
+)
 STREAM_FOLDERS = ("tensorboard", "wandb")  # what --tensorboard and --wandb write into --out; --fresh removes them
 
 # Fields that a --preset replaces; options given explicitly still win.

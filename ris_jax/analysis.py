@@ -115,8 +115,15 @@ def markdown_rows(rows: Sequence[Mapping[str, Any]], columns: Sequence[str | tup
 
 
 CORRECTED_PAIR_COLUMNS = (
-    "task", "ris_algo", "baseline", "p_episodes", "p_episodes_holm", "p_seed_means", "p_seed_means_holm", "ris_higher",
-)  # fmt: skip
+    "task",
+    "ris_algo",
+    "baseline",
+    "p_episodes",
+    "p_episodes_holm",
+    "p_seed_means",
+    "p_seed_means_holm",
+    "ris_higher",
+)
 """The first columns of ``corrected_pair_rows``; then ``poi_<score>``, ``poi_<score>_low``, ``poi_<score>_high`` per score."""
 
 

@@ -1072,11 +1072,29 @@ Results = Mapping[str, Mapping[str, Result]]  # task -> algo -> Result
 
 
 TABLE1_COLUMNS = (
-    "task", "env", "algo", "label", "budget_episodes", "time_limit", "step_budget", "env_steps", "beta",
-    "n_seeds", "diverged_seeds", "episodes_finished_mean", "last_episodes_min",
-    "last100_mean", "last100_ci95_seeds", "pooled_mean", "pooled_ci95_episodes", "pooled_n",
-    "final_eval_mean", "final_eval_ci95_seeds", "compile_s", "run_s",
-)  # fmt: skip
+    "task",
+    "env",
+    "algo",
+    "label",
+    "budget_episodes",
+    "time_limit",
+    "step_budget",
+    "env_steps",
+    "beta",
+    "n_seeds",
+    "diverged_seeds",
+    "episodes_finished_mean",
+    "last_episodes_min",
+    "last100_mean",
+    "last100_ci95_seeds",
+    "pooled_mean",
+    "pooled_ci95_episodes",
+    "pooled_n",
+    "final_eval_mean",
+    "final_eval_ci95_seeds",
+    "compile_s",
+    "run_s",
+)
 
 
 def table1_rows(results: Results) -> list[dict[str, Any]]:
@@ -1144,9 +1162,21 @@ def separation_p_value(n: int, m: int | None = None) -> float:
 
 
 TABLE2_COLUMNS = (
-    "task", "ris_algo", "baseline", "pair", "n_ris_episodes", "n_baseline_episodes", "H_episodes", "p_episodes",
-    "n_ris_seeds", "n_baseline_seeds", "H_seed_means", "p_seed_means", "mean_difference", "ris_higher",
-)  # fmt: skip
+    "task",
+    "ris_algo",
+    "baseline",
+    "pair",
+    "n_ris_episodes",
+    "n_baseline_episodes",
+    "H_episodes",
+    "p_episodes",
+    "n_ris_seeds",
+    "n_baseline_seeds",
+    "H_seed_means",
+    "p_seed_means",
+    "mean_difference",
+    "ris_higher",
+)
 
 
 def table2_rows(results: Results) -> list[dict[str, Any]]:
@@ -1355,9 +1385,21 @@ def budget_caption(results: Results) -> str:
 
 
 SETTINGS_COLUMNS = (
-    "task", "algo", "label", "env", "time_limited", "step_budget", "step_scale", "step_sizes", "hidden_sizes",
-    "activation", "num_envs", "normalize_observations", "evaluation", "beta",
-)  # fmt: skip
+    "task",
+    "algo",
+    "label",
+    "env",
+    "time_limited",
+    "step_budget",
+    "step_scale",
+    "step_sizes",
+    "hidden_sizes",
+    "activation",
+    "num_envs",
+    "normalize_observations",
+    "evaluation",
+    "beta",
+)
 
 
 def evaluation_protocol(algo: str) -> str:

@@ -12,6 +12,7 @@ import numpy as np
 
 from ris_jax import analysis
 
+# A table, kept by hand: the run's keys, then one row per return measure (mean, half-width, interval), then the rest.
 SUMMARY_COLUMNS = (
     "env", "algo", "beta", "n_seeds",
     "return_last100_mean", "return_last100_ci95", "return_last100_ci_low", "return_last100_ci_high",
@@ -129,9 +130,17 @@ markdown_table = analysis.markdown_rows
 
 
 SUMMARY_TABLE_COLUMNS = (
-    "algo", "beta", "n_seeds", "return_last100_mean", "return_last100_ci95", "eval_return_mean", "eval_return_ci95",
-    "weight_var_mean", "nonfinite_seeds", "wall_s",
-)  # fmt: skip
+    "algo",
+    "beta",
+    "n_seeds",
+    "return_last100_mean",
+    "return_last100_ci95",
+    "eval_return_mean",
+    "eval_return_ci95",
+    "weight_var_mean",
+    "nonfinite_seeds",
+    "wall_s",
+)
 """The columns of ``summary.csv`` that ``summary.md`` shows."""
 
 

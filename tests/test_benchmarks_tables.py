@@ -263,8 +263,10 @@ def test_does_learning_change_equals_the_per_seed_csvs():
     text = section("#### Does learning change?")
     rows = {r[0]: r for r in tables(text)[0]}
     columns = ("eval_return_final", "eval_return_mean_over_chunks", "return_last100")
-    runs = {label: _per_seed(name) for label, name in
-            (("PNAC before", "pnac_before"), ("PNAC after", "pnac_after"), ("PAC (reference)", "pac"))}  # fmt: skip
+    runs = {
+        label: _per_seed(name)
+        for label, name in (("PNAC before", "pnac_before"), ("PNAC after", "pnac_after"), ("PAC (reference)", "pac"))
+    }
     for label, by_run in runs.items():
         assert len(by_run) == 30
         for cell, column in zip(rows[label][1:4], columns, strict=True):
@@ -284,8 +286,10 @@ def test_does_learning_change_equals_the_per_seed_csvs():
         assert_rounded(p, scipy.stats.ttest_rel(x, y).pvalue)
     per_beta = " ".join(text.split())
     for words, by_run in (("before", before), ("after", after), ("PAC", runs["PAC (reference)"])):
-        means = [np.mean([float(r["eval_return_final"]) for (b, _), r in by_run.items() if float(b) == beta])
-                 for beta in (0.0, 0.5, 1.0)]  # fmt: skip
+        means = [
+            np.mean([float(r["eval_return_final"]) for (b, _), r in by_run.items() if float(b) == beta])
+            for beta in (0.0, 0.5, 1.0)
+        ]
         assert f"{words} {' / '.join(f'{m:.0f}' for m in means)}" in per_beta
 
 

@@ -37,11 +37,10 @@ def test_every_field_has_a_help_text_and_a_flag():
 
 
 def test_flags_parse_to_the_config_built_by_hand():
-    argv = [
-        "--env", "PendulumDiscrete-v1", "--env-overrides", "num_torques=7", "max_steps_in_episode=100",
-        "--total-steps", "4096", "--gamma", "0.9", "--form", "exact", "--hidden-sizes", "32", "16",
-        "--normalize-observations", "--fisher-damping", "0", "--algo", "ris-off-pnac",
-    ]  # fmt: skip
+    argv = (
+        "--env PendulumDiscrete-v1 --env-overrides num_torques=7 max_steps_in_episode=100 --total-steps 4096 "
+        "--gamma 0.9 --form exact --hidden-sizes 32 16 --normalize-observations --fisher-damping 0 --algo ris-off-pnac"
+    ).split()
     args = _parser(TrainConfig()).parse_args(argv)
     by_hand = TrainConfig(
         algo="ris-off-pnac",

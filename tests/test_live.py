@@ -29,10 +29,10 @@ from ris_jax import live, sweep
 ROOT = Path(__file__).resolve().parents[1]
 
 ALGO = "ris-off-pac"
-COMMAND = [
-    "--algos", ALGO, "--betas", "0", "1", "--seeds", "2", "--total-steps", "1024", "--num-envs", "4",
-    "--num-logs", "4", "--segments", "2", "--eval-episodes", "2", "--quiet",
-]  # fmt: skip
+COMMAND = (
+    f"--algos {ALGO} --betas 0 1 --seeds 2 --total-steps 1024 --num-envs 4 --num-logs 4 --segments 2 "
+    "--eval-episodes 2 --quiet"
+).split()
 RUNS, CHUNKS = 4, 4
 
 

@@ -18,8 +18,9 @@ from ris_jax.sweep import SweepSpec, run_sweep
 from ris_jax.train import make_learner
 
 # Observation normalisation on, so that the saved running statistics matter to the actions.
-CONFIG = TrainConfig(env="CartPole-v1", total_steps=1600, num_envs=8, num_logs=2, eval_episodes=4,
-                     normalize_observations=True)  # fmt: skip
+CONFIG = TrainConfig(
+    env="CartPole-v1", total_steps=1600, num_envs=8, num_logs=2, eval_episodes=4, normalize_observations=True
+)
 SPEC = SweepSpec(CONFIG, ("ris-off-pac",), (0.0, 1.0), 2, segments=2)
 
 

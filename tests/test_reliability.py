@@ -197,11 +197,10 @@ def test_real_command_line_exit_status_and_no_traceback(tmp_path):
 
 # --------------------------------------------------------------------------- numerical health
 
-DIVERGING = [
-    "--env", "CartPole-v1", "--algos", "ris-off-pac", "--betas", "0", "0.5", "1", "--seeds", "4",
-    "--total-steps", "1024", "--num-envs", "4", "--num-logs", "8", "--eval-episodes", "2", "--segments", "2",
-    "--form", "exact", "--actor-optimizer", "sgd", "--actor-lr", "1e5", "--quiet",
-]  # fmt: skip
+DIVERGING = (
+    "--env CartPole-v1 --algos ris-off-pac --betas 0 0.5 1 --seeds 4 --total-steps 1024 --num-envs 4 --num-logs 8 "
+    "--eval-episodes 2 --segments 2 --form exact --actor-optimizer sgd --actor-lr 1e5 --quiet"
+).split()
 
 
 @pytest.fixture(scope="module")

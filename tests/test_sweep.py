@@ -40,11 +40,10 @@ from ris_jax.train import make_train
 ROOT = Path(__file__).resolve().parents[1]
 
 ALGO = "ris-off-pnac"
-REFERENCE = [
-    "--env", "CartPole-v1", "--algos", ALGO, "--betas", "0", "0.5", "1", "--seeds", "2",
-    "--total-steps", "1024", "--num-envs", "4", "--num-logs", "8", "--eval-episodes", "2", "--segments", "8",
-    "--quiet",
-]  # fmt: skip
+REFERENCE = (
+    f"--env CartPole-v1 --algos {ALGO} --betas 0 0.5 1 --seeds 2 --total-steps 1024 --num-envs 4 --num-logs 8 "
+    "--eval-episodes 2 --segments 8 --quiet"
+).split()
 SEGMENTS = 8
 RUNS_FILE = f"runs_{ALGO}.npz"
 PROGRESS_FILE = f"progress_{ALGO}.npz"
