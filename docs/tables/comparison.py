@@ -20,7 +20,7 @@ from ris_jax import analysis, compare
 from ris_jax.analysis import markdown_table
 from ris_jax.stats import holm, mean_ci95
 
-# --------------------------------------------------------------------------- the stored comparison
+# --------------------------------------------------------------------------- the old comparison (aggregates only)
 
 
 def _stored_table(md: str, start: str) -> tuple[list[str], list[list[str]]]:

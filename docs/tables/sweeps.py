@@ -15,8 +15,6 @@ from docs.tables.cells import ALPHA, significant
 from ris_jax.analysis import markdown_table
 from ris_jax.stats import kruskal, mean_ci95, trend
 
-# --------------------------------------------------------------------------- CartPole-v1 sweeps
-
 
 def _sweep_runs(folder: Path, algo: str) -> dict[str, np.ndarray]:
     with np.load(folder / f"runs_{algo}.npz") as data:
