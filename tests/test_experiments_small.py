@@ -187,6 +187,7 @@ def test_flags_parse_to_the_configs_built_by_hand():
         ("VarianceConfig", "betas", ()),
         ("VarianceConfig", "gamma", 1.5),
         ("VarianceConfig", "logit_scale", -1.0),
+        ("VarianceConfig", "betas_per_call", 0),
         ("QEstimatorConfig", "behaviours", ("uniform", "uniform")),
         ("QEstimatorConfig", "alpha", float("nan")),
         ("QEstimatorConfig", "key_seed", 0.5),

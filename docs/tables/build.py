@@ -62,6 +62,8 @@ def rewrite(text: str, tables: dict[str, str]) -> str:
 
 
 def main(argv=None) -> int:
+    """Rewrite the blocks of RESULTS.md and README.md that differ from their rebuilt tables; with ``--check``
+    rewrite nothing and return 1 if any differs."""
     parser = argparse.ArgumentParser(
         prog="python -m docs.tables",
         description="Rebuild the generated tables of docs/RESULTS.md and README.md from docs/results/.",

@@ -19,6 +19,8 @@ from ris_jax.stats import holm, kruskal, mean_ci95, trend
 
 
 def variance_vs_beta() -> tuple[str, list[dict[str, str]]]:
+    """The variance-versus-beta table (picked betas of both weight forms, and IS) and the verdicts on Lemmas 1 and 3,
+    Proposition 2 and Theorems 1, 2 and 4, from ``variance_vs_beta/per_simulation.npz``."""
     folder = stored.DATA / "variance_vs_beta"
     cfg = stored.config(folder)
     with np.load(folder / "per_simulation.npz") as data:
@@ -140,6 +142,8 @@ PAPER_SET = ("IS", "PDIS", "one-step TD", "tree backup")
 
 
 def q_estimators() -> tuple[str, list[dict[str, str]]]:
+    """The Q-estimator table (the best Q^RIS against the paper's set, per alpha and behaviour, with Holm-adjusted paired
+    Wilcoxon tests over MDPs) and its verdict, from every ``q_estimators/*/q_estimators_per_mdp.csv``."""
     rows, tests, verdict_parts, sources, budgets = [], [], [], [], []
     for alpha_folder in sorted((stored.DATA / "q_estimators").iterdir()):
         cfg = stored.config(alpha_folder)
@@ -261,6 +265,7 @@ class GridGroups:
     groups: dict[str, list[np.ndarray]]
 
     def max_weight_var(self) -> float:
+        """The largest mean weight variance over the grid (how much beta can change the update at all)."""
         return max(float(g.mean()) for g in self.groups["weight"])
 
     def verdict_row(self, claim: str, verdict: str, evidence: str, axis_name: str) -> dict[str, str]:
@@ -306,6 +311,8 @@ def _all_none_or_mixed(hits: int, total: int, also: bool = True) -> str:
 
 
 def gap_factor() -> tuple[str, list[dict[str, str]]]:
+    """The gap-factor table (four gaps per weight form) and the verdicts on "larger gap, larger variance" (Mann-Kendall
+    trends of three variances against the gap), from ``gap_factor/{paper,exact}/per_run_*.npz``."""
     rows, verdicts = [], []
     for grid in grid_groups("gap_factor", "gap"):
         g = grid.groups
@@ -350,6 +357,9 @@ def gap_factor() -> tuple[str, list[dict[str, str]]]:
 
 
 def stable_learning() -> tuple[str, list[dict[str, str]]]:
+    """The stable-learning table (every beta per weight form and algorithm) and the verdicts on "stable reward,
+    falling variance" (Kruskal-Wallis across betas, trends of the variances), from
+    ``stable_learning/{paper,exact}/per_run_*.npz``."""
     rows, verdicts = [], []
     for grid in grid_groups("stable_learning", "beta"):
         g = grid.groups

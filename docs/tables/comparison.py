@@ -60,6 +60,8 @@ def _poi_cells(md: str, score_line: str) -> dict[tuple[str, str], tuple[float, f
 
 
 def comparison_holm() -> tuple[str, list[dict[str, str]]]:
+    """The old comparison's seed-level p-values with Holm, beside its probabilities of improvement, and its
+    (superseded) verdict, from the aggregates in ``compare/`` (no per-seed arrays were stored)."""
     path = stored.DATA / "compare" / "table2.md"
     poi_path = stored.DATA / "compare" / "probability_of_improvement.md"
     md, poi_md = path.read_text(), poi_path.read_text()
@@ -411,11 +413,13 @@ def _stored_comparisons() -> tuple[
 
 
 def paper_budget_table1() -> tuple[str, list[dict[str, str]]]:
+    """Table 1 at the paper's budgets over every stored comparison, and the verdicts on Tables 1 and 2."""
     comparisons, corrected = _stored_comparisons()
     return paper_table1(comparisons), paper_verdicts(comparisons, corrected)
 
 
 def paper_budget_table2() -> tuple[str, list[dict[str, str]]]:
+    """Table 2 at the paper's budgets over every stored comparison (its verdicts come with Table 1)."""
     return paper_table2(_stored_comparisons()[1]), []
 
 
@@ -438,6 +442,8 @@ PPO_PEER_SIDES = {
 
 
 def ppo_peer() -> tuple[str, list[dict[str, str]]]:
+    """Our PPO against rejax's at identical settings (``ppo_peer/<side>.npz``): final returns per side and the
+    probability that a side beats rejax's."""
     folder = stored.DATA / "ppo_peer"
     final = {}
     for side in PPO_PEER_SIDES:

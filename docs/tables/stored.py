@@ -36,5 +36,6 @@ def key_seed(cfg: dict[str, Any]) -> int:
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
+    """The rows of a stored CSV, as dicts of strings."""
     with path.open(newline="") as handle:
         return list(csv.DictReader(handle))

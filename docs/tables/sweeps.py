@@ -27,6 +27,8 @@ def _finite(runs: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def cartpole_sweeps() -> tuple[str, list[dict[str, str]]]:
+    """The CartPole-v1 sweeps (the default and ``--preset paper``): finite runs and pi's final evaluation per beta,
+    with the verdicts on "performance improves as beta grows" and on "RIS-off-PAC learns well"."""
     rows, verdicts = [], []
     for name, label in (("sweep_default", "mixture g 0.3, exact weight"), ("preset_paper", "--preset paper")):
         folder = stored.DATA / name
