@@ -5,7 +5,7 @@ Checked: the tables of issue 14's CPU sections (the batched inverse-Fisher updat
 the fused randomness), the older CPU training-throughput table, per-chunk host control, the Q-estimator saves, and the GPU sections whose
 raw JSON/CSV is stored (time to 500 on an H100, the H200 CartPole and Humanoid throughput, the 2026-12-13 H100
 throughput and Humanoid learning), and the numbers of the sentences of sections whose raw files are stored (the GPU
-comparison session's times, the non-finite PNAC runs, brax PPO's progress calls, the fused limit's range). Tables and
+comparison calls' times, the non-finite PNAC runs, brax PPO's progress calls, the fused limit's range). Tables and
 numbers without stored raw data carry "(no stored raw data)" in BENCHMARKS.md.
 """
 
@@ -351,7 +351,7 @@ def test_q_estimator_saves_equal_their_json():
 # --------------------------------------------------------------------------- GPU
 
 
-def test_gpu_comparison_session_times_equal_done_txt_and_the_stored_programs():
+def test_gpu_comparison_times_equal_done_txt_and_the_stored_programs():
     """The section has no table: its wall times (done.txt) and each Humanoid program's compile and run times (the
     ``timing_*`` of its stored runs npz) as its sentences print them."""
     words = " ".join(
