@@ -5,7 +5,7 @@ Checked: the tables of issue 14's CPU sections (the batched inverse-Fisher updat
 the fused randomness, whether the targets can be reached), the older CPU training-throughput table, per-chunk host control, the Q-estimator saves, and the GPU sections whose
 raw JSON/CSV is stored (time to 500 on an H100, the H200 CartPole and Humanoid throughput, the 2026-12-13 H100
 throughput and Humanoid learning), and the numbers of the sentences of sections whose raw files are stored (the GPU
-comparison session's times, the non-finite PNAC runs, brax PPO's progress calls, the fused limit's range). Tables and
+comparison calls' times, the non-finite PNAC runs, brax PPO's progress calls, the fused limit's range). Tables and
 numbers without stored raw data carry "(no stored raw data)" in BENCHMARKS.md.
 """
 
@@ -426,8 +426,10 @@ def test_does_learning_change_equals_the_per_seed_csvs():
     text = section("#### Does learning change?")
     rows = {r[0]: r for r in tables(text)[0]}
     columns = ("eval_return_final", "eval_return_mean_over_chunks", "return_last100")
-    runs = {label: _per_seed(name) for label, name in
-            (("PNAC before", "pnac_before"), ("PNAC after", "pnac_after"), ("PAC (reference)", "pac"))}  # fmt: skip
+    runs = {
+        label: _per_seed(name)
+        for label, name in (("PNAC before", "pnac_before"), ("PNAC after", "pnac_after"), ("PAC (reference)", "pac"))
+    }
     for label, by_run in runs.items():
         assert len(by_run) == 30
         for cell, column in zip(rows[label][1:4], columns, strict=True):
@@ -447,8 +449,10 @@ def test_does_learning_change_equals_the_per_seed_csvs():
         assert_rounded(p, scipy.stats.ttest_rel(x, y).pvalue)
     per_beta = " ".join(text.split())
     for words, by_run in (("before", before), ("after", after), ("PAC", runs["PAC (reference)"])):
-        means = [np.mean([float(r["eval_return_final"]) for (b, _), r in by_run.items() if float(b) == beta])
-                 for beta in (0.0, 0.5, 1.0)]  # fmt: skip
+        means = [
+            np.mean([float(r["eval_return_final"]) for (b, _), r in by_run.items() if float(b) == beta])
+            for beta in (0.0, 0.5, 1.0)
+        ]
         assert f"{words} {' / '.join(f'{m:.0f}' for m in means)}" in per_beta
 
 
@@ -510,11 +514,11 @@ def test_q_estimator_saves_equal_their_json():
 # --------------------------------------------------------------------------- GPU
 
 
-def test_gpu_comparison_session_times_equal_done_txt_and_the_stored_programs():
+def test_gpu_comparison_times_equal_done_txt_and_the_stored_programs():
     """The section has no table: its wall times (done.txt) and each Humanoid program's compile and run times (the
     ``timing_*`` of its stored runs npz) as its sentences print them."""
     words = " ".join(
-        section("## The comparison's Humanoid and Pendulum programs on one H100 (2026-12-16, later session)").split()
+        section("## The comparison's Humanoid and Pendulum programs on one H100 (2026-12-16, 08:59-09:17 UTC)").split()
     )
     done = [
         line.split() for line in (DATA / "gpu" / "2026-12-16-h100-comparison" / "done.txt").read_text().splitlines()
