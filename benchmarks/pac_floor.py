@@ -74,7 +74,7 @@ def _act_and_step(model: train.Model, key: jax.Array, env_state: Any, logits: ja
 
 
 def library_update_run(config: TrainConfig) -> Callable:
-    """``run(key, beta) -> final RunState``: the library's ``update`` in one scan, nothing else kept."""
+    """``run(key, beta) -> (actor params, critic params)`` after the library's ``update`` in one scan, nothing else kept."""
     learner = train.make_learner(config)
     model = learner.model
 
