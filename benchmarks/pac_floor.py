@@ -50,6 +50,7 @@ import optax
 import pac_profile
 import throughput
 
+from envs import prng
 from ris_jax import behaviour, losses, provenance, train
 from ris_jax.config import TrainConfig
 
@@ -63,7 +64,8 @@ def _scan_updates(step: Callable, state: Any, num_updates: int) -> Any:
 def _act_and_step(model: train.Model, key: jax.Array, env_state: Any, logits: jax.Array, gap: jax.Array):
     """Mixture actions for ``logits [N, A]``, their log b, and the vectorised AutoReset step, as the library acts."""
     dist, n = model.dist, logits.shape[0]
-    key, env_keys, uniforms = train._step_randomness(key, n, behaviour.MIXTURE_UNIFORMS + dist.num_uniforms)
+    key, step_key = prng.split(key)  # the library's loop hands each update its own key
+    env_keys, uniforms = train._step_randomness(step_key, n, behaviour.MIXTURE_UNIFORMS + dist.num_uniforms)
     actions = jax.vmap(behaviour.mixture_sample, in_axes=(None, 0, None, 0))(dist, logits, gap, uniforms)
     log_b = jax.vmap(behaviour.mixture_log_prob, in_axes=(None, 0, 0, None))(dist, logits, actions, gap)
     next_obs, env_state, reward, terminated, _, info = jax.vmap(model.train_env.step, in_axes=(0, 0, 0, None))(
@@ -78,16 +80,18 @@ def library_update_run(config: TrainConfig) -> Callable:
     learner = train.make_learner(config)
     model = learner.model
 
-    def step(rs: train.RunState) -> train.RunState:
+    def step(carry: tuple[train.RunState, jax.Array]) -> tuple[train.RunState, jax.Array]:
+        rs, key = carry
         logits = model.actor.apply(rs.actor_params, rs.obs)
         key, actions, log_b, next_obs, env_state, reward, discount, boot_obs = _act_and_step(
-            model, rs.key, rs.env_state, logits, rs.hyper.gap
+            model, key, rs.env_state, logits, rs.hyper.gap
         )
         rs, _ = train.update(model, rs, train.Batch(rs.obs, actions, log_b, reward, discount, boot_obs))
-        return rs.replace(env_state=env_state, obs=next_obs, key=key)
+        return rs.replace(env_state=env_state, obs=next_obs), key
 
     def run(key: jax.Array, beta: jax.Array) -> Any:
-        rs = _scan_updates(step, learner.init(key, config.hyperparams(beta=beta)), config.num_updates)
+        start = learner.init(key, config.hyperparams(beta=beta))
+        rs, _ = _scan_updates(step, (start.learner, start.chunk_keys[0]), config.num_updates)
         return rs.actor_params, rs.critic_params
 
     return run
@@ -204,10 +208,11 @@ def fused_run(config: TrainConfig, written_out: bool) -> Callable:
         return p, moments, rates, env_state, next_obs, key, hyper
 
     def run(key: jax.Array, beta: jax.Array) -> Any:
-        rs = learner.init(key, config.hyperparams(beta=beta))
+        start = learner.init(key, config.hyperparams(beta=beta))
+        rs = start.learner
         p = fused_params(rs.actor_params, rs.critic_params)
         rates = fused_rates(rs.hyper.actor_lr, rs.hyper.critic_lr)
-        state = (p, adam.init(p), rates, rs.env_state, rs.obs, rs.key, rs.hyper)
+        state = (p, adam.init(p), rates, rs.env_state, rs.obs, start.chunk_keys[0], rs.hyper)
         return _scan_updates(step, state, config.num_updates)[0]
 
     return run

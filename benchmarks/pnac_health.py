@@ -41,9 +41,9 @@ def fisher_blocks(opt_state) -> list[jax.Array]:
     return found
 
 
-def health(rs) -> dict[str, jax.Array]:
-    """Scalars of one run's state (vmapped over runs by the caller)."""
-    out = {}
+def health(state) -> dict[str, jax.Array]:
+    """Scalars of one run's state (a ``loop.LoopState``; vmapped over runs by the caller)."""
+    rs, out = state.learner, {}
     for path, leaf in jax.tree_util.tree_leaves_with_path(rs.actor_params):
         name = "actor/" + "/".join(str(getattr(p, "key", p)) for p in path)
         out[name + "/max_abs"] = jnp.max(jnp.abs(leaf))

@@ -7,10 +7,15 @@ finish an episode (``info["episode_done"]``). Two fixed-shape records are kept:
   finished episodes (the paper's "average reward of the most recent 100
   episodes", and the per-episode samples of its Kruskal-Wallis tests);
 - ``EpisodeTally``: sums over the episodes finished during one logging chunk,
-  for learning curves.
+  for learning curves;
+
+and ``FinishedEpisodes``, the episodes one update finished, which every
+learner's update hands the training loop (``ris_jax.loop``).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import chex
 import flax.struct
@@ -87,3 +92,22 @@ class EpisodeTally:
             jnp.where(n > 0, self.return_sum / safe, jnp.nan),
             jnp.where(n > 0, self.length_sum / safe, jnp.nan),
         )
+
+
+@flax.struct.dataclass
+class FinishedEpisodes:
+    """Episodes that ended during one update, in chronological order: ``done, returns, lengths [K]``."""
+
+    done: jax.Array
+    returns: jax.Array
+    lengths: jax.Array
+
+    @classmethod
+    def of(cls, trajectory: Any, keep: jax.Array | None = None) -> FinishedEpisodes:
+        """The episodes a ``[T, N]`` trajectory (``done``, ``episode_return``, ``episode_length``) finished;
+        time-major flattening keeps their order.
+
+        ``keep [T, N]`` (optional) drops episodes that must not be counted.
+        """
+        done = trajectory.done if keep is None else trajectory.done & keep
+        return cls(done.reshape(-1), trajectory.episode_return.reshape(-1), trajectory.episode_length.reshape(-1))

@@ -26,6 +26,11 @@ of the behaviour policy (docs/DESIGN.md, "The critic estimates V of the behaviou
 
 ``make_learner(config)`` exposes the pieces (``init``, ``run`` for a number of
 logging chunks) so that a sweep can save its state between chunks and resume.
+Its chunks are the library's one training loop, ``ris_jax.loop.chunked``:
+this module gives it one update (``update_step``: act, step, learn, the
+update's statistics), the evaluation and the learned state; the loop owns
+the keys (one per update: ``_step_randomness`` draws all of it in one fused
+hash), the episode and non-finite records and the chunk statistics.
 ``update(model, state, batch)`` (steps 2-5 on a given batch) is a module-level
 function of the ``Model`` (environment and networks, ``build_model(config)``),
 callable and tested alone.
@@ -48,7 +53,7 @@ from envs import prng
 from ris_jax import behaviour as behaviour_lib
 from ris_jax import loop, losses, natural_gradient, networks, policies, weights
 from ris_jax.config import HyperParams, TrainConfig
-from ris_jax.episodes import EpisodeTally, RecentReturns
+from ris_jax.episodes import FinishedEpisodes
 from ris_jax.evaluation import evaluate_policy
 from ris_jax.normalization import RunningMeanStd
 
@@ -57,7 +62,7 @@ Metrics = dict[str, jax.Array]
 
 @flax.struct.dataclass
 class RunState:
-    """Everything one run carries from update to update."""
+    """Everything the learner carries from update to update (the loop's ``LoopState.learner``)."""
 
     actor_params: Any
     critic_params: Any
@@ -68,10 +73,6 @@ class RunState:
     env_state: Any
     obs: jax.Array
     obs_stats: RunningMeanStd
-    recent: RecentReturns
-    key: jax.Array
-    update: jax.Array
-    first_nonfinite: jax.Array
     hyper: HyperParams
 
 
@@ -166,8 +167,9 @@ class Learner(NamedTuple):
     """The library's learner contract (``ris_jax.loop.Learner``) plus the ``model`` it runs.
 
     ``init(key, hyper=None) -> state``; ``run(state, chunks, start=0) -> (state, metrics)``;
-    ``summary(state) -> metrics``. One update on a given ``Batch`` is
-    ``update(learner.model, state, batch)``.
+    ``summary(state) -> metrics``; ``state`` is a ``loop.LoopState`` whose
+    ``learner`` is the ``RunState``. One update on a given ``Batch`` is
+    ``update(learner.model, state.learner, batch)``.
 
     ``policy(state) -> {"actor": params, "obs_stats": RunningMeanStd}`` is all
     that acting with pi needs (what ``ris_jax.policy_io`` saves);
@@ -178,52 +180,31 @@ class Learner(NamedTuple):
     """
 
     config: TrainConfig
-    init: Callable[..., RunState]
-    run: Callable[..., tuple[RunState, Metrics]]
-    summary: Callable[[RunState], Metrics]
+    init: Callable[..., loop.LoopState]
+    run: Callable[..., tuple[loop.LoopState, Metrics]]
+    summary: Callable[[loop.LoopState], Metrics]
     updates_per_chunk: int
     model: Model
-    policy: Callable[[RunState], Any]
+    policy: Callable[[loop.LoopState], Any]
     act: Callable[[Any, chex.PRNGKey, jax.Array], jax.Array]
-    evaluate: Callable[[RunState, chex.PRNGKey], tuple[jax.Array, jax.Array]]
+    evaluate: Callable[[loop.LoopState, chex.PRNGKey], tuple[jax.Array, jax.Array]]
 
 
-@flax.struct.dataclass
-class _ChunkSums:
-    """Running sums over the updates of one logging chunk."""
-
-    tally: EpisodeTally
-    weight_sum: jax.Array
-    weight_sq_sum: jax.Array
-    weight_max: jax.Array
-    td_sum: jax.Array
-    td_sq_sum: jax.Array
-    actor_grad_norm_sum: jax.Array
-    critic_grad_norm_sum: jax.Array
-    nonfinite: jax.Array
-
-    @classmethod
-    def zeros(cls) -> _ChunkSums:
-        z = jnp.zeros((), jnp.float32)
-        return cls(EpisodeTally.zeros(), z, z, jnp.full((), -jnp.inf), z, z, z, z, jnp.zeros((), jnp.int32))
-
-
-def _step_randomness(
-    key: chex.PRNGKey, num_envs: int, num_uniforms: int
-) -> tuple[chex.PRNGKey, chex.PRNGKey, jax.Array]:
-    """All of one update's randomness from ONE draw of bits: ``(next_key, env_keys [num_envs], uniforms [num_envs, num_uniforms])``.
+def _step_randomness(key: chex.PRNGKey, num_envs: int, num_uniforms: int) -> tuple[chex.PRNGKey, jax.Array]:
+    """All of one update's randomness from ONE draw of bits: ``(env_keys [num_envs], uniforms [num_envs, num_uniforms])``.
 
     Each ``jax.random`` call costs a rolled Threefry loop on CPU, and the
     several of one step cost more than the learner's update (BENCHMARKS.md,
     "Where RIS-off-PAC's time goes"); raw ``uint32`` keys (``jax.random.PRNGKey``)
     and typed Threefry keys therefore draw through the fused ``envs.prng.threefry_bits``
     (the same bits as ``jax.random.bits``), other keys through ``jax.random.bits``. The keys are hash outputs on
-    distinct counters, as ``jax.random.split`` makes them.
+    distinct counters, as ``jax.random.split`` makes them. ``key`` is the
+    update's own key, handed out by the training loop (``loop.chunked``).
     """
     typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
     data = jax.random.key_data(key) if typed else key
     key_width = data.shape[-1]
-    shape = (num_envs + 1, key_width + num_uniforms)
+    shape = (num_envs, key_width + num_uniforms)
     fused = prng.fused_key_data(key)
     if fused is None:
         bits = jax.random.bits(key, shape, jnp.uint32)
@@ -234,8 +215,7 @@ def _step_randomness(
     def as_key(key_data):
         return jax.random.wrap_key_data(key_data, impl=jax.random.key_impl(key)) if typed else key_data
 
-    next_key, env_keys = as_key(bits[num_envs, :key_width]), as_key(bits[:num_envs, :key_width])
-    return next_key, env_keys, prng.unit_uniform_from_bits(bits[:num_envs, key_width:])
+    return as_key(bits[:, :key_width]), prng.unit_uniform_from_bits(bits[:, key_width:])
 
 
 def _actor_optimizer(config: TrainConfig, hyper: HyperParams) -> optax.GradientTransformation:
@@ -330,24 +310,30 @@ def update(model: Model, rs: RunState, batch: Batch) -> tuple[RunState, Metrics]
 
 
 def make_learner(config: TrainConfig) -> Learner:
-    """Build the pure pieces of a RIS-off-PAC / RIS-off-PNAC run for ``config``."""
+    """Build the pure pieces of a RIS-off-PAC / RIS-off-PNAC run for ``config``, on ``loop.chunked``.
+
+    The state is a ``loop.LoopState`` whose ``learner`` is the ``RunState``.
+    Per chunk, besides the loop's metrics: ``weight_mean``, ``weight_var``
+    (over all samples of the chunk, from its first and second moments),
+    ``weight_max``, ``td_mean``, ``td_var``, ``actor_grad_norm``,
+    ``critic_grad_norm`` (means over the chunk's updates, and their ``_max``).
+    """
     model = build_model(config)
     env, base_env, env_params, obs_dim = model.train_env, model.env, model.env_params, model.obs_dim
     dist, actor, critic, behaviour_net = model.dist, model.actor, model.critic, model.behaviour_net
     n = config.num_envs
     # Uniforms one env's action takes: the mixture's coin, then the distribution's own.
     num_uniforms = (behaviour_lib.MIXTURE_UNIFORMS if config.behaviour == "mixture" else 0) + dist.num_uniforms
-    samples_per_chunk = float(config.updates_per_log * n)
 
-    def init(key: chex.PRNGKey, hyper: HyperParams | None = None) -> RunState:
+    def init_state(key: chex.PRNGKey, hyper: HyperParams | None) -> tuple[RunState, chex.PRNGKey]:
         hyper = config.hyperparams() if hyper is None else hyper
-        actor_key, critic_key, behaviour_key, env_key, key = jax.random.split(key, 5)
+        actor_key, critic_key, behaviour_key, env_key, loop_key = jax.random.split(key, 5)
         dummy = jnp.zeros((obs_dim,), jnp.float32)
         actor_params = actor.init(actor_key, dummy)
         critic_params = critic.init(critic_key, dummy)
         behaviour_params = behaviour_net.init(behaviour_key, dummy) if config.behaviour != "mixture" else {}
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(env_key, n), env_params)
-        return RunState(
+        rs = RunState(
             actor_params=actor_params,
             critic_params=critic_params,
             behaviour_params=behaviour_params,
@@ -357,17 +343,14 @@ def make_learner(config: TrainConfig) -> Learner:
             env_state=env_state,
             obs=obs,
             obs_stats=RunningMeanStd.create(obs_dim),
-            recent=RecentReturns.create(config.recent_episodes),
-            key=key,
-            update=jnp.zeros((), jnp.int32),
-            first_nonfinite=jnp.full((), -1, jnp.int32),
             hyper=hyper,
         )
+        return rs, loop_key
 
-    def update_step(carry: tuple[RunState, _ChunkSums], _) -> tuple[tuple[RunState, _ChunkSums], None]:
-        rs, sums = carry
+    def update_step(rs: RunState, key: chex.PRNGKey, index: jax.Array) -> tuple[RunState, FinishedEpisodes, Metrics]:
+        del index  # every update is the same program
         hyper = rs.hyper
-        key, env_keys, uniforms = _step_randomness(rs.key, n, num_uniforms)
+        env_keys, uniforms = _step_randomness(key, n, num_uniforms)
         normalize = (lambda o: rs.obs_stats.normalize(o)) if config.normalize_observations else (lambda o: o)
         obs = normalize(rs.obs)
 
@@ -394,52 +377,38 @@ def make_learner(config: TrainConfig) -> Learner:
         discount = jax.vmap(losses.discount_from_flags, in_axes=(0, None))(terminated, config.gamma)
 
         rs, learned = update(model, rs, Batch(obs, actions, log_b, reward, discount, boot_obs))
-        delta, mu, actor_grads, critic_grads = (learned[k] for k in ("delta", "mu", "actor_grads", "critic_grads"))
-        critic_loss, actor_loss = learned["critic_loss"], learned["actor_loss"]
-
-        done = info["episode_done"]
-        nonfinite = loop.count_nonfinite(critic_loss, actor_loss, mu, delta)
-        count = rs.update + 1
+        delta, mu = learned["delta"], learned["mu"]
         rs = rs.replace(
             env_state=env_state,
             obs=next_obs,
             obs_stats=rs.obs_stats.update(next_obs) if config.normalize_observations else rs.obs_stats,
-            recent=rs.recent.add(done, info["episode_return"], info["episode_length"]),
-            key=key,
-            update=count,
-            first_nonfinite=jnp.where((rs.first_nonfinite < 0) & (nonfinite > 0), count, rs.first_nonfinite),
         )
-        sums = _ChunkSums(
-            tally=sums.tally.add(done, info["episode_return"], info["episode_length"]),
-            weight_sum=sums.weight_sum + jnp.sum(mu),
-            weight_sq_sum=sums.weight_sq_sum + jnp.sum(mu**2),
-            weight_max=jnp.maximum(sums.weight_max, jnp.max(mu)),
-            td_sum=sums.td_sum + jnp.sum(delta),
-            td_sq_sum=sums.td_sq_sum + jnp.sum(delta**2),
-            actor_grad_norm_sum=sums.actor_grad_norm_sum + optax.tree.norm(actor_grads),
-            critic_grad_norm_sum=sums.critic_grad_norm_sum + optax.tree.norm(critic_grads),
-            nonfinite=sums.nonfinite + nonfinite,
-        )
-        return (rs, sums), None
+        finished = FinishedEpisodes(info["episode_done"], info["episode_return"], info["episode_length"])
+        # Every update has n samples, so the chunk's mean of these per-update means is the mean over
+        # all of its samples; the second moments give the variances (derive_variances).
+        stats = {
+            "weight_mean": jnp.mean(mu),
+            "weight_second_moment": jnp.mean(mu**2),
+            "weight_max": jnp.max(mu),
+            "td_mean": jnp.mean(delta),
+            "td_second_moment": jnp.mean(delta**2),
+            "actor_grad_norm": optax.tree.norm(learned["actor_grads"]),
+            "critic_grad_norm": optax.tree.norm(learned["critic_grads"]),
+            "nonfinite": loop.count_nonfinite(learned["critic_loss"], learned["actor_loss"], mu, delta),
+        }
+        return rs, finished, stats
 
-    def policy(rs: RunState) -> dict[str, Any]:
-        return {"actor": rs.actor_params, "obs_stats": rs.obs_stats}
+    def derive_variances(metrics: Metrics) -> Metrics:
+        metrics = dict(metrics)
+        for name in ("weight", "td"):
+            second_moment = metrics.pop(f"{name}_second_moment")
+            metrics[f"{name}_var"] = jnp.maximum(second_moment - metrics[f"{name}_mean"] ** 2, 0.0)
+        return metrics
 
-    def act(pi: dict[str, Any], key: chex.PRNGKey, obs: jax.Array) -> jax.Array:
-        obs = pi["obs_stats"].normalize(obs) if config.normalize_observations else obs
-        return model.env_action(dist.sample(key, actor.apply(pi["actor"], obs)))
-
-    def evaluate(rs: RunState, key: chex.PRNGKey) -> tuple[jax.Array, jax.Array]:
-        pi = policy(rs)
-        return evaluate_policy(key, base_env, env_params, lambda k, o: act(pi, k, o), config.eval_episodes)
-
-    def chunk(rs: RunState, _) -> tuple[RunState, Metrics]:
-        (rs, sums), _ = jax.lax.scan(update_step, (rs, _ChunkSums.zeros()), None, length=config.updates_per_log)
-        key, eval_key = jax.random.split(rs.key)
-        eval_returns, eval_lengths = evaluate(rs, eval_key)
+    def learned_state(rs: RunState) -> tuple[Any, ...]:
         # The optimizer states too: an inverse Fisher can hold NaN for chunks before the
         # parameters do (seen on Humanoid, BENCHMARKS.md).
-        state_nonfinite = loop.count_nonfinite(
+        return (
             rs.actor_params,
             rs.critic_params,
             rs.behaviour_params,
@@ -447,48 +416,33 @@ def make_learner(config: TrainConfig) -> Learner:
             rs.critic_opt_state,
             rs.behaviour_opt_state,
         )
-        nonfinite = sums.nonfinite + state_nonfinite
-        rs = rs.replace(
-            key=key,
-            first_nonfinite=jnp.where((rs.first_nonfinite < 0) & (nonfinite > 0), rs.update, rs.first_nonfinite),
-        )
-        episode_return, episode_length = sums.tally.means()
-        weight_mean = sums.weight_sum / samples_per_chunk
-        td_mean = sums.td_sum / samples_per_chunk
-        metrics = {
-            "env_steps": rs.update * n,
-            "episode_return": episode_return,
-            "episode_length": episode_length,
-            "episodes": sums.tally.episodes,
-            "eval_return": jnp.mean(eval_returns),
-            "eval_length": jnp.mean(eval_lengths.astype(jnp.float32)),
-            "weight_mean": weight_mean,
-            "weight_var": jnp.maximum(sums.weight_sq_sum / samples_per_chunk - weight_mean**2, 0.0),
-            "weight_max": sums.weight_max,
-            "td_mean": td_mean,
-            "td_var": jnp.maximum(sums.td_sq_sum / samples_per_chunk - td_mean**2, 0.0),
-            "actor_grad_norm": sums.actor_grad_norm_sum / config.updates_per_log,
-            "critic_grad_norm": sums.critic_grad_norm_sum / config.updates_per_log,
-            "nonfinite": nonfinite,
-        }
-        return rs, metrics
 
-    def run(rs: RunState, num_chunks: int, start: Any = 0) -> tuple[RunState, Metrics]:
-        """Run ``num_chunks`` logging chunks; metrics have a leading ``[num_chunks]`` axis.
+    def policy_of(rs: RunState) -> dict[str, Any]:
+        return {"actor": rs.actor_params, "obs_stats": rs.obs_stats}
 
-        ``start`` (chunks already run) is not needed: the state carries its own key and counters.
-        """
-        del start
-        return jax.lax.scan(chunk, rs, None, length=num_chunks)
+    def policy(state: loop.LoopState) -> dict[str, Any]:
+        return policy_of(state.learner)
 
-    def summary(rs: RunState) -> Metrics:
-        """Whole-run records: the last finished behaviour episodes, oldest first, and the first non-finite update."""
-        return {**loop.recent_records(rs.recent), "first_nonfinite": rs.first_nonfinite}
+    def act(pi: dict[str, Any], key: chex.PRNGKey, obs: jax.Array) -> jax.Array:
+        obs = pi["obs_stats"].normalize(obs) if config.normalize_observations else obs
+        return model.env_action(dist.sample(key, actor.apply(pi["actor"], obs)))
 
-    return Learner(config, init, run, summary, config.updates_per_log, model, policy, act, evaluate)
+    def evaluate_run(rs: RunState, key: chex.PRNGKey) -> tuple[jax.Array, jax.Array]:
+        pi = policy_of(rs)
+        return evaluate_policy(key, base_env, env_params, lambda k, o: act(pi, k, o), config.eval_episodes)
+
+    def evaluate(state: loop.LoopState, key: chex.PRNGKey) -> tuple[jax.Array, jax.Array]:
+        return evaluate_run(state.learner, key)
+
+    chunks = loop.chunked(
+        config, init_state, update_step, evaluate_run, learned_state, config.updates_per_log, n, derive_variances
+    )
+    return Learner(
+        config, chunks.init, chunks.run, chunks.summary, chunks.updates_per_chunk, model, policy, act, evaluate
+    )
 
 
-def make_train(config: TrainConfig) -> Callable[..., tuple[RunState, Metrics]]:
+def make_train(config: TrainConfig) -> Callable[..., tuple[loop.LoopState, Metrics]]:
     """The pure ``train(key, hyper=None) -> (final_state, metrics)`` of ``config``: the one learner contract.
 
     ``hyper`` (``HyperParams``, default ``config.hyperparams()``) is traced, so

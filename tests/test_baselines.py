@@ -353,8 +353,12 @@ def test_metrics_have_the_documented_shapes(learning_run):
     filled = np.minimum(metrics["episodes_total"], config.recent_episodes)
     for seed in range(SEEDS):
         assert np.sum(np.isfinite(metrics["recent_returns"][seed])) == filled[seed]
+    # The whole-run non-finite record agrees with the per-chunk counts: -1 exactly where none was counted.
+    assert metrics["first_nonfinite"].shape == (SEEDS,)
+    np.testing.assert_array_equal(metrics["first_nonfinite"] >= 0, metrics["nonfinite"].sum(axis=1) > 0)
+    whole_run = ("recent_returns", "recent_lengths", "episodes_total", "first_nonfinite")
     for key, value in metrics.items():
-        if key not in PER_CHUNK and key not in ("recent_returns", "recent_lengths", "episodes_total"):
+        if key not in PER_CHUNK and key not in whole_run:
             assert value.shape == (SEEDS, config.num_logs), (name, key, value.shape)
 
 

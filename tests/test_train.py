@@ -112,8 +112,8 @@ def test_pnac_with_fisher_step_zero_matches_pac():
     np.testing.assert_allclose(pac["eval_return"], pnac["eval_return"], rtol=1e-5)
     jax.tree.map(
         lambda x, y: np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-5),
-        pac_state.actor_params,
-        pnac_state.actor_params,
+        pac_state.learner.actor_params,
+        pnac_state.learner.actor_params,
     )
 
 

@@ -189,7 +189,7 @@ RIS_CONFIGS = {
 def ris_transition(request):
     config = RIS_CONFIGS[request.param]
     learner = make_learner(config)
-    state = jax.jit(learner.init)(jax.random.PRNGKey(3), config.hyperparams())
+    state = jax.jit(learner.init)(jax.random.PRNGKey(3), config.hyperparams()).learner
     batch = _ris_batch()
     new_state, info = jax.jit(functools.partial(update, learner.model))(state, batch)
     return config, state, batch, new_state, info

@@ -24,6 +24,7 @@ import numpy as np
 
 import envs
 from ris_jax import loop, networks, policies
+from ris_jax.episodes import FinishedEpisodes
 from ris_jax.errors import ConfigError
 from ris_jax.evaluation import evaluate_policy
 from ris_jax.fields import (
@@ -333,24 +334,6 @@ def rollout(
     return env_state, obs, trajectory
 
 
-@flax.struct.dataclass
-class FinishedEpisodes:
-    """Episodes that ended during one update, in chronological order: ``done, returns, lengths [K]``."""
-
-    done: jax.Array
-    returns: jax.Array
-    lengths: jax.Array
-
-    @classmethod
-    def of(cls, trajectory: Trajectory, keep: jax.Array | None = None) -> FinishedEpisodes:
-        """The episodes a ``[T, N]`` trajectory finished (time-major flattening keeps their order).
-
-        ``keep [T, N]`` (optional) drops episodes that must not be counted.
-        """
-        done = trajectory.done if keep is None else trajectory.done & keep
-        return cls(done.reshape(-1), trajectory.episode_return.reshape(-1), trajectory.episode_length.reshape(-1))
-
-
 # --------------------------------------------------------------------------- diagnostics and the learner
 
 count_nonfinite = loop.count_nonfinite
@@ -425,7 +408,10 @@ def actor_critic_agent(
     """The ``Agent`` of A2C or PPO: ``update`` on ``loop.chunked``, the init and evaluation they share."""
     evaluate = actor_critic_evaluate(config, spec, model)
     init_state = actor_critic_init(config, spec, model, optimizer)
-    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
+    learned = lambda state: (state.params, state.opt_state)  # noqa: E731
+    learner = loop.chunked(
+        config, loop.scaled_init(init_state), update, evaluate, learned, config.updates_per_chunk, config.batch_size
+    )
     return Agent(learner, update, evaluate, pieces)
 
 

@@ -195,7 +195,10 @@ def make_agent(config: PGConfig) -> common.Agent:
         params = model.init(init_key)
         return PGState(params, optimizer.init(params), RunningMeanStd.create(spec.obs_dim)), loop_key
 
-    learner = loop.chunked(config, init_state, update, evaluate, config.batch_size)
+    learned = lambda state: (state.params, state.opt_state)  # noqa: E731
+    learner = loop.chunked(
+        config, loop.scaled_init(init_state), update, evaluate, learned, config.updates_per_chunk, config.batch_size
+    )
     return common.Agent(learner, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
 
 

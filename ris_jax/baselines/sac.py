@@ -466,7 +466,8 @@ def make_agent(config: SACConfig) -> common.Agent:
         buffer = ReplayBuffer.create(config.capacity, spec.obs_dim, action_dim)
         return SACState(params, opt_states, buffer, env_state, obs, RunningMeanStd.create(spec.obs_dim)), loop_key
 
-    learner = loop.chunked(config, init_state, update, evaluate, n)
+    learned = lambda state: (state.params, state.opt_states)  # noqa: E731
+    learner = loop.chunked(config, loop.scaled_init(init_state), update, evaluate, learned, config.updates_per_chunk, n)
     pieces = {"actor": actor, "critic": critic, "gradient_step": gradient_step, "init_params": init_params}
     losses_ = {"critic_loss_fn": critic_loss_fn, "actor_loss_fn": actor_loss_fn, "alpha_loss_fn": alpha_loss_fn}
     return common.Agent(learner, update, evaluate, {**pieces, **losses_})
