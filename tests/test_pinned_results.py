@@ -9,7 +9,11 @@ rows (sweep, comparison, gap factor) were written again by branch pac-speed (iss
 each update's randomness in one call and samples actions from uniforms by their CDF: the same distributions
 from other random numbers, so every RIS run follows another trajectory (SAC's references are unchanged).
 ``sweep_summary.csv`` was then rewritten once more, on 2026-12-16, when ``summary.csv`` gained the CI ends and
-its rounding (returns to 0.1, weight variance to 4 significant digits), from the same arrays. Every numeric array the
+its rounding (returns to 0.1, weight variance to 4 significant digits), from the same arrays. Every reference was
+written again by branch oneloop (issue 13), which put every learner on the one ``loop.chunked``: the RIS rows follow
+another key schedule (another random stream, statistically equal), every learner's chunk statistics are running
+NaN-ignoring reductions (SAC's moved by at most 1.1e-6 relative; A2C's, PPO's and PG's are unchanged) and every
+learner gained ``first_nonfinite``, the RIS learners ``*_grad_norm_max``. Every numeric array the
 commands save (``runs_*.npz``) and every CSV they write is compared; the only columns left out are the
 wall times (``wall_s``, ``compile_s``, ``run_s``, ``timing_*`` arrays), which differ between identical runs.
 """
