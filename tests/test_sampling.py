@@ -82,14 +82,15 @@ def test_step_randomness_same_stream_for_raw_and_typed_threefry_keys_and_uniform
     raw = _step_randomness(jax.random.PRNGKey(5), 8, 3)
     typed = _step_randomness(jax.random.key(5), 8, 3)
     np.testing.assert_array_equal(np.asarray(raw[0]), np.asarray(jax.random.key_data(typed[0])))
-    np.testing.assert_array_equal(np.asarray(raw[1]), np.asarray(jax.random.key_data(typed[1])))
-    np.testing.assert_array_equal(np.asarray(raw[2]), np.asarray(typed[2]))
-    assert raw[1].shape == (8, 2) and raw[2].shape == (8, 3)
-    assert float(jnp.min(raw[2])) >= 0.0 and float(jnp.max(raw[2])) < 1.0
+    np.testing.assert_array_equal(np.asarray(raw[1]), np.asarray(typed[1]))
+    assert raw[0].shape == (8, 2) and raw[1].shape == (8, 3)
+    # The env keys are the first columns of jax.random.bits of the update's key.
+    np.testing.assert_array_equal(np.asarray(raw[0]), np.asarray(jax.random.bits(jax.random.PRNGKey(5), (8, 5)))[:, :2])
+    assert float(jnp.min(raw[1])) >= 0.0 and float(jnp.max(raw[1])) < 1.0
     # Another implementation (rbg) draws through jax.random and keeps its key type.
     other = _step_randomness(jax.random.key(5, impl="rbg"), 8, 3)
     assert jax.random.key_impl(other[0]) == jax.random.key_impl(jax.random.key(5, impl="rbg"))
-    assert other[1].shape == (8,) and other[2].shape == (8, 3)
+    assert other[0].shape == (8,) and other[1].shape == (8, 3)
 
 
 def test_categorical_inverse_cdf_frequencies_equal_softmax():
@@ -188,7 +189,7 @@ def test_each_hash_of_a_learner_step_compiles_into_one_kernel():
     _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.vmap(jax.random.PRNGKey)(jnp.arange(16)), params)
 
     def step(key, state):
-        _, env_keys, uniforms = _step_randomness(key, 16, 1)
+        env_keys, uniforms = _step_randomness(key, 16, 1)
         actions = (uniforms[:, 0] < 0.5).astype(jnp.int32)
         obs, state, reward, terminated, truncated, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             env_keys, state, actions, params
