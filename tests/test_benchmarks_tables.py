@@ -695,12 +695,42 @@ def test_humanoid_learning_tables_equal_their_summaries():
     assert_rounded(numbers(brax[3])[0], curve[-1]["eval_return"])
 
 
+ONE_LOOP = "#### The one chunk loop (issue #13): RIS learners before and after"
+
+
+def test_one_loop_speed_equals_its_json_and_probe():
+    """Each run's four rates equal ``throughput_{main,branch}_rK.json``, the last row their maxima, and the
+    sentence's interleaved rates the probe file, in its order."""
+    rows = tables(section(ONE_LOOP))[0]
+    stored = {
+        side: [programs(DATA / "oneloop" / f"throughput_{side}_r{k}.json", 16, 64) for k in range(1, 5)]
+        for side in ("main", "branch")
+    }
+    columns = [(side, algo) for algo in ("ris-off-pac", "ris-off-pnac") for side in ("main", "branch")]
+    assert [r[0].split()[0] for r in rows[:4]] == ["1", "2", "3", "4"] and rows[4][0] == "fastest of the four"
+    for k, (_, *cells) in enumerate(rows[:4]):
+        for cell, (side, algo) in zip(cells, columns, strict=True):
+            assert_rounded(cell, stored[side][k][algo]["steps_per_s"], 1e6)
+    for cell, (side, algo) in zip(rows[4][1:], columns, strict=True):
+        assert_rounded(cell, max(run[algo]["steps_per_s"] for run in stored[side]), 1e6)
+    probe = {}
+    for line in (DATA / "oneloop" / "interleaved_probe.txt").read_text().splitlines():
+        if not line.startswith("#"):
+            side, algo, rate = line.split()[:3]
+            probe.setdefault((algo, "main" if side == "main" else "branch"), []).append(rate)
+    sentence = " ".join(section(ONE_LOOP).split()).split("interleaved_probe.txt): ")[1].split(". On this load")[0]
+    shown = re.findall(r"\d+\.\d+", sentence)
+    order = [("ris-off-pac", "main"), ("ris-off-pac", "branch"), ("ris-off-pnac", "main"), ("ris-off-pnac", "branch")]
+    assert shown == [rate for key in order for rate in probe[key]]
+
+
 CHECKED_SECTIONS = (
     "#### Speed before and after (2-core CPU, under heavy load)",
     "#### On the otherwise idle machine, after all of issue 14's merges (2026-12-16, 08:04-08:06 UTC)",
     "#### The environment's randomness fused too (branch pac-speed2, 2026-12-16)",
     ONE_HASH,
     FLOOR14,
+    ONE_LOOP,
     "### RIS-off-PNAC with the batched inverse-Fisher update (issue #14)",
     "#### Does learning change?",
     "### Training throughput vs the environment limit (CartPole-v1)",
