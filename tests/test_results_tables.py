@@ -252,7 +252,8 @@ def test_every_readme_table_of_results_is_generated_or_marked_as_having_no_store
 
 def test_check_fails_on_a_changed_readme_block_and_the_rewrite_restores_it(tmp_path, monkeypatch):
     readme = tmp_path / "README.md"
-    edited = README.read_text().replace("| ris-off-pac | 0.0 | 454.3 ", "| ris-off-pac | 0.0 | 454.4 ", 1)
+    # A digit put before the first eval cell of the sweep table, whatever the stored sweep's numbers are.
+    edited = README.read_text().replace("| ris-off-pac | 0.0 | ", "| ris-off-pac | 0.0 | 9", 1)
     assert edited != README.read_text()
     readme.write_text(edited)
     results = tmp_path / "RESULTS.md"
