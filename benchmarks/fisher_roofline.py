@@ -25,7 +25,6 @@ In ONE process, side by side, at 16 runs (betas) x 64 envs of CartPole-v1:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Callable
@@ -36,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import throughput
 
-from ris_jax import natural_gradient, provenance
+from ris_jax import natural_gradient
 from ris_jax.config import TrainConfig
 from ris_jax.train import build_model
 
@@ -212,19 +211,15 @@ def main(argv: list[str] | None = None) -> int:
     load_after = throughput.loadavg()
     print(f"load {load_after}", flush=True)
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        record = {
-            "machine": throughput.machine(),
-            "provenance": provenance.provenance(),
-            "argv": sys.argv,
-            "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
-            "load_before": load_before,
-            "load_after": load_after,
-            "programs": programs,
-            "products": products + squares,
-            "verdict": verdict,
-        }
-        args.out.write_text(json.dumps(record, indent=2))
+        throughput.write_record(
+            args.out,
+            load_before,
+            load_after,
+            args={k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+            programs=programs,
+            products=products + squares,
+            verdict=verdict,
+        )
     return 0
 
 

@@ -38,7 +38,6 @@ thunk time (``pac_profile.profile``).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -51,7 +50,7 @@ import pac_profile
 import throughput
 
 from envs import prng
-from ris_jax import behaviour, losses, provenance, train
+from ris_jax import behaviour, losses, train
 from ris_jax.config import TrainConfig
 
 HIDDEN = 24  # the paper's width, of the actor and of the critic
@@ -297,18 +296,14 @@ def main(argv: list[str] | None = None) -> int:
     load_after = throughput.loadavg()
     print(f"load {load_after}", flush=True)
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        record = {
-            "machine": throughput.machine(),
-            "provenance": provenance.provenance(),
-            "argv": sys.argv,
-            "load_before": load_before,
-            "load_after": load_after,
-            "written_out_gradient_max_abs_error": gradient_error,
-            "rows": rows,
-            "profiles": profiles,
-        }
-        args.out.write_text(json.dumps(record, indent=2))
+        throughput.write_record(
+            args.out,
+            load_before,
+            load_after,
+            written_out_gradient_max_abs_error=gradient_error,
+            rows=rows,
+            profiles=profiles,
+        )
     return 0
 
 

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 
 import envs
 from envs import prng
-from ris_jax import policies
+from ris_jax import policies, provenance
 from ris_jax.config import TrainConfig
 from ris_jax.train import make_train
 
@@ -273,6 +273,21 @@ def _fmt(row: dict[str, Any]) -> str:
 def loadavg() -> str:
     """``/proc/loadavg`` as it reads (1, 5 and 15-minute load averages, ...): how shared the machine was."""
     return Path("/proc/loadavg").read_text().strip()
+
+
+def write_record(out: Path, load_before: str, load_after: str, **fields: Any) -> None:
+    """Write a benchmark's JSON to ``out``: the machine, the provenance (git commit, versions), the command line
+    and the load averages around the run, then ``fields``."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    record = {
+        "machine": machine(),
+        "provenance": provenance.provenance(),
+        "argv": sys.argv,
+        "load_before": load_before,
+        "load_after": load_after,
+        **fields,
+    }
+    out.write_text(json.dumps(record, indent=2))
 
 
 def machine() -> dict[str, Any]:
