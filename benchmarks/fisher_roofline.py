@@ -208,18 +208,14 @@ def main(argv: list[str] | None = None) -> int:
         f"(its four products {1e3 * verdict['four_products_s']:.3f} ms)",
         flush=True,
     )
-    load_after = throughput.loadavg()
-    print(f"load {load_after}", flush=True)
-    if args.out:
-        throughput.write_record(
-            args.out,
-            load_before,
-            load_after,
-            args={k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
-            programs=programs,
-            products=products + squares,
-            verdict=verdict,
-        )
+    throughput.finish_run(
+        args.out,
+        load_before,
+        args={k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        programs=programs,
+        products=products + squares,
+        verdict=verdict,
+    )
     return 0
 
 

@@ -293,17 +293,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"{1e6 * profiles[name]['thunk_time_s'] / config.num_updates:.1f} us of thunk time per update",
                 flush=True,
             )
-    load_after = throughput.loadavg()
-    print(f"load {load_after}", flush=True)
-    if args.out:
-        throughput.write_record(
-            args.out,
-            load_before,
-            load_after,
-            written_out_gradient_max_abs_error=gradient_error,
-            rows=rows,
-            profiles=profiles,
-        )
+    throughput.finish_run(
+        args.out,
+        load_before,
+        written_out_gradient_max_abs_error=gradient_error,
+        rows=rows,
+        profiles=profiles,
+    )
     return 0
 
 

@@ -275,9 +275,14 @@ def loadavg() -> str:
     return Path("/proc/loadavg").read_text().strip()
 
 
-def write_record(out: Path, load_before: str, load_after: str, **fields: Any) -> None:
-    """Write a benchmark's JSON to ``out``: the machine, the provenance (git commit, versions), the command line
-    and the load averages around the run, then ``fields``."""
+def finish_run(out: Path | None, load_before: str, **fields: Any) -> None:
+    """The end of a benchmark run: print the load average now and, if ``out`` is given, write its JSON there: the
+    machine, the provenance (git commit, versions), the command line, the load averages around the run, then
+    ``fields``."""
+    load_after = loadavg()
+    print(f"load {load_after}", flush=True)
+    if out is None:
+        return
     out.parent.mkdir(parents=True, exist_ok=True)
     record = {
         "machine": machine(),
