@@ -7,6 +7,9 @@
   instead of mixing outputs of older code with newer ones.
 - ``git_commit()``: the checkout's commit and whether tracked files differ from it.
 - ``package_versions()``: the installed versions of the packages results depend on.
+- ``machine()``: the CPU model, the instruction set XLA's CPU code was compiled
+  for, and the accelerator: float results differ in the last bits between
+  instruction sets (docs/RELIABILITY.md, "Reproducibility").
 - ``provenance()``: all of these plus the command line and the time, for a
   result folder's ``config.json``.
 """
@@ -17,7 +20,9 @@ import datetime
 import functools
 import hashlib
 import importlib.metadata
+import os
 import platform
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -78,8 +83,63 @@ def package_versions(names: tuple[str, ...] = PACKAGES) -> dict[str, str | None]
     return versions
 
 
+XLA_CPU_ISAS = ("SSE4_2", "AVX", "AVX2", "AVX512", "AVX512_VNNI", "AVX512_BF16", "AMX")
+"""The values of XLA's ``--xla_cpu_max_isa`` flag, lowest first."""
+
+_ISA_CPU_FLAG = {"SSE4_2": "sse4_2", "AVX": "avx", "AVX2": "avx2", "AVX512": "avx512f"}
+_ISA_CPU_FLAG.update({"AVX512_VNNI": "avx512_vnni", "AVX512_BF16": "avx512_bf16", "AMX": "amx_tile"})
+
+
+def _cpuinfo() -> tuple[str | None, set[str]]:
+    """The CPU's model name and feature flags from /proc/cpuinfo (None and no flags where it is missing)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return None, set()
+    model = re.search(r"^model name\s*:\s*(.+)$", text, re.MULTILINE)
+    flags = re.search(r"^flags\s*:\s*(.+)$", text, re.MULTILINE)
+    return (model.group(1).strip() if model else None), set(flags.group(1).split() if flags else ())
+
+
+def xla_cpu_isa(cpu_flags: set[str], xla_flags: str) -> str | None:
+    """The instruction set XLA compiles CPU code for: the best the CPU has, capped by ``--xla_cpu_max_isa``.
+
+    None on a CPU that has none of ``XLA_CPU_ISAS`` (not x86-64).
+    """
+    supported = [isa for isa in XLA_CPU_ISAS if _ISA_CPU_FLAG[isa] in cpu_flags]
+    # The ISAs build on each other: the best one is the last of an unbroken prefix.
+    best = None
+    for isa in XLA_CPU_ISAS:
+        if isa not in supported:
+            break
+        best = isa
+    cap = re.search(r"--xla_cpu_max_isa=(\w+)", xla_flags)
+    if best is not None and cap and cap.group(1).upper() in XLA_CPU_ISAS:
+        best = XLA_CPU_ISAS[min(XLA_CPU_ISAS.index(best), XLA_CPU_ISAS.index(cap.group(1).upper()))]
+    return best
+
+
+def machine() -> dict[str, Any]:
+    """``{"cpu", "cpu_count", "xla_flags", "xla_cpu_isa", "accelerator"}`` of this process's machine.
+
+    ``accelerator`` is the first JAX device's kind, or None when JAX runs on the CPU.
+    """
+    import jax
+
+    model, flags = _cpuinfo()
+    xla_flags = os.environ.get("XLA_FLAGS", "")
+    device = jax.devices()[0]
+    return {
+        "cpu": model or platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "xla_flags": xla_flags or None,
+        "xla_cpu_isa": xla_cpu_isa(flags, xla_flags),
+        "accelerator": None if device.platform == "cpu" else device.device_kind,
+    }
+
+
 def provenance() -> dict[str, Any]:
-    """The command line, UTC time, Python, platform, package versions, git commit, code version, JAX devices."""
+    """The command line, UTC time, Python, platform, machine, package versions, git commit, code version, JAX devices."""
     import jax
 
     return {
@@ -87,6 +147,7 @@ def provenance() -> dict[str, Any]:
         "utc_time": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "python": platform.python_version(),
         "platform": platform.platform(),
+        "machine": machine(),
         "packages": package_versions(),
         "git": git_commit(),
         "code_version": code_version(),
@@ -95,4 +156,14 @@ def provenance() -> dict[str, Any]:
     }
 
 
-__all__ = ["PACKAGES", "SOURCE_PACKAGES", "code_version", "git_commit", "package_versions", "provenance"]
+__all__ = [
+    "PACKAGES",
+    "SOURCE_PACKAGES",
+    "XLA_CPU_ISAS",
+    "code_version",
+    "git_commit",
+    "machine",
+    "package_versions",
+    "provenance",
+    "xla_cpu_isa",
+]

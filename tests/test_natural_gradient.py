@@ -685,15 +685,17 @@ def test_every_form_is_the_exact_weighted_update_in_float64(form, shape):
 CAPTURED_UPDATE = Path(__file__).parent / "data" / "fisher" / "humanoid_hidden_unit_update.npz"
 
 
-def test_square_root_form_stays_at_the_damping_floor_where_the_direct_form_loses_definiteness():
+def test_square_root_form_keeps_an_ill_conditioned_captured_update_at_the_damping_floor():
     # One update of one hidden unit's 245 x 245 inverse-Fisher block, captured on
     # an H100 from a MJX Humanoid RIS-off-PNAC run (beta 1, unit Fisher, 256
-    # envs; benchmarks/pnac_replay.py --capture, 2026-12-16): the update after
-    # which the run's block left positive-definiteness there (GPU result: smallest
-    # eigenvalue -0.89). Its 256 scores span 195 of 245 directions and the
-    # Fisher's condition number is about 5e7, past float32's 1 / epsilon, so the
-    # float32 "direct" form (which forms U^T U) loses definiteness on this CPU
-    # too; the "square-root" form that "auto" now picks for N >= P does not.
+    # envs; benchmarks/pnac_replay.py --capture): the update after which the
+    # run's block left positive-definiteness there with the "direct" form (GPU
+    # result: smallest eigenvalue -0.89). Its 256 scores span 195 of 245
+    # directions and the Fisher's condition number is about 5e7, past float32's
+    # 1 / epsilon. Whether the direct form (which forms U^T U) breaks on a CPU
+    # depends on its instruction set, so only what must hold everywhere is
+    # asserted: the "square-root" form, which "auto" picks for N >= P, stays at
+    # the damping floor and close to the float64 result.
     data = np.load(CAPTURED_UPDATE)
     g_inv, psis = data["before"][0], data["psis"][:, 0]
     alpha, damping = float(data["alpha"]), float(data["damping"])
@@ -722,7 +724,6 @@ def test_square_root_form_stays_at_the_damping_floor_where_the_direct_form_loses
         )
 
     assert smallest_eigenvalue(want) >= floor * (1 - 1e-9)
-    assert smallest_eigenvalue(update("direct")) < 0.9 * floor
     square_root = update("square-root")
     np.testing.assert_array_equal(square_root, update("auto"))
     assert smallest_eigenvalue(square_root) >= floor * (1 - 1e-6)

@@ -1,26 +1,24 @@
-"""Results do not change: a small beta sweep, a small comparison and a small gap-factor run, through the
-public command lines, reproduce the numbers stored in tests/data/pinned/ bit for bit.
+"""Results do not change, on any x86-64 CPU: small runs of the public command lines against tests/data/pinned/.
 
-The references were written by the code of main before the orchestration redesign (issue 13), on the
-2-core CPU machine, with ``python tests/test_pinned_results.py --regenerate``; the RIS-off-PNAC rows were
-written again by that same pre-redesign code once the batched inverse-Fisher update (issue 14) had changed
-them on purpose (commit 0d1d56c), so the redesign is still checked against code it did not touch. The RIS
-rows (sweep, comparison, gap factor) were written again by branch pac-speed (issue 14), whose learner draws
-each update's randomness in one call and samples actions from uniforms by their CDF: the same distributions
-from other random numbers, so every RIS run follows another trajectory (SAC's references are unchanged).
-``sweep_summary.csv`` was then rewritten once more, on 2026-12-16, when ``summary.csv`` gained the CI ends and
-its rounding (returns to 0.1, weight variance to 4 significant digits), from the same arrays. Every reference was
-written again by branch oneloop (issue 13), which put every learner on the one ``loop.chunked``: the RIS rows follow
-another key schedule (another random stream, statistically equal), every learner's chunk statistics are running
-NaN-ignoring reductions (SAC's moved by at most 1.1e-6 relative; A2C's, PPO's and PG's are unchanged) and every
-learner gained ``first_nonfinite``, the RIS learners ``*_grad_norm_max``. Every numeric array the
-commands save (``runs_*.npz``) and every CSV they write is compared; the only columns left out are the
-wall times (``wall_s``, ``compile_s``, ``run_s``, ``timing_*`` arrays), which differ between identical runs.
+A small beta sweep, a small comparison (RIS learners, A3C, PPO, PG; SAC apart) and a small gap-factor run,
+each 200 updates or fewer: training that short is not chaotic, so on another instruction set its numbers
+move in the last bits only. Every numeric array the commands save (``runs_*.npz``) and every number of the
+CSVs they write is compared with the stored one within ``RTOL``/``ATOL`` (``within_tolerance``); strings and
+integers must be equal. The tolerance is fixed by measurement: the stored references were written on a CPU
+with AVX-512, and the commands rerun under AVX2, AVX and SSE4.2 (``XLA_FLAGS=--xla_cpu_max_isa=...``) stay
+within a tenth of it (docs/RELIABILITY.md, "Reproducibility"). What the test catches, a changed random
+stream or a changed update, moves the numbers by orders of magnitude more: ``test_tolerance_separates_runs``
+checks on the stored arrays themselves that two seeds of one configuration lie outside it. Only the wall
+times (``wall_s``, ``compile_s``, ``run_s``, ``timing_*``) are left out.
+
+Regenerate the references after a deliberate change of results with
+``python tests/test_pinned_results.py --regenerate`` and say why in the commit.
 """
 
 from __future__ import annotations
 
 import csv
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -32,6 +30,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "pinned"
 TIMING_COLUMNS = {"wall_s", "compile_s", "run_s"}
+RTOL = 1e-3
+"""Relative tolerance of a float (array element or CSV number) against its stored value."""
+ATOL = 1e-5
+"""Absolute tolerance, for values near zero (a TD-error mean, a weight variance of weights near 1)."""
 SMALL = ["--total-steps", "1600", "--num-envs", "8", "--num-logs", "2", "--segments", "2", "--eval-episodes", "2"]
 COMMANDS = {
     "sweep": (
@@ -59,7 +61,7 @@ COMMANDS = {
 }
 
 
-def _run(name: str, out: Path) -> Path:
+def _run(name: str, out: Path, env: dict[str, str] | None = None) -> Path:
     script, args, _ = COMMANDS[name]
     proc = subprocess.run(
         [sys.executable, str(ROOT / "experiments" / script), "--out", str(out), *args],
@@ -67,6 +69,7 @@ def _run(name: str, out: Path) -> Path:
         capture_output=True,
         text=True,
         timeout=600,
+        env=env,
     )
     assert proc.returncode == 0, f"{name} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}"
     return out
@@ -88,6 +91,34 @@ def _arrays(out: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
+def within_tolerance(got: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """Elementwise: floats within ``ATOL + RTOL * |want|`` (NaN where NaN), integers and booleans equal."""
+    if want.dtype.kind != "f":
+        return got == want
+    both_nan = np.isnan(got) & np.isnan(want)
+    return both_nan | (np.abs(got.astype(np.float64) - want) <= ATOL + RTOL * np.abs(want.astype(np.float64)))
+
+
+_NUMBER = re.compile(r"^-?\d+(\.(\d+))?(e[-+]?\d+)?$", re.IGNORECASE)
+
+
+def _cell_matches(got: str, want: str) -> bool:
+    """A CSV cell: equal text, or two numbers within the tolerance plus one unit of the stored rounding.
+
+    A printed number rounds its value: a change in the last bits can move its last printed digit by one.
+    """
+    if got == want:
+        return True
+    match = _NUMBER.match(want)
+    if not match or not _NUMBER.match(got):
+        return False
+    if not match.group(1) and not match.group(3):
+        return False  # an integer (a count, a budget) must be equal
+    exponent = int(match.group(3)[1:]) if match.group(3) else 0
+    unit = 10.0 ** (exponent - len(match.group(2) or ""))
+    return abs(float(got) - float(want)) <= ATOL + RTOL * abs(float(want)) + unit
+
+
 def _save_reference(name: str, out: Path) -> None:
     DATA.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(DATA / f"{name}.npz", **_arrays(out))
@@ -99,6 +130,11 @@ def _save_reference(name: str, out: Path) -> None:
             writer.writerows(rows)
 
 
+def _stored_arrays(name: str) -> dict[str, np.ndarray]:
+    with np.load(DATA / f"{name}.npz", allow_pickle=False) as ref:
+        return {k: ref[k] for k in ref.files}
+
+
 @pytest.fixture(scope="module")
 def outputs(tmp_path_factory):
     base = tmp_path_factory.mktemp("pinned")
@@ -108,20 +144,45 @@ def outputs(tmp_path_factory):
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
-def test_arrays_bit_for_bit(outputs, name):
-    with np.load(DATA / f"{name}.npz", allow_pickle=False) as ref:
-        expected = {k: ref[k] for k in ref.files}
+def test_arrays_within_tolerance(outputs, name):
+    expected = _stored_arrays(name)
     got = _arrays(outputs[name])
     assert sorted(got) == sorted(expected)
     for key, value in expected.items():
         assert got[key].dtype == value.dtype and got[key].shape == value.shape, key
-        assert np.array_equal(got[key], value, equal_nan=value.dtype.kind == "f"), key
+        close = within_tolerance(got[key], value)
+        worst = np.unravel_index(np.argmin(close), close.shape) if close.ndim else ()
+        assert close.all(), (
+            f"{key}: {np.sum(~close)} of {close.size} differ; at {worst}: {got[key][worst]} vs {value[worst]}"
+        )
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
-def test_tables_identical(outputs, name):
+def test_tables_within_tolerance(outputs, name):
     for csv_name in COMMANDS[name][2]:
-        assert _csv_rows(outputs[name] / csv_name) == _csv_rows(DATA / f"{name}_{csv_name}"), csv_name
+        got, want = _csv_rows(outputs[name] / csv_name), _csv_rows(DATA / f"{name}_{csv_name}")
+        assert len(got) == len(want) and [list(row) for row in got] == [list(row) for row in want], csv_name
+        for row_got, row_want in zip(got, want):
+            bad = {k: (row_got[k], v) for k, v in row_want.items() if not _cell_matches(row_got[k], v)}
+            assert not bad, f"{csv_name}: (got, stored) {bad}"
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_tolerance_separates_runs(name):
+    """Two runs of one configuration with other random numbers (two seeds) lie far outside the tolerance.
+
+    So a changed random stream fails the test above, and so does any change of the update that moves a
+    run as much as new random numbers would.
+    """
+    separated = 0
+    for key, value in _stored_arrays(name).items():
+        if value.dtype.kind != "f" or value.ndim < 2 or not key.endswith(("grad_norm", "loss", "td_var", "entropy")):
+            continue
+        # Runs are the leading axis; in every command the last two runs differ only in their seed.
+        if np.all(np.isfinite(value[-2:])):
+            assert not within_tolerance(value[-1], value[-2]).all(), key
+            separated += 1
+    assert separated >= 1
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--regenerate"]:

@@ -45,3 +45,21 @@ def test_provenance_names_the_commit_and_the_installed_versions():
     assert re.fullmatch(r"[0-9a-f]{40}", record["git"]["commit"]) and isinstance(record["git"]["dirty"], bool)
     assert record["packages"]["jax"] == jax.__version__ and record["packages"]["numpy"] == np.__version__
     assert record["code_version"] == provenance.code_version() and record["argv"]
+
+
+def test_xla_cpu_isa_is_the_best_instruction_set_of_the_cpu_capped_by_the_flag():
+    avx2_cpu = {"sse4_2", "avx", "avx2", "fma"}
+    assert provenance.xla_cpu_isa(avx2_cpu, "") == "AVX2"
+    assert provenance.xla_cpu_isa(avx2_cpu | {"avx512f", "avx512_vnni"}, "") == "AVX512_VNNI"
+    assert provenance.xla_cpu_isa(avx2_cpu | {"avx512f"}, "--xla_cpu_max_isa=AVX") == "AVX"
+    assert provenance.xla_cpu_isa(avx2_cpu, "--foo --xla_cpu_max_isa=avx512") == "AVX2"  # a cap above the CPU
+    assert provenance.xla_cpu_isa({"avx512f", "avx2"}, "") is None  # no unbroken prefix: not an x86-64 flag set
+    assert provenance.xla_cpu_isa(set(), "") is None
+
+
+def test_config_json_records_the_machine(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=SSE4_2")
+    record = provenance.provenance()["machine"]
+    assert record["xla_flags"] == "--xla_cpu_max_isa=SSE4_2" and record["cpu"] and record["cpu_count"] >= 1
+    if jax.default_backend() == "cpu":
+        assert record["accelerator"] is None and record["xla_cpu_isa"] in (None, "SSE4_2")
