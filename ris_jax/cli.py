@@ -13,6 +13,10 @@ is allowed; scripts print that one line and exit with status 2.
 stay out of the namespace (``argparse.SUPPRESS``), so a script can tell an
 explicit option from a default (presets) and build its config as
 ``dataclasses.replace(defaults, **given(args, type(defaults)))``.
+
+``prefix`` (both functions) puts the fields of one config under a name, so that
+several configs of one kind share a command line: prefix ``ppo`` makes field
+``clip_eps`` the flag ``--ppo-clip-eps``.
 """
 
 from __future__ import annotations
@@ -24,9 +28,13 @@ import typing
 from typing import Any
 
 
-def flag(name: str) -> str:
-    """The command-line flag of a field: ``num_envs`` -> ``--num-envs``."""
-    return "--" + name.replace("_", "-")
+def flag(name: str, prefix: str = "") -> str:
+    """The command-line flag of a field: ``num_envs`` -> ``--num-envs`` (prefix ``ppo``: ``--ppo-num-envs``)."""
+    return "--" + (f"{prefix}-" if prefix else "") + name.replace("_", "-")
+
+
+def _dest(name: str, prefix: str) -> str:
+    return (prefix.replace("-", "_") + "_" if prefix else "") + name
 
 
 def _pair(text: str) -> tuple[str, Any]:
@@ -40,15 +48,15 @@ def _pair(text: str) -> tuple[str, Any]:
         return name, value
 
 
-def _argument(field: dataclasses.Field, hint: Any, default: Any) -> dict[str, Any]:
+def _argument(field: dataclasses.Field, hint: Any, default: Any, prefix: str) -> dict[str, Any]:
     """The ``add_argument`` keywords of one field, from its type hint."""
     choices = field.metadata.get("choices")  # shown as the metavar; the config checks the value
     if hint == tuple[tuple[str, Any], ...]:
         shown = " ".join(f"{k}={v!r}" for k, v in default) or "none"
     else:
-        shown = " ".join(map(str, default)) if isinstance(default, tuple) else default
+        shown = (" ".join(map(str, default)) or "none") if isinstance(default, tuple) else default
     help_text = f"{field.metadata.get('help', '')} (default: {shown})".replace("%", "%%")
-    keywords: dict[str, Any] = {"dest": field.name, "help": help_text}
+    keywords: dict[str, Any] = {"dest": _dest(field.name, prefix), "help": help_text}
     if hint is bool:
         keywords["action"] = argparse.BooleanOptionalAction
     elif hint in (tuple[int, ...], tuple[float, ...], tuple[str, ...]):
@@ -56,8 +64,9 @@ def _argument(field: dataclasses.Field, hint: Any, default: Any) -> dict[str, An
         keywords.update(type=item, nargs="+", metavar={int: "N", float: "X", str: "NAME"}[item])
     elif hint == tuple[tuple[str, Any], ...]:
         keywords.update(type=_pair, nargs="+", metavar="FIELD=VALUE")
-    elif hint == int | None:
-        keywords.update(type=int, metavar="N")
+    elif hint in (int | None, float | None, str | None):
+        item = next(t for t in typing.get_args(hint) if t is not type(None))
+        keywords.update(type=item, metavar={int: "N", float: "X", str: "TEXT"}[item])
     elif hint in (int, float, str):
         keywords.update(type=hint, metavar="{" + ",".join(map(str, choices)) + "}" if choices else None)
     else:
@@ -66,7 +75,12 @@ def _argument(field: dataclasses.Field, hint: Any, default: Any) -> dict[str, An
 
 
 def add_options(
-    parser: argparse.ArgumentParser, defaults: Any, *, exclude: tuple[str, ...] = (), title: str | None = None
+    parser: argparse.ArgumentParser,
+    defaults: Any,
+    *,
+    exclude: tuple[str, ...] = (),
+    title: str | None = None,
+    prefix: str = "",
 ) -> None:
     """One flag per field of the dataclass instance ``defaults``, except ``exclude``; see the module docstring."""
     hints = typing.get_type_hints(type(defaults))
@@ -74,13 +88,16 @@ def add_options(
     for field in dataclasses.fields(defaults):
         if field.name in exclude:
             continue
-        keywords = _argument(field, hints[field.name], getattr(defaults, field.name))
-        group.add_argument(flag(field.name), default=argparse.SUPPRESS, **keywords)
+        keywords = _argument(field, hints[field.name], getattr(defaults, field.name), prefix)
+        group.add_argument(flag(field.name, prefix), default=argparse.SUPPRESS, **keywords)
 
 
-def given(args: argparse.Namespace, config_class: type) -> dict[str, Any]:
-    """The fields of ``config_class`` that the command line set, lists turned into tuples."""
-    names = {field.name for field in dataclasses.fields(config_class)}
-    return {
-        name: tuple(value) if isinstance(value, list) else value for name, value in vars(args).items() if name in names
+def given(args: argparse.Namespace, config_class: type, prefix: str = "") -> dict[str, Any]:
+    """The fields of ``config_class`` that the command line set (under ``prefix``), lists turned into tuples."""
+    values = vars(args)
+    given = {
+        field.name: values[dest]
+        for field in dataclasses.fields(config_class)
+        if (dest := _dest(field.name, prefix)) in values
     }
+    return {name: tuple(value) if isinstance(value, list) else value for name, value in given.items()}

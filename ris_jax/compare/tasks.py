@@ -1,4 +1,4 @@
-"""The comparison's data: its tasks, algorithms, budgets and per-task settings.
+"""The comparison's data: its tasks, algorithms, budgets and per-task settings, and which config each learner has.
 
 Everything the comparison (``ris_jax.compare``, ``experiments/compare.py``)
 runs is named here, as values; the code that plans, runs and reports reads
@@ -17,6 +17,7 @@ import dataclasses
 import functools
 
 from ris_jax import config
+from ris_jax.config import TrainConfig
 
 RIS_ALGOS = config.ALGORITHMS
 """The RIS learners (``TrainConfig.algo``), whose beta the comparison sets."""
@@ -126,6 +127,23 @@ ALGORITHMS: dict[str, Algorithm] = {
     )
 }
 PAPER_BASELINES = ("a3c", "ppo", "pg", "sac")
+TESTED_ALGOS = tuple(a for a in ALGORITHMS if ALGORITHMS[a].uses_beta)
+"""The RIS learners Table 2 tests against every other algorithm (the paper's two and the matched-capacity row)."""
+
+
+def config_class(algo: str) -> type:
+    """The config class of ``algo``'s learner: the one place where the comparison tells a RIS learner from a baseline."""
+    if ALGORITHMS[algo].family == "ris":
+        return TrainConfig
+    from ris_jax.baselines import BASELINES
+
+    return BASELINES[ALGORITHMS[algo].learner][0]
+
+
+def is_ris(algo: str) -> bool:
+    """``algo`` is a RIS learner (``ris_jax.train``, configured by a ``TrainConfig``)."""
+    return config_class(algo) is TrainConfig
+
 
 _SOFTMAX_SET = ("ris-off-pac", "ris-off-pnac", "ris-off-pac-64x64", "a3c", "ppo", "pg")
 # Without a time limit the step cap allows 1,000 steps per budgeted episode: five
@@ -175,7 +193,9 @@ HUMANOID_SETTINGS = {
 # The fast CPU preset's SAC: CleanRL's (256, 256) networks with 256-transition
 # minibatches took over 15 minutes for 5 seeds x 20k Pendulum steps on the
 # shared 2-core CPU machine; (64, 64) and 64 take about a minute.
-FAST_PRESET = (
-    ("sac", "hidden_sizes", (64, 64)),
-    ("sac", "batch_size", 64),
-)
+FAST_SETTINGS = {"sac": {"hidden_sizes": (64, 64), "batch_size": 64}}
+"""What the fast preset changes in a learner's defaults (by algorithm); overrides still win."""
+
+PRESETS = ("fast", "paper")
+"""Budgets and settings: ``fast`` (CPU: ``Task.fast_episodes``, ``FAST_SETTINGS``) or ``paper`` (``Task.paper_episodes``,
+every learner's defaults)."""
