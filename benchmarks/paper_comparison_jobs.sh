@@ -2,8 +2,8 @@
 # The paper-budget comparison (experiments/compare.py --preset paper: tuning grid on seeds 100..104, reported
 # seeds 0..4) split into one process per (time-limit mode, task, algorithm), run PARALLEL at a time, each
 # writing into its own folder under ROOT/<mode>/<task>_<algo>. A finished program is saved at once, so
-# running this again resumes where a kill stopped it. Afterwards, collect every folder's runs_*.npz and
-# tune_*.npz into one folder and run the same compare.py command there: every program is reused and the
+# running this again resumes where a kill stopped it. Afterwards, collect every folder's runs_*.npz (tuning
+# programs: runs_tune_*.npz) into one folder and run the same compare.py command there: every program is reused and the
 # tables cover all tasks.
 #
 #   bash benchmarks/paper_comparison_jobs.sh ROOT [PARALLEL [PATTERN]]
@@ -49,12 +49,13 @@ run_one() {
   [ "$algo" = sac ] && platform=""
   if [ "$task" = Humanoid ]; then
     platform=""
-    flags+=(--budget "Humanoid=${HUMANOID_EPISODES:-5000}" --tune-seeds "${HUMANOID_TUNE_SEEDS:-3}" --tune-joint)
+    flags+=(--episodes "Humanoid=${HUMANOID_EPISODES:-5000}" --tune-joint)
+    flags+=(--tune-seeds $(seq 100 $((99 + ${HUMANOID_TUNE_SEEDS:-3}))))
   fi
   mkdir -p "$out"
   start=$(date +%s)
   JAX_PLATFORMS=$platform XLA_PYTHON_CLIENT_PREALLOCATE=false ${PYTHON:-python3} "$here/experiments/compare.py" \
-    --preset paper --envs "$task" --algos "$algo" "${flags[@]}" --out "$out" --quiet >"$out/log.txt" 2>&1
+    --preset paper --tasks "$task" --algos "$algo" "${flags[@]}" --out "$out" --quiet >"$out/log.txt" 2>&1
   echo "$mode $task $algo rc=$? wall_s=$(($(date +%s) - start))" >>"$root/done.txt"
 }
 export -f run_one

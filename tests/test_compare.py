@@ -1,9 +1,9 @@
-"""The comparison (experiments/compare.py, ris_jax/compare.py): statistics against SciPy, table shapes,
+"""The comparison (experiments/compare.py, ris_jax/compare/): statistics against SciPy, table shapes,
 resume, bad input, and one end-to-end run of the script.
 
 Only the end-to-end fixture compiles (2 tiny programs, once, through the
-script's ``main``); the statistics tests use synthetic results saved and
-loaded the way the script saves them.
+script's ``main``); the statistics tests use synthetic results saved as the
+grid's result files and loaded the way the comparison reuses them.
 """
 
 from __future__ import annotations
@@ -69,9 +69,16 @@ def _fake_metrics(rng: np.random.Generator, loc: float, n_last: int = 100, ties:
     }
 
 
+def _save(out: Path, run, metrics, timing) -> None:
+    """``metrics`` of ``run``'s seeds saved as the comparison saves a finished program (the grid's result file)."""
+    program = compare.program_grid(run, SEEDS)
+    columns = {f"timing_{k}": np.full(len(SEEDS), v) for k, v in timing.items()}
+    grid.save_finished(program, out, compare.program_name(run), {**metrics, **grid.run_columns(program), **columns})
+
+
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory):
-    """A tiny comparison result (2 tasks x RIS + baselines), written by ``save_result`` and read back."""
+    """A tiny comparison result (2 tasks x RIS + baselines), saved as grid result files and reused from them."""
     out = tmp_path_factory.mktemp("saved")
     spec = compare.ComparisonSpec(
         tasks=("CartPole-v0", "MountainCar-v0"),
@@ -79,7 +86,7 @@ def saved(tmp_path_factory):
         episodes=(("CartPole-v0", 30), ("MountainCar-v0", 30)),
         seeds=SEEDS,
         num_logs=NUM_LOGS,
-        overrides=(compare.Override("ris-off-pac", "beta", 0.4), compare.Override("ris-off-pnac", "beta", 0.6)),
+        overrides=(("ris-off-pac", "beta", 0.4), ("ris-off-pnac", "beta", 0.6)),
     )
     runs = compare.plan_runs(spec)
     rng = np.random.default_rng(0)
@@ -90,9 +97,9 @@ def saved(tmp_path_factory):
             rng, locs[run.algo], n_last=100 if run.algo != "ppo" else 60, ties=run.task == "MountainCar-v0"
         )
         raw[(run.task, run.algo)] = metrics
-        path = out / f"runs_{run.task}_{run.algo}.npz"
-        compare.save_result(path, run, SEEDS, metrics, {"compile_s": 1.0, "run_s": 2.0})
-        loaded, timing = compare.load_result(path, run, SEEDS)
+        _save(out, run, metrics, {"compile_s": 1.0, "run_s": 2.0})
+        loaded, timing, reused = compare.run_or_load(out, compare.program_name(run), run, SEEDS)
+        assert reused and timing == {"compile_s": 1.0, "run_s": 2.0} and compare.same_arrays(loaded, metrics)
         results.setdefault(run.task, {})[run.algo] = compare.Result(run, loaded, timing)
     return {"spec": spec, "runs": runs, "raw": raw, "results": results, "out": out}
 
@@ -232,16 +239,21 @@ def test_diverged_seed_is_left_out_and_listed(saved):
     np.testing.assert_allclose(row["last100_mean"], np.nanmean(recent[[0, 1, 2, 4]], axis=1).mean(), rtol=1e-12)
 
 
+def _reusable(folder: Path, run, seeds=SEEDS):
+    """What the comparison would reuse from ``folder`` for ``run``'s program (None: it would run it)."""
+    return grid.finished_result(compare.program_grid(run, seeds), folder, compare.program_name(run))
+
+
 def test_saved_result_is_not_reused_for_another_run(saved, tmp_path, caplog):
     run = saved["runs"][0]
-    good = saved["out"] / f"runs_{run.task}_{run.algo}.npz"
+    good = saved["out"] / f"runs_{compare.program_name(run)}.npz"
     path = tmp_path / good.name
     other_beta = dataclasses.replace(run, config=dataclasses.replace(run.config, beta=0.9))
-    for other_run, seeds in ((run, (0, 1, 2)), (other_beta, SEEDS)):
+    for other_run, seeds in ((run, (0, 1, 2)), (other_beta, SEEDS), (dataclasses.replace(run, segments=2), SEEDS)):
         shutil.copy(good, path)
-        assert compare.load_result(path, run, SEEDS) is not None
+        assert _reusable(tmp_path, run) is not None
         caplog.clear()
-        assert compare.load_result(path, other_run, seeds) is None
+        assert _reusable(tmp_path, other_run, seeds) is None
         assert f"ignoring {path.name}: it belongs to another run; recomputing" in caplog.text
         assert not path.exists()
 
@@ -249,14 +261,13 @@ def test_saved_result_is_not_reused_for_another_run(saved, tmp_path, caplog):
 @pytest.mark.parametrize("damage", ["truncated", "empty"])
 def test_damaged_saved_result_gives_one_message_and_is_recomputed(saved, tmp_path, caplog, damage):
     run = saved["runs"][0]
-    good = (saved["out"] / f"runs_{run.task}_{run.algo}.npz").read_bytes()
-    path = tmp_path / f"runs_{run.task}_{run.algo}.npz"
+    name = compare.program_name(run)
+    good = (saved["out"] / f"runs_{name}.npz").read_bytes()
+    path = tmp_path / f"runs_{name}.npz"
     path.write_bytes(good[: len(good) // 2] if damage == "truncated" else b"")
-    assert compare.load_result(path, run, SEEDS) is None
+    assert _reusable(tmp_path, run) is None
     (line,) = [r.getMessage() for r in caplog.records]
-    assert line.startswith(f"ignoring {path.name}: it is unreadable (") and line.endswith(
-        f"; recomputing {run.task} {run.algo}"
-    )
+    assert line.startswith(f"ignoring {path.name}: it is unreadable (") and line.endswith(f"; recomputing {name}")
 
 
 def test_plan_budgets_envs_and_applicability():
@@ -266,7 +277,7 @@ def test_plan_budgets_envs_and_applicability():
         episodes=(("Pendulum-v1", 40), ("CartPole-v0", 40)),
         seeds=SEEDS,
         num_logs=5,
-        overrides=(compare.Override("ris-off-pac", "beta", 0.3),),
+        overrides=(("ris-off-pac", "beta", 0.3),),
     )
     runs = {(r.task, r.algo): r for r in compare.plan_runs(spec)}
     assert set(runs) == {
@@ -320,20 +331,36 @@ def test_a_ris_learners_beta_lives_in_its_config_and_its_source_is_the_override_
         return spec, compare.plan_runs(spec)
 
     algos = ["--algos", "ris-off-pac", "ris-off-pnac", "ppo"]
-    spec, runs = planned(["--envs", "CartPole-v0", *algos, "--ris-beta", "0.25", "ris-off-pnac=0.75"])
+    spec, runs = planned(["--tasks", "CartPole-v0", *algos, "--ris-beta", "0.25", "--ris-off-pnac-beta", "0.75"])
     assert [(r.algo, r.beta) for r in runs] == [("ris-off-pac", 0.25), ("ris-off-pnac", 0.75), ("ppo", None)]
     assert [r.config.beta for r in runs[:2]] == [0.25, 0.75]
     assert compare.beta_sources(spec, runs) == {
-        "ris-off-pac": (0.25, "--ris-beta"),
-        "ris-off-pnac": (0.75, "--ris-beta"),
+        "ris-off-pac": (0.25, "override ris.beta"),
+        "ris-off-pnac": (0.75, "override ris-off-pnac.beta"),
     }
-    # --set ALGO.beta=...@TASK is the same field: a beta that differs between tasks is listed per task.
-    per_task = ["--set", "ris-off-pac.beta=0.1@MountainCar-v0"]
-    spec, runs = planned(["--envs", "CartPole-v0", "MountainCar-v0", "--algos", "ris-off-pac", *per_task])
-    assert compare.beta_sources(spec, runs, "the default") == {
-        "ris-off-pac@CartPole-v0": (0.5, "0.5, the default"),
-        "ris-off-pac@MountainCar-v0": (0.1, "--set"),
-    }
+    assert runs[1].notes == ("beta=0.75 (override ris-off-pnac.beta)",)  # its own override shadows ris.beta
+    spec, runs = planned(["--tasks", "CartPole-v0", "--algos", "ris-off-pac", "ppo", "--ppo-clip-eps", "0.1"])
+    assert compare.beta_sources(spec, runs, "the default") == {"ris-off-pac": (0.5, "0.5, the default")}
+    assert (
+        runs[1].config.clip_eps == 0.1
+        and runs[0].config == compare.plan_runs(dataclasses.replace(spec, overrides=()))[0].config
+    )
+
+
+def test_beta_from_a_sweep_sets_every_ris_learners_beta(tmp_path):
+    path = tmp_path / "summary.csv"
+    path.write_text(
+        "env,algo,beta,eval_return_mean\nCartPole-v1,ris-off-pac,0.2,150\nCartPole-v1,ris-off-pac,0.7,180\n"
+    )
+    script = _load_script()
+    spec = script.build_spec(
+        script.parse_args(
+            ["--tasks", "CartPole-v0", "--algos", "ris-off-pac", "ris-off-pac-64x64", "--beta-from", str(path)]
+        )
+    )
+    runs = compare.plan_runs(spec)
+    assert [r.beta for r in runs] == [0.7, 0.7]  # the matched-capacity row takes the beta of its learner's sweep
+    assert "of ris-off-pac on CartPole-v1" in compare.beta_sources(spec, runs)["ris-off-pac-64x64"][1]
 
 
 # --------------------------------------------------------------------------- bad input
@@ -342,16 +369,22 @@ def test_a_ris_learners_beta_lives_in_its_config_and_its_source_is_the_override_
 @pytest.mark.parametrize(
     "argv, words",
     [
-        (["--envs", "Acrobot-v1"], "Acrobot-v1"),
+        (["--tasks", "Acrobot-v1"], "Acrobot-v1"),
         (["--algos", "dqn"], "dqn"),
-        (["--budget", "0"], "positive"),
-        (["--budget", "CartPole-v0=-3"], "positive"),
-        (["--budget", "many"], "many"),
-        (["--envs", "CartPole-v0", "--algos", "sac"], "can run"),
+        (["--episodes", "CartPole-v0=0"], "positive"),
+        (["--episodes", "CartPole-v0=-3"], "positive"),
+        (["--episodes", "CartPole-v0=many"], "many"),
+        (["--tasks", "CartPole-v0", "--episodes", "Humanoid=5"], "Humanoid=5 cannot apply"),
+        (["--tasks", "CartPole-v0", "--algos", "sac"], "can run"),
         (["--ris-beta", "1.5"], "[0, 1]"),
-        (["--set", "ppo.no_such_field=1"], "no_such_field"),
-        (["--set", "ppo.total_steps=10"], "set by the comparison"),
-        (["--seeds", "0"], "positive"),
+        (["--ppo-no-such-field", "1"], "--ppo-no-such-field"),
+        (["--ppo-total-steps", "10"], "--ppo-total-steps"),  # the budget's: no option
+        (["--algos", "ppo", "--sac-batch-size", "64"], "sac does not run in this comparison"),
+        (["--algos", "ris-off-pac", "--ris-beta", "0.2", "--ris-off-pac-beta", "0.3"], "ris.beta=0.2 cannot apply"),
+        (["--tune-joint"], "tune is off"),
+        (["--beta-from", "no_such_summary.csv"], "is not a file"),
+        (["--ris-beta", "0.2", "--beta-from", "no_such_summary.csv"], "give one of the two"),
+        (["--seeds", "0"], "at least 2"),
         (["--segments", "0"], "segments=0 is not allowed"),
         (["--segments", "7"], "segments=7 is not allowed for ris-off-pac on CartPole-v0: it must divide its 20"),
     ],
@@ -368,7 +401,7 @@ def test_bad_input_exits_2_with_one_message(argv, words, capsys, tmp_path):
 
 def test_bad_input_exit_status_of_the_real_script(tmp_path):
     proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--envs", "Acrobot-v1", "--out", str(tmp_path)],
+        [sys.executable, str(SCRIPT), "--tasks", "Acrobot-v1", "--out", str(tmp_path)],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -381,15 +414,17 @@ def test_bad_input_exit_status_of_the_real_script(tmp_path):
 
 
 E2E_ARGS = [
-    "--envs",
+    "--tasks",
     "CartPole-v0",
     "--algos",
     "ris-off-pac",
     "a3c",
-    "--budget",
-    "8",
+    "--episodes",
+    "CartPole-v0=8",
     "--seeds",
-    "3",
+    "0",
+    "1",
+    "2",
     "--num-logs",
     "3",
     "--eval-episodes",
@@ -444,7 +479,17 @@ def test_script_reuses_saved_runs(e2e, capsys):
 # --------------------------------------------------------------------------- signals
 
 
-SEGMENTED_ARGS = ["--envs", "CartPole-v0", "--algos", "ris-off-pac", "--budget", "30", "--seeds", "2"]
+SEGMENTED_ARGS = [
+    "--tasks",
+    "CartPole-v0",
+    "--algos",
+    "ris-off-pac",
+    "--episodes",
+    "CartPole-v0=30",
+    "--seeds",
+    "0",
+    "1",
+]
 SEGMENTED_ARGS += ["--num-logs", "6", "--segments", "6", "--eval-episodes", "1", "--bootstrap-reps", "50", "--quiet"]
 
 
@@ -462,7 +507,7 @@ def test_sigterm_mid_program_exits_143_and_the_same_command_resumes_bit_for_bit(
     compiled the programs for the uninterrupted reference meanwhile) resumes from
     that chunk and saves the reference's arrays bit for bit.
     """
-    reference, out, name = tmp_path / "reference", tmp_path / "stopped", "runs_CartPole-v0_ris-off-pac"
+    reference, out, name = tmp_path / "reference", tmp_path / "stopped", "CartPole-v0_ris-off-pac"
     command = [sys.executable, str(SCRIPT), *SEGMENTED_ARGS, "--out", str(out)]
     ready = out / f"progress_{name}.npz"
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
@@ -478,11 +523,11 @@ def test_sigterm_mid_program_exits_143_and_the_same_command_resumes_bit_for_bit(
         rf"{re.escape(str(out))}; run the same command to resume",
         err,
     )
-    assert stopped and 1 <= int(stopped[1]) < 6 and not (out / f"{name}.npz").exists(), err
+    assert stopped and 1 <= int(stopped[1]) < 6 and not (out / f"runs_{name}.npz").exists(), err
     capsys.readouterr()
     assert _load_script().main([*SEGMENTED_ARGS, "--out", str(out)]) == 0
     assert f"{name}: resuming after chunk {stopped[1]} of 6" in capsys.readouterr().err
-    assert compare.same_arrays(_saved_arrays(out / f"{name}.npz"), _saved_arrays(reference / f"{name}.npz"))
+    assert compare.same_arrays(_saved_arrays(out / f"runs_{name}.npz"), _saved_arrays(reference / f"runs_{name}.npz"))
     assert not ready.exists() and not (out / f"checkpoint_{name}").exists()
 
 

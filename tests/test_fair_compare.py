@@ -19,7 +19,7 @@ import numpy as np
 import optax
 import pytest
 
-from ris_jax import compare, grid, loop, store
+from ris_jax import compare, grid, loop
 from ris_jax.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -133,18 +133,19 @@ def test_matched_capacity_row_has_the_baselines_networks():
 @pytest.mark.parametrize(
     "changes, words",
     [
-        (dict(tuning=compare.Tuning(seeds=(1, 7))), "also reported seeds"),
-        (dict(tuning=compare.Tuning(step_scales=(1.0, 0.0))), "positive"),
-        (dict(tuning=compare.Tuning(step_scales=(1.0, 1.0))), "each multiplier once"),
-        (dict(tasks=("Pendulum-v1",), episodes=(("Pendulum-v1", 5),), time_limit=False), "no terminal state"),
-        (dict(segments=0), "segments=0 is not allowed; give a positive number"),
-        (dict(segments=True), "segments=True is not allowed"),
-        (dict(segments=3), "segments=3 is not allowed for ris-off-pac on CartPole-v0: it must divide its 2 logging"),
+        (lambda: dict(tune=True, tuning=compare.Tuning(seeds=(1, 7))), "also reported seeds"),
+        (lambda: dict(tune=True, tuning=compare.Tuning(step_scales=(1.0, 0.0))), "positive"),
+        (lambda: dict(tune=True, tuning=compare.Tuning(step_scales=(1.0, 1.0))), "each multiplier once"),
+        (lambda: dict(tuning=compare.Tuning(joint=True)), "cannot apply: tune is off"),
+        (lambda: dict(tasks=("Pendulum-v1",), episodes=(("Pendulum-v1", 5),), time_limit=False), "no terminal state"),
+        (lambda: dict(segments=0), "segments=0 is not allowed; give a positive number"),
+        (lambda: dict(segments=True), "segments=True is not allowed"),
+        (lambda: dict(segments=3), "segments=3 is not allowed for ris-off-pac on CartPole-v0: it must divide its 2"),
     ],
 )
 def test_bad_tuning_or_time_limit_raises_before_compiling(changes, words):
     with pytest.raises(ConfigError, match=words):
-        compare.plan_runs(_spec(**changes))
+        compare.plan_runs(_spec(**changes()))
 
 
 def test_settings_caption_says_what_the_rows_hold():
@@ -177,9 +178,9 @@ def test_ris_hyperparameters_scale_the_actor_and_critic_steps_only():
 
 # --------------------------------------------------------------------------- end to end, tuned
 
-TUNED_ARGS = ["--envs", "CartPole-v0", "--algos", "ris-off-pac", "a3c", "--budget", "8", "--seeds", "2"]
-TUNED_ARGS += ["--num-logs", "4", "--eval-episodes", "2", "--bootstrap-reps", "50", "--quiet"]
-TUNED_ARGS += ["--tune", "on", "--tune-scales", "0.5", "2", "--tune-seeds", "2"]
+TUNED_ARGS = ["--tasks", "CartPole-v0", "--algos", "ris-off-pac", "a3c", "--episodes", "CartPole-v0=8"]
+TUNED_ARGS += ["--seeds", "0", "1", "--num-logs", "4", "--eval-episodes", "2", "--bootstrap-reps", "50", "--quiet"]
+TUNED_ARGS += ["--tune", "--tune-step-scales", "0.5", "2", "--tune-seeds", "100", "101"]
 
 
 @pytest.fixture(scope="module")
@@ -194,14 +195,14 @@ def test_tuning_picks_the_best_multiplier_recomputed_from_the_saved_arrays(tuned
     assert config["tuning"]["seeds"] == [100, 101] and config["seeds"] == [0, 1]
     picked = {r["algo"]: r["step_scale"] for r in config["runs"]}
     for algo in ("ris-off-pac", "a3c"):
-        with np.load(tuned / f"tune_CartPole-v0_{algo}.npz") as data:
+        with np.load(tuned / f"runs_tune_CartPole-v0_{algo}.npz") as data:
             assert list(data["step_scale"]) == [0.5, 0.5, 2.0, 2.0] and list(data["seed"]) == [100, 101, 100, 101]
             evals = data["eval_return"].astype(np.float64)  # [4 runs, 4 chunks]: the last quarter is the last chunk
             finite = np.all(data["nonfinite"] == 0, axis=1)
         per_setting = np.where(finite, evals[:, -1], -np.inf).reshape(2, 2).mean(axis=1)
         assert picked[algo] == [0.5, 2.0][int(np.argmax(per_setting))]
         with np.load(tuned / f"runs_CartPole-v0_{algo}.npz") as data:
-            assert list(data["seed"]) == [0, 1] and "step_scale" not in data.files
+            assert list(data["seed"]) == [0, 1] and list(data["step_scale"]) == [picked[algo]] * 2
     settings = (tuned / "settings.csv").read_text()
     assert "stochastic" in settings and (tuned / "tuning.md").is_file()
     assert "**Tuning.**" in (tuned / "report.md").read_text()
@@ -216,9 +217,7 @@ def test_tuned_reported_run_equals_a_run_with_the_step_sizes_set_directly(tuned)
         tuned_returns = data["eval_return"]
     script = _load_script()
     spec = script.build_spec(
-        script.parse_args(
-            [*TUNED_ARGS[:-7], "--set", f"a3c.learning_rate={entry['config']['learning_rate'] * scale!r}"]
-        )
+        script.parse_args([*TUNED_ARGS[:-7], "--a3c-learning-rate", repr(entry["config"]["learning_rate"] * scale)])
     )
     (direct,) = [r for r in compare.plan_runs(spec) if r.algo == "a3c"]
     metrics, _ = compare.run_entry(direct, spec.seeds)
@@ -236,18 +235,19 @@ def test_a_comparison_program_in_segments_resumes_after_a_stop_bit_for_bit(tmp_p
     seeds, scales = (100, 101), (0.5, 2.0)
     whole, stopped = tmp_path / "uninterrupted", tmp_path / "stopped"
     whole.mkdir(), stopped.mkdir()
-    reference, _, _ = compare.run_or_load(whole / "tune_x.npz", run, seeds, scales)
-    path = stopped / "tune_x.npz"
+    reference, _, _ = compare.run_or_load(whole, "tune_x", run, seeds, scales)
+    path = stopped / "runs_tune_x.npz"
     with pytest.raises(grid.Stopped, match="tune_x: stopped after chunk 1 of 2"):
-        compare.run_or_load(path, run, seeds, scales, should_stop=lambda: True)
+        compare.run_or_load(stopped, "tune_x", run, seeds, scales, should_stop=lambda: True)
     assert (stopped / "progress_tune_x.npz").exists() and not path.exists()
     with caplog.at_level(logging.INFO, logger="ris_jax"):
-        resumed, _, reused = compare.run_or_load(path, run, seeds, scales)
+        resumed, _, reused = compare.run_or_load(stopped, "tune_x", run, seeds, scales)
     assert "tune_x: resuming after chunk 1 of 2" in caplog.text and not reused
     assert compare.same_arrays(resumed, reference)
     assert not (stopped / "progress_tune_x.npz").exists() and not (stopped / "checkpoint_tune_x").exists()
-    assert compare.same_arrays(compare.load_result(path, run, seeds, scales)[0], reference)
-    assert compare.load_result(path, dataclasses.replace(run, segments=None), seeds, scales) is None
+    assert compare.same_arrays(compare.run_or_load(stopped, "tune_x", run, seeds, scales)[0], reference)
+    one_call = compare.program_grid(dataclasses.replace(run, segments=None), seeds, scales)
+    assert grid.finished_result(one_call, stopped, "tune_x") is None  # a segmented result is not the one-call one
 
 
 JOINT_ARGS = [*TUNED_ARGS[:3], "a3c", *TUNED_ARGS[5:], "--tune-joint"]  # one learner: one compile
@@ -261,36 +261,24 @@ def joint(tmp_path_factory):
 
 
 def test_joint_tuning_reports_its_own_runs_at_the_multiplier_picked_on_the_tuning_seeds(joint):
-    """--tune-joint: one program runs every multiplier on tuning + reported seeds; the pick sees the tuning seeds only."""
+    """--tune-joint: one program runs every multiplier on tuning + reported seeds; the pick sees the tuning seeds only,
+    and the reported results (as the stored folder is read back) are that program's rows."""
     config = json.loads((joint / "config.json").read_text())
     (entry,) = config["runs"]
-    with np.load(joint / "tune_CartPole-v0_a3c.npz") as tune, np.load(joint / "runs_CartPole-v0_a3c.npz") as runs:
+    reported = compare.load_comparison(joint).results["CartPole-v0"]["a3c"]
+    with np.load(joint / "runs_tune_CartPole-v0_a3c.npz") as tune:
         assert list(tune["seed"]) == [100, 101, 0, 1] * 2 and list(tune["step_scale"]) == [0.5] * 4 + [2.0] * 4
         evals = tune["eval_return"].astype(np.float64).reshape(2, 4, -1)
         finite = np.all(tune["nonfinite"] == 0, axis=1).reshape(2, 4)
         on_tuning_seeds = np.where(finite[:, :2], evals[:, :2, -1], -np.inf).mean(axis=1)
         row = int(np.argmax(on_tuning_seeds))
-        assert entry["step_scale"] == [0.5, 2.0][row]
-        assert list(runs["seed"]) == [0, 1]
-        np.testing.assert_array_equal(runs["eval_return"], tune["eval_return"][4 * row + 2 : 4 * row + 4])
+        assert entry["step_scale"] == reported.run.step_scale == [0.5, 2.0][row]
+        np.testing.assert_array_equal(reported.metrics["eval_return"], tune["eval_return"][4 * row + 2 : 4 * row + 4])
+    assert not (joint / "runs_CartPole-v0_a3c.npz").exists()  # the reported seeds' runs are the program's rows
     assert any("joint" in note for note in entry["notes"])
     assert "reported seeds ran in the same program" in (joint / "tuning.md").read_text()
-    # A second call reuses the one program.
+    # A second call reuses the one program, with the same tables.
+    table1 = (joint / "table1.md").read_text()
     assert _load_script().main([*JOINT_ARGS, "--out", str(joint)]) == 0
     assert json.loads((joint / "config.json").read_text())["programs_reused"] == 1
-
-
-def test_joint_tuning_rewrites_a_reported_file_that_is_not_its_programs_row(joint):
-    """A runs_ file of a joint comparison names the run, not the program it was cut from: one left by another tuning
-    program (other tuning seeds or multipliers: other low bits at the same multiplier) must not stand in for this
-    program's row."""
-    runs_path, tune_path = joint / "runs_CartPole-v0_a3c.npz", joint / "tune_CartPole-v0_a3c.npz"
-    with np.load(runs_path) as data:
-        stale = {k: np.asarray(data[k]) for k in data.files}
-    stale["eval_return"] = stale["eval_return"] + np.float32(1.0)  # same fingerprint, other numbers
-    store.save_npz(runs_path, stale)
-    assert _load_script().main([*JOINT_ARGS, "--out", str(joint)]) == 0
-    scale = json.loads((joint / "config.json").read_text())["runs"][0]["step_scale"]
-    with np.load(tune_path) as tune, np.load(runs_path) as runs:
-        row = (tune["step_scale"] == scale) & np.isin(tune["seed"], [0, 1])
-        np.testing.assert_array_equal(runs["eval_return"], tune["eval_return"][row])
+    assert (joint / "table1.md").read_text() == table1

@@ -170,11 +170,9 @@ def test_stored_run_rebuilds_the_run_that_saved_each_program():
         run = compare.stored_run(record, config["time_limit"])
         with np.load(PAPER_LIMIT / f"runs_{run.task}_{run.algo}.npz") as data:
             assert json.loads(str(data["sweep_fingerprint"])) == json.loads(
-                json.dumps(run.fingerprint(record["seeds"]))
+                json.dumps(compare.legacy_fingerprint(run, record["seeds"]))
             )
         assert run.step_sizes() == record["step_sizes"] and run.step_budget == record["step_budget"]
-    joint = compare.stored_run(config["runs"][0], config["time_limit"], in_tuning_program=True)
-    assert joint.fingerprint(config["seeds"])["in_tuning_program"] is True  # as run_comparison saves a joint run
     unlimited = {**config["runs"][0], "step_budget": config["runs"][0]["episodes"] * 1000}
     assert compare.stored_run(unlimited, time_limited=False).episode_steps == 1000
     with pytest.raises(ValueError, match="step_budget"):

@@ -37,8 +37,8 @@ RESULT_FILES = "grid"
 """``config.json``'s ``result_files`` of a folder of grid result files (absent in older folders)."""
 
 
-def run_record(run: Run, seeds: Sequence[int], timing: Mapping[str, float]) -> dict[str, Any]:
-    """One entry of ``config.json``'s ``runs``: everything ``stored_run`` rebuilds ``run`` from."""
+def _identity(run: Run, seeds: Sequence[int]) -> dict[str, Any]:
+    """What names a run: its task, algorithm, environment, beta, config (and its class) and seeds."""
     return {
         "task": run.task,
         "algo": run.algo,
@@ -47,6 +47,13 @@ def run_record(run: Run, seeds: Sequence[int], timing: Mapping[str, float]) -> d
         "config_class": type(run.config).__name__,
         "config": config_to_dict(run.config),
         "seeds": [int(s) for s in seeds],
+    }
+
+
+def run_record(run: Run, seeds: Sequence[int], timing: Mapping[str, float]) -> dict[str, Any]:
+    """One entry of ``config.json``'s ``runs``: everything ``stored_run`` rebuilds ``run`` from."""
+    return {
+        **_identity(run, seeds),
         "episodes": run.episodes,
         "time_limit": run.time_limit,
         "step_budget": run.step_budget,
@@ -168,15 +175,7 @@ def legacy_fingerprint(
     run: Run, seeds: Sequence[int], step_scales: Sequence[float] | None = None, in_tuning_program: bool = False
 ) -> dict[str, Any]:
     """The fingerprint the comparison's earlier result files carry (``runs_``/``tune_<task>_<algo>.npz``)."""
-    out = {
-        "task": run.task,
-        "algo": run.algo,
-        "env": run.env,
-        "beta": run.beta,
-        "config_class": type(run.config).__name__,
-        "config": config_to_dict(run.config),
-        "seeds": [int(s) for s in seeds],
-    }
+    out = _identity(run, seeds)
     if run.step_scale is not None:
         out["step_scale"] = float(run.step_scale)
     if step_scales is not None:
