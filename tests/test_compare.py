@@ -66,6 +66,7 @@ def _fake_metrics(rng: np.random.Generator, loc: float, n_last: int = 100, ties:
         "recent_returns": recent,
         "recent_lengths": np.where(np.isnan(recent), 0, 50).astype(np.int32),
         "episodes_total": np.full(len(SEEDS), 150, np.int32),
+        "first_nonfinite": np.full(len(SEEDS), -1, np.int32),
     }
 
 
@@ -98,6 +99,7 @@ def saved(tmp_path_factory):
         )
         raw[(run.task, run.algo)] = metrics
         _save(out, run, metrics, {"compile_s": 1.0, "run_s": 2.0})
+        assert _reusable(out, run) is not None  # else run_or_load would train
         loaded, timing, reused = compare.run_or_load(out, compare.program_name(run), run, SEEDS)
         assert reused and timing == {"compile_s": 1.0, "run_s": 2.0} and compare.same_arrays(loaded, metrics)
         results.setdefault(run.task, {})[run.algo] = compare.Result(run, loaded, timing)
@@ -345,6 +347,9 @@ def test_a_ris_learners_beta_lives_in_its_config_and_its_source_is_the_override_
         runs[1].config.clip_eps == 0.1
         and runs[0].config == compare.plan_runs(dataclasses.replace(spec, overrides=()))[0].config
     )
+    # an option of a field that may be None (SAC's target entropy) takes a number
+    spec, runs = planned(["--tasks", "Pendulum-v1", "--algos", "sac", "--sac-target-entropy", "-0.5"])
+    assert runs[0].config.target_entropy == -0.5 and runs[0].config.hidden_sizes == (64, 64)  # the fast preset's
 
 
 def test_beta_from_a_sweep_sets_every_ris_learners_beta(tmp_path):
