@@ -96,10 +96,12 @@ def test_with_step_scale_needs_a_step_scaled_optimizer():
 
 
 def _spec(**changes):
+    """A small spec: 20 episodes on each of its tasks (CartPole-v0 and MountainCar-v0 unless given)."""
+    tasks = changes.pop("tasks", ("CartPole-v0", "MountainCar-v0"))
     values = dict(
-        tasks=("CartPole-v0", "MountainCar-v0"),
+        tasks=tasks,
         algos=("ris-off-pac", "ris-off-pac-64x64", "ppo", "pg"),
-        episodes=(("CartPole-v0", 20), ("MountainCar-v0", 20)),
+        episodes=tuple((task, 20) for task in tasks),
         seeds=(0, 1),
         num_logs=2,
     )

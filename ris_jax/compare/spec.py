@@ -145,6 +145,11 @@ class Tuning:
         return tuning, {k: v[:, len(self.seeds) :] for k, v in by_scale.items()}
 
 
+def _check_tuning(field: str, value: Any) -> None:
+    if not isinstance(value, Tuning):
+        raise ConfigError(f"{field}={value!r} is not allowed; give a Tuning")
+
+
 @dataclasses.dataclass(frozen=True)
 class ComparisonSpec:
     """What one comparison runs (each field's ``help`` says what it is); checked at construction."""
@@ -191,7 +196,7 @@ class ComparisonSpec:
         "run the tuning grid first and report every learner at the multiplier that scored best on the tuning seeds",
         check=check_flag,
     )
-    tuning: Tuning = static(Tuning(), "the tuning grid (with tune)")
+    tuning: Tuning = static(Tuning(), "the tuning grid (with tune)", check=_check_tuning)
     beta_from: str | None = static(
         None,
         "a sweep_beta.py summary.csv: each RIS learner's beta is the one with the best eval_return_mean of its sweep",
