@@ -34,7 +34,8 @@ RTOL = 1e-3
 """Relative tolerance of a float (array element or CSV number) against its stored value."""
 ATOL = 1e-5
 """Absolute tolerance, for values near zero (a TD-error mean, a weight variance of weights near 1)."""
-SMALL = ["--total-steps", "1600", "--num-envs", "8", "--num-logs", "2", "--segments", "2", "--eval-episodes", "2"]
+SMALL = "--total-steps 1600 --num-envs 8 --num-logs 2 --segments 2 --eval-episodes 2".split()
+COMPARE = "--seeds 0 1 --num-logs 2 --eval-episodes 2 --bootstrap-reps 50 --quiet".split()
 COMMANDS = {
     "sweep": (
         "sweep_beta.py",
@@ -43,14 +44,12 @@ COMMANDS = {
     ),
     "compare": (
         "compare.py",
-        ["--envs", "CartPole-v0", "--budget", "8", "--seeds", "2", "--num-logs", "2", "--eval-episodes", "2"]
-        + ["--algos", "ris-off-pac", "ris-off-pnac", "a3c", "ppo", "pg", "--bootstrap-reps", "50", "--quiet"],
+        "--tasks CartPole-v0 --episodes CartPole-v0=8 --algos ris-off-pac ris-off-pnac a3c ppo pg".split() + COMPARE,
         ("table1.csv", "table2.csv", "iqm.csv", "probability_of_improvement.csv"),
     ),
     "compare_sac": (
         "compare.py",
-        ["--envs", "Pendulum-v1", "--budget", "8", "--seeds", "2", "--num-logs", "2", "--eval-episodes", "2"]
-        + ["--algos", "sac", "--bootstrap-reps", "50", "--quiet"],
+        "--tasks Pendulum-v1 --episodes Pendulum-v1=8 --algos sac".split() + COMPARE,
         ("table1.csv",),
     ),
     "gap_factor": (
