@@ -242,7 +242,8 @@ def gpu_part(args: argparse.Namespace) -> list[dict[str, Any]]:
             if args.brax_ppo_steps > 0:
                 rows.append(brax_ppo(args.brax_ppo_steps))
             continue
-        rows += limit_and_learners("gpu", humanoid_config(total_steps=args.gpu_updates * 256), runs, ["ris-off-pac"])
+        config = humanoid_config(total_steps=args.gpu_updates * 256)
+        rows += limit_and_learners("gpu", config, runs, args.algos or ["ris-off-pac"])
     return rows
 
 
@@ -334,7 +335,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--time-budget", type=float, default=420.0, help="seconds after which no new gpu measurement starts")
     p.add_argument("--gpu-cartpole-updates", type=int, default=2000, help="updates per run (gpu-cartpole part)")
-    p.add_argument("--algos", nargs="+", default=None, help="learners to time in the gpu-cartpole part (default both)")
+    p.add_argument(
+        "--algos",
+        nargs="+",
+        default=None,
+        help="learners to time in the gpu parts (default: both in gpu-cartpole, ris-off-pac in gpu)",
+    )
     p.add_argument(
         "--layouts",
         nargs="+",
