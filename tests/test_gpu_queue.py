@@ -11,8 +11,8 @@ from __future__ import annotations
 import importlib.util
 import json
 import re
-import sys
 import subprocess
+import sys
 import time
 from pathlib import Path
 
