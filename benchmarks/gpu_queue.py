@@ -28,9 +28,11 @@ import fnmatch
 import hashlib
 import io
 import json
+import math
 import os
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tarfile
@@ -40,6 +42,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACK = ROOT / ".whl-gpuq"  # ignored by .gitignore's /.whl*/, so it travels only as a carried path
+RESULTS = ROOT / "docs" / "results" / "gpu_queue"
 TREE_PATHS = ("ris_jax", "envs", "experiments", "benchmarks", "pyproject.toml")
 """What of the repository the device needs (1 MB); the docs and test data stay here."""
 LEAVE_OUT = {
@@ -83,6 +86,7 @@ class Item:
         an item starts only when this much (``estimate_s`` for the others) is left.
       exclusive: it times something, so it runs alone on the card.
       group: items whose results are tabled together (``GROUPS``), or None.
+      summary: ``(key of SUMMARIES, file the item writes)``: ``merge`` writes ``summary.md`` from it, or None.
     """
 
     name: str
@@ -92,6 +96,7 @@ class Item:
     first_save_s: float | None = None
     exclusive: bool = False
     group: str | None = None
+    summary: tuple[str, str] | None = None
 
     def __post_init__(self):
         if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):
@@ -200,6 +205,7 @@ ITEMS: tuple[Item, ...] = (
         resumable=False,
         estimate_s=380,
         exclusive=True,
+        summary=("time-to-return", "time_to_500.json"),
     ),
     Item(
         "time-to-500-ris-off-pnac",
@@ -223,6 +229,7 @@ ITEMS: tuple[Item, ...] = (
         resumable=False,
         estimate_s=330,
         exclusive=True,
+        summary=("time-to-return", "time_to_500.json"),
     ),
     # (iii) the long Humanoid RIS-off-PNAC run with the square-root form (the runs that went non-finite with the
     # direct form: 8 at beta 1, 8 at beta 0, unit Fisher), then BENCHMARKS' GPU tables with the locked versions
@@ -248,6 +255,7 @@ ITEMS: tuple[Item, ...] = (
         ),
         resumable=False,
         estimate_s=330,
+        summary=("pnac-health", "pnac_health.json"),
     ),
     Item(
         "throughput-humanoid",
@@ -656,7 +664,8 @@ def _git(*args: str) -> str:
 
 def pack(wheels: Path, dest: Path = PACK) -> dict[str, float]:
     """Writes what a call carries into ``dest``: ``tree/`` (``TREE_PATHS`` at HEAD, with ``SOURCE.json``),
-    ``wheels/`` (``wheels`` but ``LEAVE_OUT``) and ``state/`` (kept: ``collect`` writes it). Returns MiB per part.
+    ``wheels/`` (``wheels`` but ``LEAVE_OUT``) and ``state/`` (kept: ``collect`` writes it; where there is none,
+    ``seed_state`` makes it from the committed results). Returns MiB per part.
 
     Refuses (ValueError) uncommitted changes under ``TREE_PATHS``: the device runs a commit, by name.
     """
@@ -681,8 +690,22 @@ def pack(wheels: Path, dest: Path = PACK) -> dict[str, float]:
     for wheel in sorted(wheels.glob("*.whl")):
         if _wheel_project(wheel.name) not in LEAVE_OUT:
             shutil.copy(wheel, carried)
-    (dest / "state").mkdir(exist_ok=True)
+    if not (dest / "state" / "queue.json").exists():
+        seed_state(RESULTS, dest / "state")
     return {part: _size(dest / part) / 2**20 for part in ("tree", "wheels", "state")}
+
+
+def seed_state(results: Path, state_dir: Path) -> None:
+    """Makes the carried state from what ``merge`` committed (``results/queue.json`` and the finished items'
+    folders), so a fresh clone goes on from the committed queue: nothing finished runs again."""
+    state_dir.mkdir(parents=True, exist_ok=True)
+    if not (results / "queue.json").exists():
+        return
+    state = load_state(results)
+    for name, record in state["items"].items():
+        if record["status"] == "done" and (results / name).is_dir():
+            shutil.copytree(results / name, state_dir / "items" / name, dirs_exist_ok=True)
+    save_state(state_dir, state)
 
 
 def _wheel_project(filename: str) -> str:
@@ -719,6 +742,9 @@ def merge(
         shutil.rmtree(dest, ignore_errors=True)
         shutil.copytree(source, dest, ignore=shutil.ignore_patterns(*RESUME_FILES))
         (dest / "RUN.md").write_text(run_markdown(item, state["items"][item.name], state))
+        if item.summary is not None:
+            kind, name = item.summary
+            (dest / "summary.md").write_text(SUMMARIES[kind](json.loads((dest / name).read_text())))
         for call in {run["call"] for run in state["items"][item.name]["runs"]}:
             setup = state_dir / f"setup_call{call}.log"
             if setup.exists():
@@ -817,6 +843,99 @@ def queue_markdown(state: dict, items: tuple[Item, ...] = ITEMS) -> str:
     return "\n".join(lines) + "\n"
 
 
+# --------------------------------------------------------------------------- the items' tables
+
+
+def _seconds(value: float | None) -> str:
+    return "not reached" if value is None else f"{value:.1f}"
+
+
+def time_to_return_summary(data: dict) -> str:
+    """The table of a ``benchmarks/time_to_return.py`` JSON: per program, compilation, time to the target (of the
+    mean over seeds, and per seed), the final evaluation with its 95% CI, and the wall time of a study of
+    ``data["ris"]["seeds"]`` seeds (the vmapped RIS program runs them at once, brax PPO one after another)."""
+    from ris_jax.analysis import mean_ci
+
+    ris, target = data["ris"], data["target"]
+    final = data["ris"]["curve"][-1]
+    mean, half = mean_ci(final["eval_return"])
+    per_seed = [t for t in ris["seconds_to_target_per_seed"] if t is not None]
+    seeds = ris["seeds"]
+    median = f"median {statistics.median(per_seed):.1f}" if per_seed else "none"
+    rows = [
+        f"| {ris['program']} | {seeds} in one vmapped program | {ris['compile_s']:.1f} | "
+        f"{_seconds(ris['seconds_to_target_of_mean'])} (mean over seeds, after compilation) | "
+        f"{len(per_seed)} of {seeds} seeds, {median} | {mean:.1f} [{mean - half:.1f}, {mean + half:.1f}] at "
+        f"{final['env_steps_per_run']:,} steps, {sum(r >= target for r in final['eval_return'])} of {seeds} >= "
+        f"{target:g} | {ris['env_steps_per_s']:,.0f} | {ris['compile_s'] + ris['run_s']:.0f} |"
+    ]
+    if "brax_ppo" in data:
+        ppo = data["brax_ppo"]
+        last = ppo["curve"][-1]
+        rows.append(
+            f"| brax PPO (brax's Humanoid settings, {ppo['batch']:,} envs) | 1 | (in the wall times) | "
+            f"{_seconds(ppo['seconds_to_target'])} (from the start, compilation included) | | "
+            f"{last['eval_return']:.1f} at {last['env_steps']:,} steps | {ppo['steps_per_s']:,.0f} | "
+            f"{ppo['total_s']:.0f} a run; {seeds} one after another: {seeds} x {ppo['total_s']:.0f} = "
+            f"{seeds * ppo['total_s']:.0f} (one run measured) |"
+        )
+    header = [
+        f"Time to an evaluation return of {target:g} on {data['machine']['device_kind']} "
+        f"({data['machine']['date']}); written by `benchmarks/gpu_queue.py merge` from `time_to_500.json`.",
+        "",
+        f"| program | seeds | compile (s) | wall to {target:g} (s) | seeds reaching it (s after compilation) | "
+        f"final evaluation, 95% CI | env steps/s | a {seeds}-seed study (s) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    return "\n".join(header + rows) + "\n"
+
+
+def pnac_health_summary(data: dict) -> str:
+    """The table of a ``benchmarks/pnac_health.py`` JSON, per beta: the smallest eigenvalue of any inverse-Fisher
+    block against the floor damping guarantees (``1 - (1 - fisher_damping)^num_envs``), the first chunk in which
+    a block fell under half of it (where pnac_health.py's dump counts it lost), and the non-finite runs."""
+    import re
+
+    config = data["config"]
+    damping = float(re.search(r"fisher_damping=([0-9.e-]+)", config)[1])
+    num_envs = int(re.search(r"num_envs=(\d+)", config)[1])
+    floor = 1.0 - (1.0 - damping) ** num_envs
+    records, betas = data["records"], data["betas"]
+    lines = [
+        f"RIS-off-PNAC inverse-Fisher health, {len(betas)} runs, {len(records)} chunks (to update "
+        f"{records[-1]['update']:,}); the damping floor is 1 - (1 - {damping:g})^{num_envs} = {floor:.4f}. Written by "
+        "`benchmarks/gpu_queue.py merge` from `pnac_health.json`.",
+        "",
+        "| beta | runs | smallest eigenvalue of any block (chunk, update) | first chunk under half the floor | "
+        "runs non-finite | final eval return (mean of the finite runs) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for beta in sorted(set(betas), reverse=True):
+        runs = [i for i, b in enumerate(betas) if b == beta]
+        # per chunk, the smallest eigenvalue of any block of these runs; NaN (a non-finite block) left out
+        smallest = []
+        for r in records:
+            values = [r[k][i] for k in r if k.endswith("min_eig") for i in runs if not math.isnan(r[k][i])]
+            smallest.append((min(values) if values else math.nan, r["chunk"], r["update"]))
+        low = min((entry for entry in smallest if not math.isnan(entry[0])), default=(math.nan, None, None))
+        lost = next((entry for entry in smallest if entry[0] < 0.5 * floor or math.isnan(entry[0])), None)
+        bad = sorted({i for r in records for i in runs if r["nonfinite"][i] > 0})
+        finite = [records[-1]["eval_return"][i] for i in runs if i not in bad]
+        final = f"{sum(finite) / len(finite):.1f}" if finite else "none finite"
+        lost_text = "none" if lost is None else f"{lost[1]} (update {lost[2]:,}: {lost[0]:.4g})"
+        lines.append(
+            f"| {beta:g} | {len(runs)} | {low[0]:.4g} (chunk {low[1]}, update {low[2]:,}) | {lost_text} | "
+            f"{len(bad)} | {final} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+SUMMARIES: dict[str, Callable[[dict], str]] = {
+    "time-to-return": time_to_return_summary,
+    "pnac-health": pnac_health_summary,
+}
+
+
 # --------------------------------------------------------------------------- the command line
 
 
@@ -844,7 +963,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--force", action="store_true", help="also when older than the state here")
     p = verbs.add_parser("merge", help="here: finished items into docs/results/gpu_queue/, groups tabled")
     p.add_argument("--state", type=Path, default=base / "state")
-    p.add_argument("--results", type=Path, default=ROOT / "docs" / "results" / "gpu_queue")
+    p.add_argument("--results", type=Path, default=RESULTS)
     p = verbs.add_parser("status", help="the queue, its stale items and what stayed on the device")
     p.add_argument("--state", type=Path, default=base / "state")
     args = parser.parse_args(argv)

@@ -201,6 +201,8 @@ def _arrays(path: Path) -> dict[str, np.ndarray]:
 
 
 def test_an_item_cut_at_its_deadline_resumes_on_another_machine_and_merges_with_its_provenance(tmp_path):
+    """Machine 1 cuts the program at its deadline; its packed state, carried to a fresh machine 2, resumes it to the
+    uninterrupted program's bits; merge writes it with card, commit and code version and tables its group."""
     env = stop_signal.subprocess_env(tmp_path / "jax_cache")
     items, quiet = (ITEM,), lambda message: None
     machine1, machine2, carried, out1, out2 = (tmp_path / n for n in ("m1", "m2", "carried", "out1", "out2"))
@@ -244,6 +246,12 @@ def test_an_item_cut_at_its_deadline_resumes_on_another_machine_and_merges_with_
     config = json.loads((tables / "config.json").read_text())
     assert config["programs_reused"] == 1 and compare.same_arrays(_arrays(tables / f"{SAVED}.npz"), _arrays(resumed))
     assert "RIS-off-PAC" in (tables / "table1.md").read_text()
+    # a fresh clone goes on from what merge committed: the finished item is not run again
+    seeded = tmp_path / "seeded"
+    gq.seed_state(results, seeded)
+    assert gq.load_state(seeded)["items"][ITEM.name]["status"] == "done"
+    assert (seeded / "items" / ITEM.name / f"{SAVED}.npz").exists()
+    assert gq.next_items(items, gq.load_state(seeded), set(), 1e9, set()) == []
 
 
 def test_the_packed_tree_holds_the_head_commit_and_its_code_version(tmp_path):
@@ -264,3 +272,28 @@ def test_the_packed_tree_holds_the_head_commit_and_its_code_version(tmp_path):
     ]  # numpy comes from the image (LEAVE_OUT)
     assert (tmp_path / "pack" / "tree" / "experiments" / "compare.py").exists()
     assert not (tmp_path / "pack" / "tree" / "docs").exists()
+
+
+# --------------------------------------------------------------------------- the items' tables
+
+GPU_RESULTS = ROOT / "docs" / "results" / "gpu"
+
+
+def test_the_time_to_500_table_gives_the_numbers_benchmarks_read_off_the_stored_h100_run():
+    """BENCHMARKS.md's "time to an evaluation return of 500" (one H100, 2026-12-16) read these by hand."""
+    text = gq.time_to_return_summary(json.loads((GPU_RESULTS / "2026-12-16-h100" / "time_to_500.json").read_text()))
+    ris, ppo = (line for line in text.splitlines() if line.startswith(("| ris-off-pac", "| brax PPO")))
+    assert "| 65.4 | not reached" in ris and "15 of 16 seeds, median 69.3" in ris
+    assert "472.4 [434.5, 510.3] at 5,242,880 steps, 4 of 16 >= 500" in ris
+    assert "| 140.6 (from the start" in ppo and "619.7 at 4,915,200 steps" in ppo and "| 93,217 |" in ppo
+
+
+def test_the_pnac_health_table_finds_the_stored_loss_of_definiteness_and_the_floor():
+    """BENCHMARKS.md's "the non-finite runs": on the H200, beta 1 lost definiteness by update 512 (-72.5) and one run
+    went non-finite in chunk 6, every beta 0 run stayed at the floor 0.994; the H100 reproduced -104 by update 512."""
+    h200 = gq.pnac_health_summary(json.loads((GPU_RESULTS / "2026-12-16" / "pnac_health_unit.json").read_text()))
+    assert "the damping floor is 1 - (1 - 0.02)^256 = 0.9943" in h200
+    assert "| 1 | 8 | -3.036e+13 (chunk 5, update 1,536) | 1 (update 512: -72.54) | 1 |" in h200
+    assert "| 0 | 8 | 0.9943 (chunk 1, update 512) | none | 0 |" in h200
+    h100 = gq.pnac_health_summary(json.loads((GPU_RESULTS / "2026-12-16-h100" / "health.json").read_text()))
+    assert "| 1 | 8 | -103.5 (chunk 1, update 512) | 1 (update 512: -103.5) | 0 |" in h100
