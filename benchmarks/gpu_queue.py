@@ -390,13 +390,16 @@ def _resume_file(path: Path, item_root: Path) -> bool:
     return any(fnmatch.fnmatch(first, pattern) for pattern in RESUME_FILES)
 
 
-def pack_state(live: Path, out: Path, limit_bytes: int = STATE_LIMIT_BYTES) -> dict[str, list[str]]:
-    """Writes ``live`` (``queue.json``, ``calls/``, ``items/``) into ``out/queue.tar.gz`` (parts of 15 MiB).
+def pack_state(
+    live: Path, out: Path, limit_bytes: int = STATE_LIMIT_BYTES, running: Iterable[str] = ()
+) -> dict[str, list[str]]:
+    """Writes ``live`` (``queue.json``, logs, ``items/``) into ``out/queue.tar.gz`` (parts of 15 MiB).
 
     A resumable item's saved running state (``RESUME_FILES``) goes along only while the whole stays under
-    ``limit_bytes``, items in queue order; an item's is left out whole, never in part, and
-    ``queue.json``'s ``left_on_device`` names those left out (a fresh machine restarts their program, a warm
-    one still has it). Returns ``{"left_on_device": [...], "files": [...]}``.
+    ``limit_bytes``, items in queue order, and never while the item is ``running`` (its saves are being
+    written); an item's is left out whole, never in part, and ``queue.json``'s ``left_on_device`` names those
+    left out (a fresh machine restarts their program, a warm one still has it). A file that vanishes while
+    packing (a save's temporary file, renamed) is skipped. Returns ``{"left_on_device": [...], "files": [...]}``.
     """
     state = load_state(live)
     files, resume = [], {}
@@ -406,12 +409,12 @@ def pack_state(live: Path, out: Path, limit_bytes: int = STATE_LIMIT_BYTES) -> d
             resume.setdefault(rel.parts[1], []).append(path)
         elif rel.name != "queue.json":
             files.append(path)
-    total = sum(p.stat().st_size for p in files)
+    total = sum(_file_size(p) for p in files)
     order = list(state["items"])
     left = []
     for name in sorted(resume, key=lambda n: order.index(n) if n in order else len(order)):
-        size = sum(p.stat().st_size for p in resume[name])
-        if total + size <= limit_bytes:
+        size = sum(_file_size(p) for p in resume[name])
+        if total + size <= limit_bytes and name not in running:
             files += resume[name]
             total += size
         else:
@@ -424,7 +427,10 @@ def pack_state(live: Path, out: Path, limit_bytes: int = STATE_LIMIT_BYTES) -> d
         info.size, info.mtime = len(text), int(time.time())
         tar.addfile(info, io.BytesIO(text))
         for path in files:
-            tar.add(path, arcname=str(path.relative_to(live)))
+            try:
+                tar.add(path, arcname=str(path.relative_to(live)))
+            except FileNotFoundError:
+                continue
     data = buffer.getvalue()
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("queue.tar.gz*"):
@@ -438,6 +444,13 @@ def pack_state(live: Path, out: Path, limit_bytes: int = STATE_LIMIT_BYTES) -> d
         tmp.replace(out / name)
         names.append(name)
     return {"left_on_device": left, "files": names}
+
+
+def _file_size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:
+        return 0
 
 
 def unpack_state(source: Path, dest: Path, force: bool = False) -> dict:
@@ -567,7 +580,7 @@ def advance(
         nonlocal last_pack
         state["generation"] += 1
         save_state(live, state)
-        call["packed"] = pack_state(live, out)
+        call["packed"] = pack_state(live, out, running=running)
         save_state(live, state)
         last_pack = clock()
 

@@ -152,6 +152,8 @@ def test_the_state_travels_whole_and_saved_running_state_only_while_it_fits(tmp_
     assert incoming["generation"] == 7 and incoming["left_on_device"] == ["second"]
     got = {str(p.relative_to(back)): p.read_bytes() for p in back.rglob("*") if p.is_file() and p.name != "queue.json"}
     assert got == kept
+    # a running item's saves are being written: they stay behind, whatever their size
+    assert gq.pack_state(live, out, limit_bytes=10**9, running={"first"})["left_on_device"] == ["first"]
     # an older state does not replace a newer one, unless forced
     state["generation"] = 3
     gq.save_state(live, state)
