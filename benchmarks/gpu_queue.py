@@ -72,6 +72,11 @@ PACK_INTERVAL_S = 60.0
 MAX_FAILURES = 2
 
 
+def words(command: str) -> tuple[str, ...]:
+    """A command line of the table, split at spaces (no argument of it has one)."""
+    return tuple(command.split())
+
+
 @dataclasses.dataclass(frozen=True)
 class Item:
     """One unit of GPU work: a command of this repository, run from its root with the device's Python.
@@ -135,22 +140,9 @@ class Group:
 # multipliers for every learner on tuning seeds 100-102, 10 reported seeds 0-9 (disjoint), one program per
 # learner (--tune-joint: 39 runs), 500 episodes (the paper: 5,000), 4 checkpointed segments a program.
 # When compare.py's flags change, change them here: every item's command is in this table.
-HUMANOID_COMPARISON = (
-    "experiments/compare.py",
-    "--preset",
-    "paper",
-    "--envs",
-    "Humanoid",
-    "--budget",
-    "Humanoid=500",
-    "--seeds",
-    "10",
-    "--tune-seeds",
-    "3",
-    "--tune-joint",
-    "--segments",
-    "4",
-    "--quiet",
+HUMANOID_COMPARISON = words(
+    "experiments/compare.py --preset paper --envs Humanoid --budget Humanoid=500 "
+    "--seeds 10 --tune-seeds 3 --tune-joint --segments 4 --quiet"
 )
 GROUPS = {
     "compare_humanoid": Group(
@@ -170,6 +162,21 @@ def _comparison(algo: str, estimate_s: float, first_save_s: float) -> Item:
     )
 
 
+def _time_to_500(algo: str, options: str, estimate_s: float) -> Item:
+    """16 seeds of ``algo`` (beta 0.5, 5.24M steps each, 20 evaluations) in one vmapped program, timed alone."""
+    return Item(
+        f"time-to-500-{algo}",
+        words(
+            f"benchmarks/time_to_return.py --algo {algo} --seeds 16 --beta 0.5 --total-steps 5242880 "
+            f"--num-logs 20 {options} --out {{out}}/time_to_500.json"
+        ),
+        resumable=False,
+        estimate_s=estimate_s,
+        exclusive=True,
+        summary=("time-to-return", "time_to_500.json"),
+    )
+
+
 # Estimates: one H100, from the stored calls (BENCHMARKS.md, 2026-12-13/16); the comparison's programs were
 # measured sharing the card, so theirs are upper bounds.
 ITEMS: tuple[Item, ...] = (
@@ -183,75 +190,15 @@ ITEMS: tuple[Item, ...] = (
     # (ii) time to an evaluation return of 500, RIS vmapping 16 seeds, brax PPO one run (brax's settings). At the
     # learners' default step sizes: the tuned ones come from (i), and the baselines need the comparison's
     # redesign (one evaluation protocol) before such a race is fair, so they wait for it.
-    Item(
-        "time-to-500-ris-off-pac",
-        (
-            "benchmarks/time_to_return.py",
-            "--seeds",
-            "16",
-            "--beta",
-            "0.5",
-            "--total-steps",
-            "5242880",
-            "--num-logs",
-            "20",
-            "--brax-ppo-steps",
-            "4000000",
-            "--brax-evals",
-            "16",
-            "--out",
-            "{out}/time_to_500.json",
-        ),
-        resumable=False,
-        estimate_s=380,
-        exclusive=True,
-        summary=("time-to-return", "time_to_500.json"),
-    ),
-    Item(
-        "time-to-500-ris-off-pnac",
-        (
-            "benchmarks/time_to_return.py",
-            "--algo",
-            "ris-off-pnac",
-            "--fisher-structure",
-            "unit",
-            "--seeds",
-            "16",
-            "--beta",
-            "0.5",
-            "--total-steps",
-            "5242880",
-            "--num-logs",
-            "20",
-            "--out",
-            "{out}/time_to_500.json",
-        ),
-        resumable=False,
-        estimate_s=330,
-        exclusive=True,
-        summary=("time-to-return", "time_to_500.json"),
-    ),
+    _time_to_500("ris-off-pac", "--brax-ppo-steps 4000000 --brax-evals 16", 380),
+    _time_to_500("ris-off-pnac", "--fisher-structure unit", 330),
     # (iii) the long Humanoid RIS-off-PNAC run with the square-root form (the runs that went non-finite with the
     # direct form: 8 at beta 1, 8 at beta 0, unit Fisher), then BENCHMARKS' GPU tables with the locked versions
     Item(
         "pnac-health-square-root",
-        (
-            "benchmarks/pnac_health.py",
-            "--env",
-            "Humanoid",
-            "--fisher-structure",
-            "unit",
-            "--betas",
-            "1",
-            "0",
-            "--seeds",
-            "8",
-            "--total-steps",
-            "2621440",
-            "--num-logs",
-            "40",
-            "--out",
-            "{out}/pnac_health.json",
+        words(
+            "benchmarks/pnac_health.py --env Humanoid --fisher-structure unit --betas 1 0 --seeds 8 "
+            "--total-steps 2621440 --num-logs 40 --out {out}/pnac_health.json"
         ),
         resumable=False,
         estimate_s=330,
@@ -259,21 +206,9 @@ ITEMS: tuple[Item, ...] = (
     ),
     Item(
         "throughput-humanoid",
-        (
-            "benchmarks/throughput.py",
-            "--part",
-            "gpu",
-            "--algos",
-            "ris-off-pac",
-            "ris-off-pnac",
-            "--gpu-updates",
-            "400",
-            "--brax-ppo-steps",
-            "3000000",
-            "--time-budget",
-            "330",
-            "--out",
-            "{out}/throughput_gpu.json",
+        words(
+            "benchmarks/throughput.py --part gpu --algos ris-off-pac ris-off-pnac --gpu-updates 400 "
+            "--brax-ppo-steps 3000000 --time-budget 330 --out {out}/throughput_gpu.json"
         ),
         resumable=False,
         estimate_s=480,
@@ -281,14 +216,9 @@ ITEMS: tuple[Item, ...] = (
     ),
     Item(
         "throughput-cartpole",
-        (
-            "benchmarks/throughput.py",
-            "--part",
-            "gpu-cartpole",
-            "--gpu-cartpole-updates",
-            "1000",
-            "--out",
-            "{out}/throughput_gpu_cartpole.json",
+        words(
+            "benchmarks/throughput.py --part gpu-cartpole --gpu-cartpole-updates 1000 "
+            "--out {out}/throughput_gpu_cartpole.json"
         ),
         resumable=False,
         estimate_s=150,
@@ -296,7 +226,7 @@ ITEMS: tuple[Item, ...] = (
     ),
     Item(
         "humanoid-env-speed",
-        ("benchmarks/humanoid_env_speed.py", "--out", "{out}"),
+        words("benchmarks/humanoid_env_speed.py --out {out}"),
         resumable=False,
         estimate_s=200,
         exclusive=True,

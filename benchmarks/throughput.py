@@ -325,7 +325,7 @@ def machine() -> dict[str, Any]:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--part", choices=("cpu", "gpu", "gpu-cartpole"), required=True)
     p.add_argument("--cpu-steps-per-run", type=int, default=32_768, help="env steps per training run (cpu part)")
@@ -350,7 +350,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--all", action="store_true", help="also time PNAC at batches above 1024 (slow on CPU)")
     p.add_argument("--repeats", type=int, default=1, help="steady-state calls timed per program; the fastest counts")
     p.add_argument("--out", type=Path, default=None, help="JSON output path")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
     global REPEATS
     REPEATS = args.repeats
     info = machine()

@@ -95,7 +95,7 @@ def ris_curve(args: argparse.Namespace) -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="Humanoid")
     p.add_argument("--num-envs", type=int, default=256)
@@ -110,7 +110,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--brax-ppo-steps", type=int, default=0, help="0: no brax PPO run")
     p.add_argument("--brax-evals", type=int, default=20)
     p.add_argument("--out", type=Path, default=Path("results/time_to_return.json"))
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
     result = {"argv": sys.argv, "machine": throughput.machine(), "target": args.target, "ris": ris_curve(args)}
     if args.brax_ppo_steps > 0:
         ppo = throughput.brax_ppo(args.brax_ppo_steps, num_evals=args.brax_evals)
