@@ -242,7 +242,8 @@ def gpu_part(args: argparse.Namespace) -> list[dict[str, Any]]:
             if args.brax_ppo_steps > 0:
                 rows.append(brax_ppo(args.brax_ppo_steps))
             continue
-        rows += limit_and_learners("gpu", humanoid_config(total_steps=args.gpu_updates * 256), runs, ["ris-off-pac"])
+        config = humanoid_config(total_steps=args.gpu_updates * 256)
+        rows += limit_and_learners("gpu", config, runs, args.algos or ["ris-off-pac"])
     return rows
 
 
@@ -324,7 +325,7 @@ def machine() -> dict[str, Any]:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--part", choices=("cpu", "gpu", "gpu-cartpole"), required=True)
     p.add_argument("--cpu-steps-per-run", type=int, default=32_768, help="env steps per training run (cpu part)")
@@ -334,7 +335,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--time-budget", type=float, default=420.0, help="seconds after which no new gpu measurement starts")
     p.add_argument("--gpu-cartpole-updates", type=int, default=2000, help="updates per run (gpu-cartpole part)")
-    p.add_argument("--algos", nargs="+", default=None, help="learners to time in the gpu-cartpole part (default both)")
+    p.add_argument(
+        "--algos",
+        nargs="+",
+        default=None,
+        help="learners to time in the gpu parts (default: both in gpu-cartpole, ris-off-pac in gpu)",
+    )
     p.add_argument(
         "--layouts",
         nargs="+",
@@ -344,7 +350,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--all", action="store_true", help="also time PNAC at batches above 1024 (slow on CPU)")
     p.add_argument("--repeats", type=int, default=1, help="steady-state calls timed per program; the fastest counts")
     p.add_argument("--out", type=Path, default=None, help="JSON output path")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
     global REPEATS
     REPEATS = args.repeats
     info = machine()
