@@ -141,8 +141,8 @@ class Group:
 # learner (--tune-joint: 39 runs), 500 episodes (the paper: 5,000), 4 checkpointed segments a program.
 # When compare.py's flags change, change them here: every item's command is in this table.
 HUMANOID_COMPARISON = words(
-    "experiments/compare.py --preset paper --envs Humanoid --budget Humanoid=500 "
-    "--seeds 10 --tune-seeds 3 --tune-joint --segments 4 --quiet"
+    "experiments/compare.py --preset paper --tasks Humanoid --episodes Humanoid=500 "
+    "--seeds 0 1 2 3 4 5 6 7 8 9 --tune-seeds 100 101 102 --tune-joint --segments 4 --quiet"
 )
 GROUPS = {
     "compare_humanoid": Group(

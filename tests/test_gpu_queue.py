@@ -203,8 +203,8 @@ def test_a_warm_machine_keeps_its_own_state_and_a_fresh_one_takes_the_carried(tm
 
 # --------------------------------------------------------------------------- end to end
 
-TINY = ["--envs", "CartPole-v0", "--budget", "30", "--seeds", "2", "--num-logs", "6", "--segments", "6"]
-TINY += ["--eval-episodes", "1", "--bootstrap-reps", "50", "--tune", "off", "--quiet"]
+TINY = "--tasks CartPole-v0 --episodes CartPole-v0=30 --seeds 0 1 --num-logs 6 --segments 6".split()
+TINY += "--eval-episodes 1 --bootstrap-reps 50 --no-tune --quiet".split()
 ITEM = gq.Item(
     "cartpole-pac",
     ("experiments/compare.py", *TINY, "--algos", "ris-off-pac", "--out", "{out}"),
