@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import script_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -140,23 +141,29 @@ def test_q_estimators_small(tmp_path):
     assert "verdict (uniform)" in (out / "summary.md").read_text()
 
 
-@pytest.mark.parametrize(
-    "script,args,message",
-    [
-        ("variance_vs_beta.py", ["--betas", "1.5"], "betas=(1.5,)"),
-        ("variance_vs_beta.py", ["--betas", "0.2", "0.2"], "duplicates"),
-        ("variance_vs_beta.py", ["--samples", "1"], "samples=1"),
-        ("variance_vs_beta.py", ["--samples", "x"], "--samples"),
-        ("q_estimators.py", ["--mdps", "0"], "mdps=0"),
-        ("q_estimators.py", ["--episodes", "150", "--chunk", "100"], "chunk=100"),
-        ("q_estimators.py", ["--termination-prob", "0"], "termination_prob=0"),
-        ("q_estimators.py", ["--forms", "smooth"], "forms=('smooth',)"),
+BAD_OPTIONS = {
+    "variance_vs_beta.py": [
+        (["--betas", "1.5"], "betas=(1.5,)"),
+        (["--betas", "0.2", "0.2"], "duplicates"),
+        (["--samples", "1"], "samples=1"),
+        (["--samples", "x"], "--samples"),
     ],
-)
-def test_bad_options_exit_2_with_one_message(tmp_path, script, args, message):
-    result = _run(script, "--out", str(tmp_path / "x"), *args, expect=2)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], result.stderr
+    "q_estimators.py": [
+        (["--mdps", "0"], "mdps=0"),
+        (["--episodes", "150", "--chunk", "100"], "chunk=100"),
+        (["--termination-prob", "0"], "termination_prob=0"),
+        (["--forms", "smooth"], "forms=('smooth',)"),
+    ],
+}
+
+
+@pytest.mark.parametrize("script", list(BAD_OPTIONS))
+def test_bad_options_exit_2_with_one_message(tmp_path, script):
+    cases = BAD_OPTIONS[script]
+    results = script_errors.bad_option_results(script, [["--out", str(tmp_path / "x"), *args] for args, _ in cases])
+    for (args, message), (status, err) in zip(cases, results):
+        lines = err.strip().splitlines()
+        assert status == 2 and len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], (args, err)
     assert not (tmp_path / "x").exists()
 
 

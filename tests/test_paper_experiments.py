@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import script_errors
 import stop_signal
 
 from ris_jax.paper.simulations import group_stats, summary_table
@@ -197,25 +198,28 @@ def test_stable_learning_files_and_numbers(outputs):
             )
 
 
-@pytest.mark.parametrize(
-    "script,args,needle",
-    [
-        ("gap_factor.py", ["--seeds", "1"], "--seeds"),
-        ("gap_factor.py", ["--gaps", "0", "1.5"], "--gaps"),
-        ("gap_factor.py", ["--num-logs", "4", "--segments", "3"], "segments=3"),
-        ("gap_factor.py", ["--actor-lr", "-1"], "actor_lr"),
-        ("stable_learning.py", ["--betas", "0.2", "0.2"], "duplicates"),
-        ("stable_learning.py", ["--env-overrides", "num_torques=1"], "num_torques"),
-        ("stable_learning.py", ["--fisher-structure", "diagonal"], "fisher_structure"),
+BAD_OPTIONS = {
+    "gap_factor.py": [
+        (["--seeds", "1"], "--seeds"),
+        (["--gaps", "0", "1.5"], "--gaps"),
+        (["--num-logs", "4", "--segments", "3"], "segments=3"),
+        (["--actor-lr", "-1"], "actor_lr"),
     ],
-)
-def test_bad_options_exit_2_with_one_line(tmp_path, script, args, needle):
-    proc = subprocess.run(
-        _script(script, "--out", str(tmp_path / "x"), *args), cwd=ROOT, capture_output=True, text=True, timeout=120
-    )
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], proc.stderr
+    "stable_learning.py": [
+        (["--betas", "0.2", "0.2"], "duplicates"),
+        (["--env-overrides", "num_torques=1"], "num_torques"),
+        (["--fisher-structure", "diagonal"], "fisher_structure"),
+    ],
+}
+
+
+@pytest.mark.parametrize("script", list(BAD_OPTIONS))
+def test_bad_options_exit_2_with_one_line(tmp_path, script):
+    cases = BAD_OPTIONS[script]
+    results = script_errors.bad_option_results(script, [["--out", str(tmp_path / "x"), *args] for args, _ in cases])
+    for (args, needle), (status, err) in zip(cases, results):
+        lines = err.strip().splitlines()
+        assert status == 2 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], (args, err)
     assert not (tmp_path / "x").exists()
 
 
