@@ -31,7 +31,8 @@ import time
 import jax
 import numpy as np
 
-from ris_jax.baselines import BASELINES, A2CConfig, PPOConfig, SACConfig
+from ris_jax import registry
+from ris_jax.baselines import A2CConfig, PPOConfig, SACConfig
 
 # name -> (learner, config, threshold). num_logs divides each run into whole
 # chunks (PPO: 976 updates of 512 steps = 61 x 16), evaluated at every chunk end.
@@ -55,10 +56,9 @@ def machine() -> dict:
 
 def run_anchor(name: str, seeds: int, seed: int) -> dict:
     learner, config, threshold = ANCHORS[name]
-    _, make_train = BASELINES[learner]
     keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
     start = time.time()
-    compiled = jax.jit(jax.vmap(make_train(config))).lower(keys).compile()
+    compiled = jax.jit(jax.vmap(registry.make_train(config))).lower(keys).compile()
     compile_s = time.time() - start
     start = time.time()
     _, metrics = compiled(keys)

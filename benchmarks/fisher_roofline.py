@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         env="CartPole-v1", num_envs=args.num_envs, num_logs=2, eval_episodes=1, total_steps=args.steps_per_run
     )
     model = build_model(config)
-    actor_params = model.actor.init(jax.random.PRNGKey(0), jnp.zeros((model.obs_dim,)))
+    actor_params = model.actor.init(jax.random.PRNGKey(0), jnp.zeros((model.environment.obs_dim,)))
     params = sum(leaf.size for leaf in jax.tree.leaves(actor_params))
     batch = args.runs * args.num_envs
 

@@ -32,14 +32,14 @@ import jax
 import numpy as np
 
 from ris_jax import grid as grid_lib
-from ris_jax import live
+from ris_jax import live, registry
 from ris_jax.sweep import DEFAULT_SWEEP
 
 
 def one_call(grid: grid_lib.Grid, chunks: int):
     """``(compile seconds, run)``: ``run()`` times the ``chunks`` chunks as one compiled call on fresh states."""
     program, inputs = grid_lib.grid_program(grid)
-    learner = grid_lib.learner_for(grid.config)
+    learner = registry.make_learner(grid.config)
     # As the segment program was: states donated, sharded as the grid's.
     whole = jax.jit(
         jax.vmap(lambda s: learner.run(s, chunks, 0)),

@@ -67,9 +67,9 @@ def _act_and_step(model: train.Model, key: jax.Array, env_state: Any, logits: ja
     env_keys, uniforms = train._step_randomness(step_key, n, behaviour.MIXTURE_UNIFORMS + dist.num_uniforms)
     actions = jax.vmap(behaviour.mixture_sample, in_axes=(None, 0, None, 0))(dist, logits, gap, uniforms)
     log_b = jax.vmap(behaviour.mixture_log_prob, in_axes=(None, 0, 0, None))(dist, logits, actions, gap)
-    next_obs, env_state, reward, terminated, _, info = jax.vmap(model.train_env.step, in_axes=(0, 0, 0, None))(
-        env_keys, env_state, actions, model.env_params
-    )
+    next_obs, env_state, reward, terminated, _, info = jax.vmap(
+        model.environment.train_env.step, in_axes=(0, 0, 0, None)
+    )(env_keys, env_state, actions, model.environment.params)
     discount = jax.vmap(losses.discount_from_flags, in_axes=(0, None))(terminated, model.config.gamma)
     return key, actions, jax.lax.stop_gradient(log_b), next_obs, env_state, reward, discount, info["final_observation"]
 
@@ -77,7 +77,7 @@ def _act_and_step(model: train.Model, key: jax.Array, env_state: Any, logits: ja
 def library_update_run(config: TrainConfig) -> Callable:
     """``run(key, beta) -> (actor params, critic params)`` after the library's ``update`` in one scan, nothing else kept."""
     learner = train.make_learner(config)
-    model = learner.model
+    model = learner.pieces["model"]
 
     def step(carry: tuple[train.RunState, jax.Array]) -> tuple[train.RunState, jax.Array]:
         rs, key = carry
@@ -189,7 +189,7 @@ def fused_gradient_written_out(model: train.Model, p: dict[str, jax.Array], batc
 def fused_run(config: TrainConfig, written_out: bool) -> Callable:
     """``run(key, beta) -> final parameters``: actor and critic as one network, one backward pass, one Adam."""
     learner = train.make_learner(config)
-    model = learner.model
+    model = learner.pieces["model"]
     adam = optax.scale_by_adam()  # optax.adam's moments and bias correction; the rates are applied per entry
     gradient = fused_gradient_written_out if written_out else fused_gradient_autodiff
 
@@ -221,11 +221,11 @@ def check_written_out_gradient(config: TrainConfig) -> float:
     """Largest |written-out - jax.grad| over a batch of random transitions; raises if above float32 rounding."""
     model = train.build_model(config)
     keys = jax.random.split(jax.random.PRNGKey(0), 8)
-    actor = model.actor.init(keys[0], jnp.zeros((model.obs_dim,)))
-    p = fused_params(actor, model.critic.init(keys[1], jnp.zeros((model.obs_dim,))))
+    actor = model.actor.init(keys[0], jnp.zeros((model.environment.obs_dim,)))
+    p = fused_params(actor, model.critic.init(keys[1], jnp.zeros((model.environment.obs_dim,))))
     n = config.num_envs
     batch = FusedBatch(
-        obs=jax.random.normal(keys[2], (n, model.obs_dim)),
+        obs=jax.random.normal(keys[2], (n, model.environment.obs_dim)),
         actions=jax.random.randint(keys[3], (n,), 0, model.dist.num_actions),
         log_b=jnp.log(jax.random.uniform(keys[4], (n,), minval=0.1, maxval=0.9)),
         reward=jnp.ones((n,)),

@@ -56,8 +56,8 @@ def _argument(field: dataclasses.Field, hint: Any, default: Any) -> dict[str, An
         keywords.update(type=item, nargs="+", metavar={int: "N", float: "X", str: "NAME"}[item])
     elif hint == tuple[tuple[str, Any], ...]:
         keywords.update(type=_pair, nargs="+", metavar="FIELD=VALUE")
-    elif hint == int | None:
-        keywords.update(type=int, metavar="N")
+    elif hint in (int | None, float | None):  # None only as the default: a flag gives a number
+        keywords.update(type=typing.get_args(hint)[0], metavar={int: "N", float: "X"}[typing.get_args(hint)[0]])
     elif hint in (int, float, str):
         keywords.update(type=hint, metavar="{" + ",".join(map(str, choices)) + "}" if choices else None)
     else:

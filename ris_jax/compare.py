@@ -96,7 +96,6 @@ from ris_jax.comparison_tasks import (  # noqa: F401  (the comparison's data, re
     Task,
     env_info,
 )
-from ris_jax.config import TrainConfig
 from ris_jax.errors import ConfigError
 
 TESTED_ALGOS = tuple(a for a in ALGORITHMS if ALGORITHMS[a].uses_beta)
@@ -147,11 +146,9 @@ FAST_OVERRIDES = tuple(Override(t, f, v, source="fast CPU preset") for t, f, v i
 
 
 def _config_class(algo: str) -> type:
-    if ALGORITHMS[algo].family == "ris":
-        return TrainConfig
-    from ris_jax.baselines import BASELINES
+    from ris_jax import registry
 
-    return BASELINES[ALGORITHMS[algo].learner][0]
+    return registry.by_name(ALGORITHMS[algo].learner).config_class
 
 
 def _parse_value(text: str, default: Any, field: str) -> Any:
@@ -409,9 +406,10 @@ class Run:
 
     def step_sizes(self) -> dict[str, float]:
         """The actor's and critic's step sizes of this run (the defaults times ``step_scale``)."""
+        from ris_jax import registry
+
         scale = 1.0 if self.step_scale is None else self.step_scale
-        fields = ("learning_rate",) if hasattr(self.config, "learning_rate") else ("actor_lr", "critic_lr")
-        return {f: getattr(self.config, f) * scale for f in fields}
+        return {f: value * scale for f, value in registry.step_sizes(self.config).items()}
 
 
 def _jsonable(obj: Any) -> Any:

@@ -5,9 +5,9 @@ run. Its ``static`` fields fix the compiled program (env, widths, step
 counts, modes); its ``traced`` fields (beta, gap, learning rates, the Fisher
 rate and damping) enter the program as float32 values, gathered in
 ``HyperParams``, so ``jax.vmap`` over any of them needs no recompilation
-(``ris_jax.grid``). Each traced field is declared once, here: ``HyperParams``
-is built from them, and its values are the config's unless a grid axis
-replaces them.
+(``ris_jax.grid``). ``HyperParams`` has one leaf per traced field, in the
+same order (checked at import); its values are the config's unless a grid
+axis replaces them.
 
 A ``TrainConfig`` is validated once, at construction (``__post_init__``):
 every check raises ``ConfigError`` (a ``ValueError``) naming the field, the
@@ -17,18 +17,19 @@ bad value and what is allowed, before anything is compiled.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
+from collections.abc import Mapping
 from typing import Any
 
 import flax.struct
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ris_jax.behaviour import BEHAVIOUR_MODES
 from ris_jax.errors import ConfigError
 from ris_jax.fields import (
     RunFields,
-    check_fields,
     check_flag,
     check_non_negative,
     check_positive,
@@ -45,22 +46,18 @@ from ris_jax.natural_gradient import STRUCTURES as FISHER_STRUCTURES
 from ris_jax.networks import ACTIVATIONS
 from ris_jax.weights import WEIGHT_FORMS, WEIGHT_KINDS
 
-__all__ = ["ConfigError", "HyperParams", "TRACED_FIELDS", "TrainConfig", "check_traced", "config_to_dict"]
+__all__ = [
+    "ConfigError",
+    "HyperParams",
+    "STEP_SIZES",
+    "TRACED_FIELDS",
+    "TrainConfig",
+    "check_traced",
+    "config_to_dict",
+]
 
 ALGORITHMS = ("ris-off-pac", "ris-off-pnac")
 ACTOR_OPTIMIZERS = ("adam", "sgd")
-
-
-@functools.lru_cache(maxsize=64)
-def _env_problem(env: str, overrides: tuple[tuple[str, Any], ...]) -> str | None:
-    """Why ``envs.make(env, **overrides)`` fails, or None; cached, as building Humanoid takes seconds."""
-    import envs
-
-    try:
-        envs.make(env, **dict(overrides))
-    except (TypeError, ValueError) as err:
-        return str(err)
-    return None
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
@@ -137,15 +134,12 @@ class TrainConfig(RunFields):
     normalize_observations: bool = static(False, "running mean/std normalisation of observations", check=check_flag)
 
     def __post_init__(self):
-        check_fields(self)
+        super().__post_init__()
         if self.updates_per_log < 1:
             raise ConfigError(
                 f"total_steps={self.total_steps} is too small for num_envs={self.num_envs} and "
                 f"num_logs={self.num_logs}; it must be at least num_envs * num_logs = {self.num_envs * self.num_logs}"
             )
-        problem = _env_problem(self.env, self.env_overrides)
-        if problem is not None:
-            raise ConfigError(f"env_overrides={self.env_overrides!r} is not allowed for env={self.env!r}: {problem}")
 
     @property
     def num_updates(self) -> int:
@@ -162,7 +156,19 @@ class TrainConfig(RunFields):
         return self.updates_per_log * self.num_logs * self.num_envs
 
     def hyperparams(self, **overrides: Any) -> HyperParams:
-        """The traced fields as float32 ``HyperParams``, with ``overrides`` (e.g. ``beta=0.3``)."""
+        """The traced fields as float32 ``HyperParams``, with ``overrides`` (e.g. ``beta=0.3``).
+
+        A concrete override (a number or an array of numbers) must be allowed
+        for its field, else ``ConfigError`` names the field and the value; a
+        traced one (inside ``jax.vmap``/``jit``) cannot be looked at here, so
+        it is the caller's to check (``ris_jax.grid.Grid`` checks its axes).
+        """
+        for name, value in overrides.items():
+            if name not in TRACED_FIELDS:
+                raise ConfigError(f"hyperparams: {name!r} is not a traced field; choose from {list(TRACED_FIELDS)}")
+            if not isinstance(value, jax.core.Tracer):
+                for number in np.asarray(value).reshape(-1).tolist():
+                    check_value(TrainConfig, name, number)
         values = {name: getattr(self, name) for name in TRACED_FIELDS}
         values.update(overrides)
         return HyperParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
@@ -176,18 +182,45 @@ def check_traced(name: str, value: Any, field: str | None = None) -> None:
     check_value(TrainConfig, name, value, field)
 
 
-# The traced values of one run (or, with a leading axis, of many): a pytree with one leaf per traced
-# field of TrainConfig, built from those fields so that each is declared once.
-HyperParams = flax.struct.dataclass(
-    type(
-        "HyperParams",
-        (),
-        {
-            "__module__": __name__,
-            "__doc__": "The traced values of a run, one leaf per traced field of ``TrainConfig``: "
-            + ", ".join(TRACED_FIELDS)
-            + ".",
-            "__annotations__": dict.fromkeys(TRACED_FIELDS, "Any"),
-        },
-    )
-)
+STEP_SIZES = ("actor_lr", "critic_lr")
+"""The traced fields that a grid's ``step_scale`` multiplies (``ris_jax.grid.STEP_SCALE``)."""
+
+
+@flax.struct.dataclass
+class HyperParams:
+    """The traced values of a run (or, with a leading ``[num_runs]`` axis, of many): one float32 leaf per
+    traced field of ``TrainConfig``, in its order."""
+
+    beta: Any
+    gap: Any
+    actor_lr: Any
+    critic_lr: Any
+    behaviour_lr: Any
+    fisher_lr: Any
+    fisher_damping: Any
+
+    @classmethod
+    def for_runs(
+        cls,
+        config: TrainConfig,
+        num_runs: int | None = None,
+        values: Mapping[str, Any] | None = None,
+        step_scale: Any = None,
+    ) -> HyperParams:
+        """The hyperparameters of ``num_runs`` runs of ``config`` (None: one run, scalar leaves).
+
+        ``values``: ``{field: [num_runs] float32}`` replacing the config's values
+        (a grid's axes, checked by the grid); ``step_scale`` (``[num_runs]``)
+        multiplies the ``STEP_SIZES``.
+        """
+        hyper = config.hyperparams()
+        if num_runs is not None:
+            hyper = jax.tree.map(lambda leaf: jnp.full((num_runs,), leaf), hyper)
+        hyper = hyper.replace(**{k: jnp.asarray(v, jnp.float32) for k, v in (values or {}).items()})
+        if step_scale is None:
+            return hyper
+        return hyper.replace(**{name: step_scale * getattr(hyper, name) for name in STEP_SIZES})
+
+
+if tuple(field.name for field in dataclasses.fields(HyperParams)) != TRACED_FIELDS:
+    raise TypeError(f"HyperParams must have one leaf per traced field of TrainConfig: {TRACED_FIELDS}")

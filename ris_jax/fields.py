@@ -13,12 +13,13 @@ A config of the library is a frozen dataclass whose fields are declared with
 - ``check``: ``check(name, value)`` raising ``ConfigError`` naming the field,
   the value and what is allowed; ``choices``, when the field is one of a few names.
 
-``check_fields(config)`` runs every field's check: configs call it from
-``__post_init__``, so a config that exists is valid and nothing is validated twice.
-
-``RunFields`` declares the fields every learner's config has (environment,
-budget, networks, logging) once; a config subclasses it and changes a default
-with ``redefault``.
+``check_fields(config)`` runs every field's check. ``RunFields`` declares
+the fields every learner's config has (environment, budget, networks,
+logging) once; its ``__post_init__`` runs every field's check and builds the
+environment (``ris_jax.environment``, the one check of ``env`` and
+``env_overrides``), so a config that exists is valid and nothing is
+validated twice. A config subclasses it, changes a default with
+``redefault`` and adds its checks across fields after ``super().__post_init__()``.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from ris_jax.environment import Environment, environment
 from ris_jax.errors import ConfigError
 from ris_jax.networks import ACTIVATIONS
 
@@ -49,6 +51,11 @@ def check_positive_int(field: str, value: Any) -> None:
     check_positive(field, value, integer=True)
 
 
+def check_non_negative_int(field: str, value: Any) -> None:
+    if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+        raise ConfigError(f"{field}={value!r} is not allowed; it must be an integer >= 0")
+
+
 def check_non_negative(field: str, value: Any) -> None:
     if not (is_finite_number(value) and value >= 0):
         raise ConfigError(f"{field}={value!r} is not allowed; it must be a finite number >= 0")
@@ -64,6 +71,15 @@ def check_unit_interval(field: str, value: Any, *, open_left: bool = False, open
 
 def check_unit_interval_open_right(field: str, value: Any) -> None:
     check_unit_interval(field, value, open_right=True)
+
+
+def check_unit_interval_open_left(field: str, value: Any) -> None:
+    check_unit_interval(field, value, open_left=True)
+
+
+def check_finite_or_none(field: str, value: Any) -> None:
+    if value is not None and not is_finite_number(value):
+        raise ConfigError(f"{field}={value!r} is not allowed; it must be a finite number or None")
 
 
 def check_choice(field: str, value: Any, allowed: tuple[Any, ...]) -> None:
@@ -109,13 +125,6 @@ def names_from(allowed: tuple[str, ...]) -> Check:
             raise ConfigError(f"{field}={value!r} is not allowed; it has duplicates (each name once)")
 
     return check
-
-
-def check_env(field: str, value: Any) -> None:
-    import envs  # local: envs imports nothing of ris_jax, keep the dependency one-way
-
-    if value not in envs.registered():
-        raise ConfigError(f"{field}={value!r} is not known; choose one of {list(envs.registered())}")
 
 
 def _field(default: Any, help: str, traced: bool, check: Check | None, choices: tuple[Any, ...] | None):
@@ -167,7 +176,8 @@ def redefault(base: type, name: str, default: Any, help: str | None = None):
 class RunFields:
     """The fields every learner's config has; each field's ``help`` says what it is."""
 
-    env: str = static("CartPole-v1", "environment name (envs.registered() lists them)", check=check_env)
+    # env and env_overrides are checked together, by building the environment (__post_init__).
+    env: str = static("CartPole-v1", "environment name (envs.registered() lists them)")
     env_overrides: tuple[tuple[str, Any], ...] = static(
         (), "FIELD=VALUE pairs replacing fields of the environment's params", check=check_pairs
     )
@@ -185,3 +195,12 @@ class RunFields:
     recent_episodes: int = static(
         100, "size of the record of the last finished training episodes", check=check_positive_int
     )
+
+    def __post_init__(self):
+        check_fields(self)
+        environment(self.env, self.env_overrides)
+
+    @property
+    def environment(self) -> Environment:
+        """The built environment of ``env`` with ``env_overrides`` (``ris_jax.environment``; cached)."""
+        return environment(self.env, self.env_overrides)

@@ -50,10 +50,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ris_jax import loop, policy_io, store
-from ris_jax.config import TRACED_FIELDS, ConfigError, HyperParams, TrainConfig, check_traced, config_to_dict
-from ris_jax.fields import static
-from ris_jax.train import make_learner
+from ris_jax import loop, policy_io, registry, store
+from ris_jax.config import ConfigError, config_to_dict
+from ris_jax.fields import check_value, static
 
 RESULT_FORMAT_VERSION = 3
 
@@ -67,7 +66,8 @@ class Grid:
     """Runs of one configuration over traced axes x seeds.
 
     Attributes:
-      config: the static configuration (and the defaults of the traced fields not on an axis).
+      config: a registered learner's config (``ris_jax.registry``): the static configuration, and the
+        defaults of the traced fields not on an axis.
       axes: ``{field: values}`` (a mapping or pairs), each field of ``HyperParams`` or ``STEP_SCALE``, each
         value once.
       seeds: seeds per group (``0 .. seeds-1``), or the seeds themselves (a tuple).
@@ -77,7 +77,7 @@ class Grid:
       seed_name: the name of the seed column in the results (``seed``; ``sim`` for simulations).
     """
 
-    config: TrainConfig
+    config: Any
     axes: Any
     seeds: int = static(1, "seeds per grid point (seeds 0 .. N-1, the same keys at every point)")
     key_seed: int | None = static(
@@ -92,7 +92,7 @@ class Grid:
 
     def __post_init__(self):
         pairs = tuple(self.axes.items()) if isinstance(self.axes, Mapping) else tuple(self.axes)
-        fields = [*(TRACED_FIELDS if isinstance(self.config, TrainConfig) else ()), STEP_SCALE]
+        fields = [*registry.traced_fields(self.config), STEP_SCALE]
         for name, values in pairs:
             if name not in fields:
                 raise ConfigError(f"axes: {name!r} is not a traced field; choose from {fields}")
@@ -102,7 +102,7 @@ class Grid:
                 if not isinstance(value, numbers.Real) or isinstance(value, bool):
                     raise ConfigError(f"{name}s[{i}]={value!r} is not allowed; it must be a number")
                 if name != STEP_SCALE:
-                    check_traced(name, float(value), field=f"{name}s[{i}]")
+                    check_value(type(self.config), name, float(value), f"{name}s[{i}]")
                 elif not (math.isfinite(value) and value > 0):
                     raise ConfigError(f"{name}s[{i}]={value!r} is not allowed; it must be a positive finite number")
         names = [name for name, _ in pairs]
@@ -168,24 +168,17 @@ class Grid:
             return jax.vmap(jax.random.PRNGKey)(jnp.asarray(self.run_seeds()))
         return jnp.tile(jax.random.split(jax.random.PRNGKey(self.key_seed), self.seeds), (len(self.groups), 1))
 
-    def hyper(self) -> HyperParams | loop.StepScale | None:
+    def hyper(self) -> Any:
         """The traced hyperparameters, ``[num_runs]`` leaves: the axis values, the config's defaults elsewhere.
 
-        ``HyperParams`` for the RIS learners (a ``STEP_SCALE`` axis multiplies
-        ``actor_lr`` and ``critic_lr``); for the baselines ``loop.StepScale`` with
-        a ``STEP_SCALE`` axis, else None (their step sizes as configured).
+        The learner's hyperparameter type (``ris_jax.registry``): ``HyperParams``
+        for the RIS learners (a ``STEP_SCALE`` axis multiplies ``actor_lr`` and
+        ``critic_lr``); for the baselines ``loop.StepScale`` with a ``STEP_SCALE``
+        axis, else None (their step sizes as configured).
         """
         scales = jnp.asarray(self.run_values(STEP_SCALE)) if STEP_SCALE in dict(self.axes) else None
-        if not isinstance(self.config, TrainConfig):
-            return None if scales is None else loop.StepScale(step_scale=scales)
         values = {name: self.run_values(name) for name, _ in self.axes if name != STEP_SCALE}
-        base = self.config.hyperparams(**{name: 0.0 for name in values})
-        hyper = jax.tree.map(lambda leaf: jnp.full((self.num_runs,), leaf), base).replace(
-            **{k: jnp.asarray(v, jnp.float32) for k, v in values.items()}
-        )
-        if scales is None:
-            return hyper
-        return hyper.replace(actor_lr=scales * hyper.actor_lr, critic_lr=scales * hyper.critic_lr)
+        return registry.hyper(self.config, self.num_runs, values, scales)
 
     def fingerprint(self) -> dict[str, Any]:
         """Everything that determines the results (compared on resume)."""
@@ -211,7 +204,7 @@ class GridProgram(NamedTuple):
     ``init(keys, hyper) -> states``, ``run_chunk(states, chunk) -> (states, metrics)``
     (ONE logging chunk; ``chunk`` = chunks already run, an int32 scalar; donates
     its states), ``summarize(states) -> metrics`` and ``policy(states) ->
-    policies`` (None for a learner without ``policy``: the baselines), all over
+    policies`` (None for a learner without ``Learner.policy``: the baselines), all over
     the leading runs axis, sharded as ``sharding``.
     """
 
@@ -223,21 +216,9 @@ class GridProgram(NamedTuple):
     policy: Callable[[Any], Any] | None
 
 
-def learner_for(config: Any) -> Any:
-    """The ``ris_jax.loop.Learner`` of a config: a ``TrainConfig`` (RIS) or a baseline's config."""
-    if isinstance(config, TrainConfig):
-        return make_learner(config)
-    from ris_jax import baselines
-
-    for config_class, _ in baselines.BASELINES.values():
-        if isinstance(config, config_class):
-            return getattr(baselines, type(config).__module__.rsplit(".", 1)[-1]).make_agent(config).learner
-    raise ConfigError(f"config of type {type(config).__name__} is no learner's config")
-
-
 @functools.lru_cache(maxsize=16)
 def _program(config: Any, devices: tuple[Any, ...]) -> GridProgram:
-    learner = learner_for(config)
+    learner = registry.make_learner(config)
     sharding = NamedSharding(run_mesh(devices), PartitionSpec("runs"))
     init = jax.jit(jax.vmap(learner.init), out_shardings=sharding)
     # ``chunk`` (chunks already run) is one unbatched scalar for all runs. One chunk per call gives the
@@ -250,7 +231,7 @@ def _program(config: Any, devices: tuple[Any, ...]) -> GridProgram:
         donate_argnums=0,
     )
     summarize = jax.jit(jax.vmap(learner.summary))
-    policy = jax.jit(jax.vmap(learner.policy)) if hasattr(learner, "policy") else None
+    policy = None if learner.policy is None else jax.jit(jax.vmap(learner.policy))
     return GridProgram(init, run_chunk, summarize, sharding, learner.updates_per_chunk, policy)
 
 
@@ -268,7 +249,7 @@ def _chunk_executable(config: Any, devices: tuple[Any, ...], padded_runs: int) -
 @functools.lru_cache(maxsize=16)
 def chunk_metric_names(config: Any) -> tuple[str, ...]:
     """The names of the per-chunk metrics of ``config``'s learner (a run's other results are whole-run)."""
-    learner = learner_for(config)
+    learner = registry.make_learner(config)
     hyper = Grid(config, {}, 1).hyper()
     one_hyper = None if hyper is None else jax.tree.map(lambda x: x[0], hyper)
     shapes = jax.eval_shape(lambda k: learner.run(learner.init(k, one_hyper), 1, 0)[1], jax.random.PRNGKey(0))
@@ -298,10 +279,10 @@ def _whole_run_executable(config: Any, num_runs: int, axes: bool) -> Any:
     Called as ``executable(keys)`` when the grid has no ``axes`` (the config's
     hyperparameters are constants of the program), else ``executable(keys, hyper)``.
     """
-    train = loop.train_of(learner_for(config))
+    train = loop.train_of(registry.make_learner(config))
     keys = jax.ShapeDtypeStruct((num_runs, 2), jnp.uint32)
     if not axes:
-        constant = config.hyperparams() if isinstance(config, TrainConfig) else None
+        constant = registry.hyper(config)
         # The metrics only: the states are not copied out of the program.
         return jax.jit(jax.vmap(lambda key: train(key, constant)[1])).lower(keys).compile()
     hyper = jax.eval_shape(Grid(config, {STEP_SCALE: (1.0,)}, num_runs).hyper)

@@ -12,7 +12,12 @@ Every learner of the library is a ``Learner``:
   of chunks already run, an unbatched int32 even under ``jax.vmap`` over runs;
   ``metrics`` have a leading ``[num_chunks]`` axis;
 - ``summary(state) -> metrics``: the whole-run records (the last finished
-  episodes, the first non-finite update).
+  episodes, the first non-finite update);
+- ``evaluate(state, key) -> (returns, lengths)``: the evaluation that closes
+  every chunk; and, where the learner offers them, ``policy(state)`` (what
+  acting needs, what ``ris_jax.policy_io`` saves), ``act(policy, key, obs)``
+  and ``pieces``, the parts of its update callable alone (networks,
+  optimizers, losses; the transition tests check them).
 
 so that ``train(key, hyper) = run(init(key, hyper), num_logs, 0)`` plus the
 summary is the whole run, and a grid (``ris_jax.grid``) can stop after any
@@ -23,14 +28,16 @@ counter must read after each chunk.
 ``chunked(...)`` builds this contract, for the RIS learners (``ris_jax.train``)
 and the baselines (``ris_jax.baselines``) alike, from a learner's
 ``update(learner, key, index)``, ``evaluate(learner, key)`` and the parts of
-its state whose non-finite entries are counted. The loop owns the key
+its state whose non-finite entries are counted. ``ris_jax.registry`` maps
+each config class to its learner. The loop owns the key
 schedule, the episode records, the non-finite records and the chunk
 statistics (``ChunkStats``: running reductions, no per-update stack).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from typing import Any, NamedTuple
 
 import chex
@@ -51,6 +58,16 @@ class StepScale:
     """The traced hyperparameter of a baseline: ``step_scale`` multiplies its actor's and critic's step sizes."""
 
     step_scale: Any
+
+    @classmethod
+    def for_runs(
+        cls, config: Any, num_runs: int | None = None, values: Mapping[str, Any] | None = None, step_scale: Any = None
+    ) -> StepScale | None:
+        """The traced input of a baseline's runs: ``step_scale`` (``[num_runs]``), or None (its step sizes as
+        configured). A baseline has no traced field, so ``values`` must be empty."""
+        if values:
+            raise ConfigError(f"{type(config).__name__} has no traced field; got {sorted(values)}")
+        return None if step_scale is None else cls(step_scale=step_scale)
 
 
 class StepScaledState(NamedTuple):
@@ -93,13 +110,18 @@ def with_step_scale(tree: Any, step_scale: Any) -> Any:
 
 
 class Learner(NamedTuple):
-    """``init``, ``run`` and ``summary`` of one learner (see the module docstring)."""
+    """One learner (see the module docstring): ``policy`` and ``act`` are None for a learner whose
+    trained policy is not saved (the baselines); ``pieces`` names the parts of its update."""
 
     config: Any
     init: Callable[..., Any]
     run: Callable[..., tuple[Any, Metrics]]
     summary: Callable[[Any], Metrics]
     updates_per_chunk: int
+    evaluate: Callable[[Any, chex.PRNGKey], tuple[jax.Array, jax.Array]]
+    policy: Callable[[Any], Any] | None = None
+    act: Callable[[Any, chex.PRNGKey, jax.Array], jax.Array] | None = None
+    pieces: Mapping[str, Any] = MappingProxyType({})
 
 
 def train_of(learner: Learner) -> Callable[..., tuple[Any, Metrics]]:
@@ -233,6 +255,10 @@ def chunked(
     updates_per_chunk: int,
     steps_per_update: int,
     derive: Callable[[Metrics], Metrics] = lambda metrics: metrics,
+    *,
+    policy: Callable[[Any], Any] | None = None,
+    act: Callable[[Any, chex.PRNGKey, jax.Array], jax.Array] | None = None,
+    pieces: Mapping[str, Any] | None = None,
 ) -> Learner:
     """The ``Learner`` of every learner: ``config.num_logs`` chunks of ``updates_per_chunk`` updates.
 
@@ -254,6 +280,9 @@ def chunked(
       derive: ``derive(chunk_metrics) -> chunk_metrics``: metrics computed from
         the reduced statistics (the RIS learners' variances from first and
         second moments).
+      policy: ``policy(learner) -> pytree``, what acting needs (optional).
+      act: ``act(policy, key, obs [obs_dim]) -> action`` for ONE observation (optional).
+      pieces: the parts of the update callable alone (``Learner.pieces``).
 
     Keys: chunk ``c``'s key (``chunk_keys[c]``) splits into an update key, split
     into one key per update, and an evaluation key; ``envs.prng.split`` makes
@@ -329,4 +358,14 @@ def chunked(
     def summary(state: LoopState) -> Metrics:
         return {**recent_records(state.recent), "first_nonfinite": state.first_nonfinite}
 
-    return Learner(config, init, run, summary, updates_per_chunk)
+    return Learner(
+        config,
+        init,
+        run,
+        summary,
+        updates_per_chunk,
+        evaluate=lambda state, key: evaluate(state.learner, key),
+        policy=None if policy is None else (lambda state: policy(state.learner)),
+        act=act,
+        pieces=MappingProxyType(dict(pieces or {})),
+    )

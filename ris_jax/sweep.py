@@ -54,7 +54,7 @@ import jax
 import numpy as np
 
 from ris_jax import grid as grid_lib
-from ris_jax import policy_io, store
+from ris_jax import policy_io, registry, store
 from ris_jax.config import ALGORITHMS, ConfigError, TrainConfig, config_to_dict
 from ris_jax.fields import static
 from ris_jax.store import FINGERPRINT_KEY, save_json, save_npz
@@ -341,7 +341,7 @@ def _grow(
         if key not in ("beta", "seed")
     }
     merged["beta"], merged["seed"] = full.run_values("beta"), full.run_seeds()
-    if isinstance(full.config, TrainConfig):
+    if registry.make_learner(full.config).policy is not None:  # policies saved by the grid: merge them too
         abstract_old = policy_io.abstract_policies(full.config, old.num_runs)
         abstract_new = policy_io.abstract_policies(full.config, new.num_runs)
         old_policies = policy_io.load_stacked(out, algo, old_fingerprint, abstract_old)

@@ -48,11 +48,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-import envs
 from envs import prng
 from ris_jax import behaviour as behaviour_lib
 from ris_jax import loop, losses, natural_gradient, networks, policies, weights
 from ris_jax.config import HyperParams, TrainConfig
+from ris_jax.environment import Environment
 from ris_jax.episodes import FinishedEpisodes
 from ris_jax.evaluation import evaluate_policy
 from ris_jax.normalization import RunningMeanStd
@@ -102,26 +102,21 @@ class Model:
 
     Attributes:
       config: the configuration.
-      env: the plain environment (evaluation); ``train_env``: ``envs.AutoReset(env)`` (training).
-      env_params: the environment's params, ``config.env_overrides`` applied.
-      obs_dim: observation size.
-      dist: ``policies.Categorical`` or ``policies.DiagGaussian`` for the action space.
+      environment: its environment (``ris_jax.environment.Environment``: the plain and the
+        auto-resetting env, params with ``config.env_overrides``, sizes, the action distribution).
       actor, critic, behaviour_net: the flax modules of pi, V and a learned or fixed b.
     """
 
     config: TrainConfig
-    env: Any
-    train_env: Any
-    env_params: Any
-    obs_dim: int
-    dist: Any
+    environment: Environment
     actor: Any
     critic: Any
     behaviour_net: Any
 
     @property
-    def discrete(self) -> bool:
-        return isinstance(self.dist, policies.Categorical)
+    def dist(self) -> policies.Distribution:
+        """``policies.Categorical`` or ``policies.DiagGaussian``: the distribution of pi and b."""
+        return self.environment.distribution
 
     def importance(self, log_pi: jax.Array, log_b: jax.Array, beta: jax.Array) -> jax.Array:
         """The configured importance weight ``[N]`` of ``log pi``, ``log b`` ``[N]`` (eq. 4 for ``ris``)."""
@@ -134,60 +129,24 @@ class Model:
         """``log pi(a|s)`` of one observation ``[obs_dim]`` and action."""
         return self.dist.log_prob(self.actor.apply(actor_params, obs), action)
 
-    def env_action(self, action: jax.Array) -> jax.Array:
-        """What the environment is given: Gaussian samples clipped to the action box (the
-        learner keeps the log-probability of the unclipped sample)."""
-        return action if self.discrete else jnp.clip(action, self.dist.low, self.dist.high)
-
 
 def build_model(config: TrainConfig) -> Model:
-    """The environment and networks of ``config`` (a valid config: it was checked at construction)."""
-    base_env, env_params = envs.make(config.env, **dict(config.env_overrides))
-    dist = policies.distribution_for(base_env.action_space(env_params))
+    """The networks of ``config`` on its environment (a valid config: it was checked at construction)."""
+    environment = config.environment
+    dist = environment.distribution
 
     def policy_net(hidden, activation):
-        if isinstance(dist, policies.Categorical):
+        if environment.discrete:
             return networks.CategoricalPolicy(dist.num_actions, hidden, activation)
         return networks.GaussianPolicy(dist.action_dim, hidden, activation)
 
     return Model(
         config=config,
-        env=base_env,
-        train_env=envs.AutoReset(base_env),
-        env_params=env_params,
-        obs_dim=int(base_env.observation_space(env_params).shape[0]),
-        dist=dist,
+        environment=environment,
         actor=policy_net(config.hidden_sizes, config.activation),
         critic=networks.ValueNetwork(config.hidden_sizes, config.activation),
         behaviour_net=policy_net(config.behaviour_hidden_sizes, config.behaviour_activation),
     )
-
-
-class Learner(NamedTuple):
-    """The library's learner contract (``ris_jax.loop.Learner``) plus the ``model`` it runs.
-
-    ``init(key, hyper=None) -> state``; ``run(state, chunks, start=0) -> (state, metrics)``;
-    ``summary(state) -> metrics``; ``state`` is a ``loop.LoopState`` whose
-    ``learner`` is the ``RunState``. One update on a given ``Batch`` is
-    ``update(learner.model, state.learner, batch)``.
-
-    ``policy(state) -> {"actor": params, "obs_stats": RunningMeanStd}`` is all
-    that acting with pi needs (what ``ris_jax.policy_io`` saves);
-    ``act(policy, key, obs [obs_dim]) -> action`` samples pi for ONE
-    observation, clipped to the action box; ``evaluate(state, key) ->
-    (returns [eval_episodes], lengths)`` is the evaluation that closes every
-    chunk: ``evaluate_policy`` of ``act`` with ``policy(state)``.
-    """
-
-    config: TrainConfig
-    init: Callable[..., loop.LoopState]
-    run: Callable[..., tuple[loop.LoopState, Metrics]]
-    summary: Callable[[loop.LoopState], Metrics]
-    updates_per_chunk: int
-    model: Model
-    policy: Callable[[loop.LoopState], Any]
-    act: Callable[[Any, chex.PRNGKey, jax.Array], jax.Array]
-    evaluate: Callable[[loop.LoopState, chex.PRNGKey], tuple[jax.Array, jax.Array]]
 
 
 def _step_randomness(key: chex.PRNGKey, num_envs: int, num_uniforms: int) -> tuple[chex.PRNGKey, jax.Array]:
@@ -309,17 +268,25 @@ def update(model: Model, rs: RunState, batch: Batch) -> tuple[RunState, Metrics]
     return rs, {**info, "critic_grads": critic_grads, "actor_grads": actor_grads}
 
 
-def make_learner(config: TrainConfig) -> Learner:
-    """Build the pure pieces of a RIS-off-PAC / RIS-off-PNAC run for ``config``, on ``loop.chunked``.
+def make_learner(config: TrainConfig) -> loop.Learner:
+    """RIS-off-PAC / RIS-off-PNAC for ``config`` as a ``loop.Learner``, on ``loop.chunked``.
 
     The state is a ``loop.LoopState`` whose ``learner`` is the ``RunState``.
+    ``policy(state) -> {"actor": params, "obs_stats": RunningMeanStd}`` is all
+    that acting with pi needs (what ``ris_jax.policy_io`` saves);
+    ``act(policy, key, obs [obs_dim]) -> action`` samples pi for ONE
+    observation, clipped to the action box; ``evaluate(state, key)`` is
+    ``evaluate_policy`` of ``act`` with ``policy(state)``, the evaluation that
+    closes every chunk; ``pieces["model"]`` is the ``Model``, so one update
+    on a given ``Batch`` is ``update(learner.pieces["model"], state.learner, batch)``.
     Per chunk, besides the loop's metrics: ``weight_mean``, ``weight_var``
     (over all samples of the chunk, from its first and second moments),
     ``weight_max``, ``td_mean``, ``td_var``, ``actor_grad_norm``,
     ``critic_grad_norm`` (means over the chunk's updates, and their ``_max``).
     """
     model = build_model(config)
-    env, base_env, env_params, obs_dim = model.train_env, model.env, model.env_params, model.obs_dim
+    environment = model.environment
+    env, env_params, obs_dim = environment.train_env, environment.params, environment.obs_dim
     dist, actor, critic, behaviour_net = model.dist, model.actor, model.critic, model.behaviour_net
     n = config.num_envs
     # Uniforms one env's action takes: the mixture's coin, then the distribution's own.
@@ -369,7 +336,7 @@ def make_learner(config: TrainConfig) -> Learner:
             log_b = jax.vmap(dist.log_prob)(b_out, actions)
         log_b = jax.lax.stop_gradient(log_b)
         next_obs, env_state, reward, terminated, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-            env_keys, rs.env_state, model.env_action(actions), env_params
+            env_keys, rs.env_state, environment.env_action(actions), env_params
         )
         # Bootstrap from the step's own observation: the last one of a finished episode, not the
         # reset one (AutoReset's final_observation is next_obs wherever no episode ended).
@@ -420,25 +387,26 @@ def make_learner(config: TrainConfig) -> Learner:
     def policy_of(rs: RunState) -> dict[str, Any]:
         return {"actor": rs.actor_params, "obs_stats": rs.obs_stats}
 
-    def policy(state: loop.LoopState) -> dict[str, Any]:
-        return policy_of(state.learner)
-
     def act(pi: dict[str, Any], key: chex.PRNGKey, obs: jax.Array) -> jax.Array:
         obs = pi["obs_stats"].normalize(obs) if config.normalize_observations else obs
-        return model.env_action(dist.sample(key, actor.apply(pi["actor"], obs)))
+        return environment.env_action(dist.sample(key, actor.apply(pi["actor"], obs)))
 
     def evaluate_run(rs: RunState, key: chex.PRNGKey) -> tuple[jax.Array, jax.Array]:
         pi = policy_of(rs)
-        return evaluate_policy(key, base_env, env_params, lambda k, o: act(pi, k, o), config.eval_episodes)
+        return evaluate_policy(key, environment.env, env_params, lambda k, o: act(pi, k, o), config.eval_episodes)
 
-    def evaluate(state: loop.LoopState, key: chex.PRNGKey) -> tuple[jax.Array, jax.Array]:
-        return evaluate_run(state.learner, key)
-
-    chunks = loop.chunked(
-        config, init_state, update_step, evaluate_run, learned_state, config.updates_per_log, n, derive_variances
-    )
-    return Learner(
-        config, chunks.init, chunks.run, chunks.summary, chunks.updates_per_chunk, model, policy, act, evaluate
+    return loop.chunked(
+        config,
+        init_state,
+        update_step,
+        evaluate_run,
+        learned_state,
+        config.updates_per_log,
+        n,
+        derive_variances,
+        policy=policy_of,
+        act=act,
+        pieces={"model": model},
     )
 
 

@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 import scipy.integrate
 
-from ris_jax.baselines import BASELINES, A2CConfig, ConfigError, PGConfig, PPOConfig, SACConfig, a2c, pg, ppo, sac
+from ris_jax import registry
+from ris_jax.baselines import A2CConfig, ConfigError, PGConfig, PPOConfig, SACConfig, a2c, pg, ppo, sac
 
 PER_CHUNK = ("env_steps", "episode_return", "episode_length", "episodes", "eval_return", "eval_length", "nonfinite")
 
@@ -222,8 +223,8 @@ def test_sac_gradient_step_normalises_its_minibatch_with_the_running_statistics(
     """With normalisation, a gradient step on raw transitions is the step without it on normalised ones."""
     rng = np.random.default_rng(3)
     small = dict(total_steps=40, num_logs=1, learning_starts=8, hidden_sizes=(8,), batch_size=6)
-    normalised, plain = (sac.make_agent(SACConfig(**small, normalize_observations=flag)) for flag in (True, False))
-    state = jax.jit(normalised.learner.init)(jax.random.PRNGKey(0)).learner
+    normalised, plain = (sac.make_learner(SACConfig(**small, normalize_observations=flag)) for flag in (True, False))
+    state = jax.jit(normalised.init)(jax.random.PRNGKey(0)).learner
     stats = sac.RunningMeanStd.create(3).update(jnp.asarray(rng.normal(2.0, 3.0, size=(50, 3)), jnp.float32))
     capacity = 10
     raw = sac.ReplayBuffer(
@@ -236,8 +237,10 @@ def test_sac_gradient_step_normalises_its_minibatch_with_the_running_statistics(
     scaled = raw.replace(obs=stats.normalize(raw.obs), next_obs=stats.normalize(raw.next_obs))
     key, size = jax.random.PRNGKey(1), jnp.int32(capacity)
     unused_stats = sac.RunningMeanStd.create(3)
-    (params, *_), stats_out = jax.jit(normalised.gradient_step)((state.params, state.opt_states, raw, size, stats), key)
-    (expected, *_), expected_stats = jax.jit(plain.gradient_step)(
+    (params, *_), stats_out = jax.jit(normalised.pieces["gradient_step"])(
+        (state.params, state.opt_states, raw, size, stats), key
+    )
+    (expected, *_), expected_stats = jax.jit(plain.pieces["gradient_step"])(
         (state.params, state.opt_states, scaled, size, unused_stats), key
     )
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), params, expected)
@@ -292,9 +295,11 @@ def test_environment_dependent_errors_at_construction(make, message):
 
 
 def test_registry_names_every_baseline():
-    assert set(BASELINES) == {"a3c", "ppo", "pg", "sac"}
-    for config_class, make_train in BASELINES.values():
-        assert callable(make_train) and isinstance(config_class(), config_class)
+    expected = {"a3c": (A2CConfig, a2c), "ppo": (PPOConfig, ppo), "pg": (PGConfig, pg), "sac": (SACConfig, sac)}
+    for name, (config_class, module) in expected.items():
+        entry = registry.by_name(name)
+        assert (entry.config_class, entry.make_learner) == (config_class, module.make_learner)
+        assert registry.entry(config_class()) is entry
 
 
 # --------------------------------------------------------------------------- learning runs
@@ -324,9 +329,8 @@ COMPILER_OPTIONS = {"ppo": FAST_COMPILE, "a3c": FAST_COMPILE, "pg": FAST_COMPILE
 def learning_run(request):
     name = request.param
     config, threshold = LEARNING[name]
-    _, make_train = BASELINES[name]
     keys = jax.random.split(jax.random.PRNGKey(2025), SEEDS)
-    state, metrics = jax.jit(jax.vmap(make_train(config)), compiler_options=COMPILER_OPTIONS[name])(keys)
+    state, metrics = jax.jit(jax.vmap(registry.make_train(config)), compiler_options=COMPILER_OPTIONS[name])(keys)
     return name, config, threshold, state, jax.tree.map(np.asarray, metrics)
 
 
@@ -395,8 +399,7 @@ EQUAL = dict(rtol=1e-3, atol=1e-3)
 
 @pytest.mark.parametrize("name", sorted(TINY))
 def test_vmapped_seeds_equal_seeds_run_one_by_one(name):
-    _, make_train = BASELINES[name]
-    train = make_train(TINY[name])
+    train = registry.make_train(TINY[name])
     keys = jax.random.split(jax.random.PRNGKey(7), 2)
     batched_state, batched = jax.jit(jax.vmap(train), compiler_options=FAST_COMPILE)(keys)
     single = jax.jit(train, compiler_options=FAST_COMPILE)

@@ -24,7 +24,7 @@ import pytest
 import sweep_beta  # experiments/ is on pytest's pythonpath (pyproject.toml)
 
 from ris_jax import grid as grid_lib
-from ris_jax import live, sweep
+from ris_jax import live, registry, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,7 +85,7 @@ def test_streaming_on_and_off_and_one_whole_program_give_bit_equal_metrics(strea
     # segment ran before the host took control per chunk.
     grid = _spec().grid(ALGO)
     program, inputs = grid_lib.grid_program(grid)
-    learner = grid_lib.learner_for(grid.config)
+    learner = registry.make_learner(grid.config)
     state, whole = jax.jit(jax.vmap(lambda s: learner.run(s, CHUNKS, 0)))(program.init(*inputs))
     whole = {**whole, **program.summarize(state)}
     for name, value in whole.items():

@@ -191,7 +191,7 @@ def ris_transition(request):
     learner = make_learner(config)
     state = jax.jit(learner.init)(jax.random.PRNGKey(3), config.hyperparams()).learner
     batch = _ris_batch()
-    new_state, info = jax.jit(functools.partial(update, learner.model))(state, batch)
+    new_state, info = jax.jit(functools.partial(update, learner.pieces["model"]))(state, batch)
     return config, state, batch, new_state, info
 
 
@@ -240,9 +240,9 @@ def test_one_ppo_minibatch_step_equals_the_numpy_reference():
         num_logs=1,
         total_steps=8,
     )
-    agent = ppo.make_agent(config)
-    params = jax.jit(agent.model.init)(jax.random.PRNGKey(1))
-    opt_state = agent.optimizer.init(params)
+    pieces = ppo.make_learner(config).pieces
+    params = jax.jit(pieces["model"].init)(jax.random.PRNGKey(1))
+    opt_state = pieces["optimizer"].init(params)
     b = 8
     obs = RNG.normal(size=(b, OBS)).astype(np.float32)
     action = RNG.integers(0, ACTIONS, size=b).astype(np.int32)
@@ -262,7 +262,7 @@ def test_one_ppo_minibatch_step_equals_the_numpy_reference():
         "advantages": jnp.asarray(adv, jnp.float32),
         "targets": jnp.asarray(targets, jnp.float32),
     }
-    (new_params, _), stats = jax.jit(agent.minibatch_step)((params, opt_state), batch)
+    (new_params, _), stats = jax.jit(pieces["minibatch_step"])((params, opt_state), batch)
 
     eps = config.clip_eps
     ratio = np.exp(lp - old_lp)
@@ -283,7 +283,7 @@ def test_one_ppo_minibatch_step_equals_the_numpy_reference():
         "actor": {"params": _mean_grad(pi_back(d_logits), np.ones(b))},
         "critic": {"params": _mean_grad(v_back(d_v[:, None]), np.ones(b))},
     }
-    got = jax.jit(jax.grad(lambda p: agent.loss_fn(p, batch)[0]))(params)
+    got = jax.jit(jax.grad(lambda p: pieces["loss_fn"](p, batch)[0]))(params)
     _assert_tree_close(got, grads, what="PPO gradient ")
     expected = _adam_first_step(p64, _clip_by_global_norm(grads, config.max_grad_norm), config.learning_rate, 1e-5)
     _assert_tree_close(new_params, expected, what="PPO step ")
@@ -297,16 +297,16 @@ def test_one_a2c_step_equals_the_numpy_reference():
     config = a2c.A2CConfig(
         env="CartPole-v1", num_envs=2, rollout_length=3, hidden_sizes=(HIDDEN,), num_logs=1, total_steps=6
     )
-    agent = a2c.make_agent(config)
-    params = jax.jit(agent.model.init)(jax.random.PRNGKey(2))
-    opt_state = agent.optimizer.init(params)
+    pieces = a2c.make_learner(config).pieces
+    params = jax.jit(pieces["model"].init)(jax.random.PRNGKey(2))
+    opt_state = pieces["optimizer"].init(params)
     b = 6
     obs = RNG.normal(size=(b, OBS)).astype(np.float32)
     action = RNG.integers(0, ACTIONS, size=b).astype(np.int32)
     returns = RNG.normal(size=b)
     batch = {"obs": jnp.asarray(obs), "action": jnp.asarray(action), "returns": jnp.asarray(returns, jnp.float32)}
-    (loss, _), grads_got = jax.jit(jax.value_and_grad(agent.loss_fn, has_aux=True))(params, batch)
-    updates, _ = jax.jit(agent.optimizer.update)(grads_got, opt_state, params)
+    (loss, _), grads_got = jax.jit(jax.value_and_grad(pieces["loss_fn"], has_aux=True))(params, batch)
+    updates, _ = jax.jit(pieces["optimizer"].update)(grads_got, opt_state, params)
 
     p64 = _f64(params)
     log_p, pi_back, v, v_back = _policy_and_value(p64, obs.astype(np.float64), config.activation)
@@ -348,8 +348,8 @@ def test_one_sac_gradient_step_equals_the_numpy_reference():
         total_steps=8,
         learning_starts=4,
     )
-    agent = sac.make_agent(config)
-    params = jax.jit(agent.init_params)(jax.random.PRNGKey(4))
+    pieces = sac.make_learner(config).pieces
+    params = jax.jit(pieces["init_params"])(jax.random.PRNGKey(4))
     b, d = 4, 1
     batch = sac.ReplayBuffer(
         obs=jnp.asarray(RNG.normal(size=(b, 3)), jnp.float32),
@@ -359,10 +359,10 @@ def test_one_sac_gradient_step_equals_the_numpy_reference():
         next_obs=jnp.asarray(RNG.normal(size=(b, 3)), jnp.float32),
     )
     key = jax.random.PRNGKey(5)
-    critic_grads = jax.jit(jax.grad(lambda c: agent.critic_loss_fn(c, params, batch, key)[0]))(params["critic"])
-    actor_grads = jax.jit(jax.grad(lambda a: agent.actor_loss_fn(a, params, batch, key)[0]))(params["actor"])
-    _, log_prob = agent.actor_loss_fn(params["actor"], params, batch, key)
-    alpha_grad = jax.grad(agent.alpha_loss_fn)(params["log_alpha"], log_prob)
+    critic_grads = jax.jit(jax.grad(lambda c: pieces["critic_loss_fn"](c, params, batch, key)[0]))(params["critic"])
+    actor_grads = jax.jit(jax.grad(lambda a: pieces["actor_loss_fn"](a, params, batch, key)[0]))(params["actor"])
+    _, log_prob = pieces["actor_loss_fn"](params["actor"], params, batch, key)
+    alpha_grad = jax.grad(pieces["alpha_loss_fn"])(params["log_alpha"], log_prob)
 
     # The reparameterisation noise the learner draws for key (one standard normal per sample and dim).
     noise = np.asarray(jax.vmap(lambda k: jax.random.normal(k, (d,)))(jax.random.split(key, b)), np.float64)

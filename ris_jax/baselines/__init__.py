@@ -1,13 +1,10 @@
 """Baseline learners of the paper's comparison, in the same framework as the RIS learners.
 
-Each module offers a frozen config dataclass and ``make_train(config) -> train(key)``,
-a pure function whose whole run is one ``lax.scan`` (so
-``jax.jit(jax.vmap(make_train(config)))(keys)`` runs many seeds at once) and
-which returns ``(final_state, metrics)`` with the metrics of
-``ris_jax.loop.chunked``, and ``make_agent(config)``, whose ``learner`` follows the
-library's one learner contract (``ris_jax.loop.Learner``: ``init``, ``run``, ``summary``).
-
-``BASELINES`` maps the names of the comparison tables to ``(ConfigClass, make_train)``:
+Each module offers a frozen config dataclass on marked fields (``ris_jax.fields``),
+``make_learner(config)``, a ``ris_jax.loop.Learner`` on ``ris_jax.loop.chunked``,
+and ``make_train(config) -> train(key, hyper=None)``, its whole run as one
+``lax.scan`` (so ``jax.jit(jax.vmap(make_train(config)))(keys)`` runs many
+seeds at once). ``ris_jax.registry`` names them as the comparison tables do:
 
 - ``a3c``: synchronous advantage actor-critic with n-step returns (A2C), ``a2c.py``;
 - ``ppo``: PPO with the clipped surrogate and GAE, ``ppo.py``;
@@ -17,16 +14,9 @@ library's one learner contract (``ris_jax.loop.Learner``: ``init``, ``run``, ``s
 
 from ris_jax.baselines import a2c, pg, ppo, sac
 from ris_jax.baselines.a2c import A2CConfig
-from ris_jax.baselines.common import ConfigError
 from ris_jax.baselines.pg import PGConfig
 from ris_jax.baselines.ppo import PPOConfig
 from ris_jax.baselines.sac import SACConfig
+from ris_jax.errors import ConfigError
 
-BASELINES = {
-    "a3c": (A2CConfig, a2c.make_train),
-    "ppo": (PPOConfig, ppo.make_train),
-    "pg": (PGConfig, pg.make_train),
-    "sac": (SACConfig, sac.make_train),
-}
-
-__all__ = ["BASELINES", "A2CConfig", "ConfigError", "PGConfig", "PPOConfig", "SACConfig", "a2c", "pg", "ppo", "sac"]
+__all__ = ["A2CConfig", "ConfigError", "PGConfig", "PPOConfig", "SACConfig", "a2c", "pg", "ppo", "sac"]

@@ -40,9 +40,15 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import fields, loop, losses
+from ris_jax import loop, losses
 from ris_jax.baselines import common
-from ris_jax.fields import RunFields, redefault
+from ris_jax.fields import (
+    RunFields,
+    check_positive,
+    check_unit_interval_open_right,
+    redefault,
+    static,
+)
 
 OPTIMIZERS = ("rmsprop", "adam")
 
@@ -87,39 +93,28 @@ def n_step_returns(
 
 @dataclasses.dataclass(frozen=True)
 class A2CConfig(common.RolloutConfig):
-    """A2C ("A3C" in the comparison tables) hyperparameters; defaults in the module docstring.
-
-    Attributes (besides those of ``common.RolloutConfig``; ``rollout_length`` is A3C's t_max):
-      optimizer: ``rmsprop`` or ``adam``.
-      rmsprop_decay: RMSprop's squared-gradient decay.
-      optimizer_eps: epsilon of RMSprop (outside the square root) or Adam.
-    """
+    """A2C ("A3C" in the comparison tables) hyperparameters (each field's ``help`` says what it is; defaults
+    in the module docstring; ``rollout_length`` is A3C's t_max)."""
 
     total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
     num_envs: int = redefault(RunFields, "num_envs", 8)
-    optimizer: str = "rmsprop"
-    rmsprop_decay: float = 0.99
-    optimizer_eps: float = 1e-5
-
-    def __post_init__(self):
-        common.check_common_fields(self)
-        fields.check_positive("optimizer_eps", self.optimizer_eps)
-        fields.check_choice("optimizer", self.optimizer, OPTIMIZERS)
-        fields.check_unit_interval("rmsprop_decay", self.rmsprop_decay)
-        if self.rmsprop_decay == 1.0:
-            raise common.ConfigError("rmsprop_decay=1.0 is not allowed; it must lie in [0, 1)")
-        common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
+    optimizer: str = static("rmsprop", "optimizer: rmsprop (the A3C paper's) or adam", choices=OPTIMIZERS)
+    rmsprop_decay: float = static(
+        0.99, "RMSprop's squared-gradient decay, in [0, 1)", check=check_unit_interval_open_right
+    )
+    optimizer_eps: float = static(1e-5, "epsilon of RMSprop (outside the square root) or Adam", check=check_positive)
 
 
-def make_agent(config: A2CConfig) -> common.Agent:
-    """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
+def make_learner(config: A2CConfig) -> loop.Learner:
+    """The ``loop.Learner`` of ``config``, with the pieces of its update (``pieces``); ``make_train(config)``
+    is its whole run.
 
     ``train(key) -> (common.ActorCriticState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``grad_norm`` (+ ``_max``).
     """
-    spec = common.make_environment(config.env, config.env_overrides)
+    spec = config.environment
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     if config.optimizer == "rmsprop":
         base = optax.rmsprop(
@@ -164,11 +159,11 @@ def make_agent(config: A2CConfig) -> common.Agent:
         new_state, finished = common.actor_critic_next(config, state, params, opt_state, env_state, obs, trajectory)
         return new_state, finished, stats
 
-    return common.actor_critic_agent(
+    return common.actor_critic_learner(
         config, spec, model, optimizer, update, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn}
     )
 
 
 def make_train(config: A2CConfig):
-    """``train(key) -> (state, metrics)``: the whole run of ``config`` (``make_agent(config).train``)."""
-    return make_agent(config).train
+    """``train(key, hyper=None) -> (state, metrics)``: the whole run of ``config``."""
+    return loop.train_of(make_learner(config))

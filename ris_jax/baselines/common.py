@@ -1,18 +1,11 @@
-"""What every baseline learner shares: environment set-up, config checks,
-on-policy rollouts, and the chunked training loop with its metrics.
-
-The loop fixes the contract that ``experiments/compare.py`` relies on (the same
-as ``ris_jax.train``): ``train(key) -> (final_state, metrics)`` is one
-``lax.scan`` over ``num_logs`` logging chunks, each an inner ``lax.scan`` over
-updates followed by an evaluation of the current policy, so
-``jax.jit(jax.vmap(train))(keys)`` runs many seeds as one compiled program.
+"""What the baseline learners share: the on-policy configs' fields, rollouts of the auto-resetting
+environments, actor-critic networks and state, and the learner of A2C and PPO on ``ris_jax.loop.chunked``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any
 
 import chex
@@ -20,16 +13,14 @@ import flax.linen as nn
 import flax.struct
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-import envs
-from ris_jax import loop, networks, policies
+from ris_jax import loop, networks
+from ris_jax.environment import Environment
 from ris_jax.episodes import FinishedEpisodes
 from ris_jax.errors import ConfigError
 from ris_jax.evaluation import evaluate_policy
 from ris_jax.fields import (
     RunFields,
-    check_fields,
     check_flag,
     check_non_negative,
     check_positive,
@@ -40,18 +31,6 @@ from ris_jax.fields import (
 from ris_jax.normalization import RunningMeanStd
 
 Metrics = dict[str, jax.Array]
-
-# --------------------------------------------------------------------------- config checks
-#
-# The configs share their common fields with the RIS learner's (``ris_jax.fields.RunFields``)
-# and its one error class, ``ris_jax.errors.ConfigError``.
-
-
-def check_common_fields(config: Any) -> EnvironmentSpec:
-    """Checks the ``RunFields`` of a baseline's config and builds its environment (cached); configs call it
-    first in ``__post_init__``. Raises ``ConfigError`` naming the first bad field; returns the environment."""
-    check_fields(config)
-    return make_environment(config.env, config.env_overrides)
 
 
 def reverse_discounted_sum(values: jax.Array, continues: jax.Array) -> jax.Array:
@@ -97,6 +76,10 @@ class RolloutConfig(RunFields):
         False, "running mean/std normalisation of observations (statistics frozen within an update)", check=check_flag
     )
 
+    def __post_init__(self):
+        super().__post_init__()
+        check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
+
     @property
     def batch_size(self) -> int:
         return self.num_envs * self.rollout_length
@@ -106,80 +89,12 @@ class RolloutConfig(RunFields):
         return self.total_steps // self.batch_size // self.num_logs
 
 
-# --------------------------------------------------------------------------- environments
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvironmentSpec:
-    """A built environment and what the learners need to know about it.
-
-    Attributes:
-      env: the plain environment (evaluation episodes).
-      train_env: ``envs.AutoReset(env)`` (training rollouts).
-      params: the environment params, ``env_overrides`` applied.
-      obs_dim: observation size.
-      distribution: ``policies.Categorical`` or ``policies.DiagGaussian``.
-      max_steps: the time limit ``params.max_steps_in_episode``.
-      action_low, action_high: ``[D]`` bounds of a ``Box`` action space (None if discrete).
-    """
-
-    env: Any
-    train_env: Any
-    params: Any
-    obs_dim: int
-    distribution: policies.Distribution
-    max_steps: int
-    action_low: np.ndarray | None
-    action_high: np.ndarray | None
-
-    @property
-    def discrete(self) -> bool:
-        return isinstance(self.distribution, policies.Categorical)
-
-    def env_action(self, action: jax.Array) -> jax.Array:
-        """What the environment is given: continuous actions clipped to the action box.
-
-        Learners keep the unclipped Gaussian sample and its log-probability (as
-        PPO and A2C implementations do); not every environment clips (Humanoid does not).
-        """
-        if self.discrete:
-            return action
-        return jnp.clip(action, self.action_low, self.action_high)
-
-
-@functools.lru_cache(maxsize=64)
-def make_environment(name: str, overrides: tuple[tuple[str, Any], ...] = ()) -> EnvironmentSpec:
-    """Builds ``name`` through ``envs.make``; its ``ValueError`` (unknown name or field) becomes a ``ConfigError``.
-
-    Cached: configs build their environment when constructed, and building Humanoid takes seconds.
-    """
-    try:
-        env, params = envs.make(name, **dict(overrides))
-    except ValueError as err:
-        raise ConfigError(f"env={name!r} with env_overrides={overrides!r} is not allowed: {err}") from None
-    (obs_dim,) = env.observation_space(params).shape
-    space = env.action_space(params)
-    bounds = [None, None]
-    if not hasattr(space, "n"):
-        bounds = [np.broadcast_to(np.asarray(b, np.float32), space.shape).copy() for b in (space.low, space.high)]
-    return EnvironmentSpec(
-        env=env,
-        train_env=envs.AutoReset(env),
-        params=params,
-        obs_dim=int(obs_dim),
-        distribution=policies.distribution_for(space),
-        max_steps=int(params.max_steps_in_episode),
-        action_low=bounds[0],
-        action_high=bounds[1],
-    )
-
-
-def reset_all(key: chex.PRNGKey, spec: EnvironmentSpec, num_envs: int) -> tuple[jax.Array, Any]:
+def reset_all(key: chex.PRNGKey, spec: Environment, num_envs: int) -> tuple[jax.Array, Any]:
     """``(obs [N, obs_dim], state)`` of ``num_envs`` fresh auto-resetting environments."""
     return jax.vmap(spec.train_env.reset, in_axes=(0, None))(jax.random.split(key, num_envs), spec.params)
 
 
-def step_all(key: chex.PRNGKey, spec: EnvironmentSpec, state: Any, action: jax.Array):
+def step_all(key: chex.PRNGKey, spec: Environment, state: Any, action: jax.Array):
     """One step of every auto-resetting environment with ``spec.env_action(action)``; batched outputs of ``AutoReset.step``."""
     keys = jax.random.split(key, action.shape[0])
     return jax.vmap(spec.train_env.step, in_axes=(0, 0, 0, None))(keys, state, spec.env_action(action), spec.params)
@@ -198,12 +113,12 @@ class ActorCritic:
     ``[..., obs_dim]``; params are ``{"actor": ..., "critic": ...}``.
     """
 
-    spec: EnvironmentSpec
+    spec: Environment
     actor: nn.Module
     critic: nn.Module
 
     @classmethod
-    def build(cls, spec: EnvironmentSpec, hidden_sizes: tuple[int, ...], activation: str, log_std_init: float = 0.0):
+    def build(cls, spec: Environment, hidden_sizes: tuple[int, ...], activation: str, log_std_init: float = 0.0):
         dist = spec.distribution
         if spec.discrete:
             actor = networks.CategoricalPolicy(dist.num_actions, hidden_sizes, activation)
@@ -291,7 +206,7 @@ class Trajectory:
 
 def rollout(
     key: chex.PRNGKey,
-    spec: EnvironmentSpec,
+    spec: Environment,
     env_state: Any,
     obs: jax.Array,
     act: Callable[[chex.PRNGKey, jax.Array], tuple[jax.Array, Any]],
@@ -334,46 +249,17 @@ def rollout(
     return env_state, obs, trajectory
 
 
-# --------------------------------------------------------------------------- diagnostics and the learner
+# --------------------------------------------------------------------------- the learner
 
 count_nonfinite = loop.count_nonfinite
 
 
-@dataclasses.dataclass(frozen=True)
-class Agent:
-    """What a baseline's ``make_agent(config)`` returns: its learner and the pieces of its update.
-
-    ``learner`` is the library's one learner contract (``ris_jax.loop.Learner``:
-    ``init``, ``run``, ``summary``, built by ``loop.chunked``), so a grid can run,
-    checkpoint and resume it; ``train(key) -> (state, metrics)`` is the whole run.
-    ``update(state, key, index)`` and ``evaluate(state, key)`` are what the loop
-    calls; ``pieces`` (also readable as attributes, e.g. ``agent.loss_fn``) are
-    the networks, optimizers, losses and inner steps of the update, callable
-    alone (the transition tests check them against NumPy references).
-    """
-
-    learner: loop.Learner
-    update: Callable[..., Any]
-    evaluate: Callable[..., Any]
-    pieces: Mapping[str, Any]
-
-    @property
-    def train(self) -> Callable[..., Any]:
-        return loop.train_of(self.learner)
-
-    def __getattr__(self, name: str) -> Any:
-        try:
-            return self.__dict__["pieces"][name]
-        except KeyError:
-            raise AttributeError(name) from None
-
-
-def evaluate_with(spec: EnvironmentSpec, act: Callable[[chex.PRNGKey, jax.Array], jax.Array], num_episodes: int, key):
+def evaluate_with(spec: Environment, act: Callable[[chex.PRNGKey, jax.Array], jax.Array], num_episodes: int, key):
     """``evaluate_policy`` on the plain (not auto-resetting) environment of ``spec``, actions through ``env_action``."""
     return evaluate_policy(key, spec.env, spec.params, lambda k, obs: spec.env_action(act(k, obs)), num_episodes)
 
 
-def actor_critic_evaluate(config: Any, spec: EnvironmentSpec, model: ActorCritic) -> Callable[..., Any]:
+def actor_critic_evaluate(config: Any, spec: Environment, model: ActorCritic) -> Callable[..., Any]:
     """``evaluate(state, key)`` of an actor-critic baseline: ``config.eval_episodes`` episodes of its policy."""
 
     def evaluate(state: Any, key: chex.PRNGKey):
@@ -402,20 +288,26 @@ def actor_critic_next(config: Any, state: ActorCriticState, params, opt_state, e
     return ActorCriticState(params, opt_state, env_state, obs, obs_stats), FinishedEpisodes.of(trajectory)
 
 
-def actor_critic_agent(
-    config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any, update: Callable[..., Any], pieces
-) -> Agent:
-    """The ``Agent`` of A2C or PPO: ``update`` on ``loop.chunked``, the init and evaluation they share."""
+def actor_critic_learner(
+    config: Any, spec: Environment, model: ActorCritic, optimizer: Any, update: Callable[..., Any], pieces
+) -> loop.Learner:
+    """The ``loop.Learner`` of A2C or PPO: ``update`` on ``loop.chunked``, the init and evaluation they share."""
     evaluate = actor_critic_evaluate(config, spec, model)
     init_state = actor_critic_init(config, spec, model, optimizer)
     learned = lambda state: (state.params, state.opt_state)  # noqa: E731
-    learner = loop.chunked(
-        config, loop.scaled_init(init_state), update, evaluate, learned, config.updates_per_chunk, config.batch_size
+    return loop.chunked(
+        config,
+        loop.scaled_init(init_state),
+        update,
+        evaluate,
+        learned,
+        config.updates_per_chunk,
+        config.batch_size,
+        pieces=pieces,
     )
-    return Agent(learner, update, evaluate, pieces)
 
 
-def actor_critic_init(config: Any, spec: EnvironmentSpec, model: ActorCritic, optimizer: Any):
+def actor_critic_init(config: Any, spec: Environment, model: ActorCritic, optimizer: Any):
     """``init_state(key) -> (ActorCriticState, loop_key)`` of A2C and PPO."""
 
     def init_state(key: chex.PRNGKey):

@@ -45,9 +45,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import fields, loop
+from ris_jax import loop
 from ris_jax.baselines import common
-from ris_jax.fields import RunFields, redefault
+from ris_jax.errors import ConfigError
+from ris_jax.fields import RunFields, check_flag, redefault, static
 from ris_jax.normalization import RunningMeanStd
 
 
@@ -85,11 +86,9 @@ def episode_start_steps(done: jax.Array) -> jax.Array:
 
 @dataclasses.dataclass(frozen=True)
 class PGConfig(common.RolloutConfig):
-    """REINFORCE hyperparameters; the episode scheme and defaults are in the module docstring.
-
-    Attributes (besides those of ``common.RolloutConfig``; the optimizer is Adam, ``value_coef``
-    weighs the baseline's squared-error loss, ``entropy_coef`` 0 is plain REINFORCE):
-      use_baseline: learn a state-value baseline (REINFORCE with baseline).
+    """REINFORCE hyperparameters (each field's ``help`` says what it is; the episode scheme and defaults are in
+    the module docstring). The optimizer is Adam, ``value_coef`` weighs the baseline's squared-error loss,
+    ``entropy_coef`` 0 is plain REINFORCE.
     """
 
     total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
@@ -101,16 +100,15 @@ class PGConfig(common.RolloutConfig):
     entropy_coef: float = redefault(common.RolloutConfig, "entropy_coef", 0.0)
     max_grad_norm: float = redefault(common.RolloutConfig, "max_grad_norm", 0.0)
     normalize_advantages: bool = redefault(common.RolloutConfig, "normalize_advantages", True)
-    use_baseline: bool = True
+    use_baseline: bool = static(True, "learn a state-value baseline (REINFORCE with baseline)", check=check_flag)
 
     def __post_init__(self):
-        spec = common.check_common_fields(self)
-        fields.check_flag("use_baseline", self.use_baseline)
-        common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
-        if self.rollout_length < spec.max_steps:
-            raise common.ConfigError(
+        super().__post_init__()
+        max_steps = self.environment.max_steps
+        if self.rollout_length < max_steps:
+            raise ConfigError(
                 f"rollout_length={self.rollout_length} is not allowed for env={self.env!r}: Monte-Carlo returns need "
-                f"whole episodes, so it must be at least the time limit max_steps_in_episode={spec.max_steps}"
+                f"whole episodes, so it must be at least the time limit max_steps_in_episode={max_steps}"
             )
 
 
@@ -125,15 +123,16 @@ def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(mask, x, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
 
 
-def make_agent(config: PGConfig) -> common.Agent:
-    """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
+def make_learner(config: PGConfig) -> loop.Learner:
+    """The ``loop.Learner`` of ``config``, with the pieces of its update (``pieces``); ``make_train(config)``
+    is its whole run.
 
     ``train(key) -> (PGState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``
     (0 without baseline), ``entropy``, ``used_step_fraction``, ``grad_norm`` (+ ``_max``).
     """
-    spec = common.make_environment(config.env, config.env_overrides)
+    spec = config.environment
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     clip = [optax.clip_by_global_norm(config.max_grad_norm)] if config.max_grad_norm > 0 else []
     optimizer = loop.step_scaled(optax.chain(*clip, optax.adam(config.learning_rate)))
@@ -196,12 +195,18 @@ def make_agent(config: PGConfig) -> common.Agent:
         return PGState(params, optimizer.init(params), RunningMeanStd.create(spec.obs_dim)), loop_key
 
     learned = lambda state: (state.params, state.opt_state)  # noqa: E731
-    learner = loop.chunked(
-        config, loop.scaled_init(init_state), update, evaluate, learned, config.updates_per_chunk, config.batch_size
+    return loop.chunked(
+        config,
+        loop.scaled_init(init_state),
+        update,
+        evaluate,
+        learned,
+        config.updates_per_chunk,
+        config.batch_size,
+        pieces={"model": model, "optimizer": optimizer, "loss_fn": loss_fn},
     )
-    return common.Agent(learner, update, evaluate, {"model": model, "optimizer": optimizer, "loss_fn": loss_fn})
 
 
 def make_train(config: PGConfig):
-    """``train(key) -> (state, metrics)``: the whole run of ``config`` (``make_agent(config).train``)."""
-    return make_agent(config).train
+    """``train(key, hyper=None) -> (state, metrics)``: the whole run of ``config``."""
+    return loop.train_of(make_learner(config))

@@ -36,9 +36,18 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ris_jax import fields, loop, losses
+from ris_jax import loop, losses
 from ris_jax.baselines import common
-from ris_jax.fields import RunFields, redefault
+from ris_jax.errors import ConfigError
+from ris_jax.fields import (
+    RunFields,
+    check_flag,
+    check_positive,
+    check_positive_int,
+    check_unit_interval,
+    redefault,
+    static,
+)
 
 
 def generalized_advantage_estimation(
@@ -77,18 +86,9 @@ def generalized_advantage_estimation(
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig(common.RolloutConfig):
-    """PPO hyperparameters (defaults: PureJaxRL / CleanRL CartPole; see the module docstring).
-
-    Attributes (besides those of ``common.RolloutConfig``):
-      update_epochs, num_minibatches: passes over each batch, and minibatches per pass.
-      learning_rate: Adam step size; ``anneal_lr`` decays it linearly to 0 over the updates.
-      adam_eps: Adam epsilon.
-      gae_lambda: the GAE lambda.
-      clip_eps: PPO ratio clipping (also the value clipping range).
-      clip_value: clip the value loss around the old values.
-
-    ``normalize_advantages`` normalises per minibatch; ``normalize_observations`` is
-    PureJaxRL's continuous-control setting.
+    """PPO hyperparameters (each field's ``help`` says what it is; defaults: PureJaxRL / CleanRL CartPole,
+    see the module docstring). ``learning_rate`` is Adam's; ``normalize_advantages`` normalises per
+    minibatch; ``normalize_observations`` is PureJaxRL's continuous-control setting.
     """
 
     total_steps: int = redefault(RunFields, "total_steps", 500_000)
@@ -96,44 +96,39 @@ class PPOConfig(common.RolloutConfig):
     rollout_length: int = redefault(common.RolloutConfig, "rollout_length", 128)
     learning_rate: float = redefault(common.RolloutConfig, "learning_rate", 2.5e-4)
     normalize_advantages: bool = redefault(common.RolloutConfig, "normalize_advantages", True)
-    update_epochs: int = 4
-    num_minibatches: int = 4
-    anneal_lr: bool = True
-    adam_eps: float = 1e-5
-    gae_lambda: float = 0.95
-    clip_eps: float = 0.2
-    clip_value: bool = True
+    update_epochs: int = static(4, "passes over each update's batch", check=check_positive_int)
+    num_minibatches: int = static(
+        4, "minibatches per pass; must divide num_envs * rollout_length", check=check_positive_int
+    )
+    anneal_lr: bool = static(True, "decay the step size linearly to 0 over the updates", check=check_flag)
+    adam_eps: float = static(1e-5, "Adam's epsilon", check=check_positive)
+    gae_lambda: float = static(0.95, "the GAE lambda", check=check_unit_interval)
+    clip_eps: float = static(0.2, "PPO's ratio clipping (also the value clipping range)", check=check_positive)
+    clip_value: bool = static(True, "clip the value loss around the old values", check=check_flag)
 
     def __post_init__(self):
-        common.check_common_fields(self)
-        for field in ("update_epochs", "num_minibatches"):
-            fields.check_positive(field, getattr(self, field), integer=True)
-        for field in ("adam_eps", "clip_eps"):
-            fields.check_positive(field, getattr(self, field))
-        fields.check_unit_interval("gae_lambda", self.gae_lambda)
-        for field in ("anneal_lr", "clip_value"):
-            fields.check_flag(field, getattr(self, field))
+        super().__post_init__()
         if self.batch_size % self.num_minibatches:
-            raise common.ConfigError(
+            raise ConfigError(
                 f"num_minibatches={self.num_minibatches} is not allowed: it must divide the batch "
                 f"num_envs * rollout_length = {self.batch_size}"
             )
-        common.check_updates_fit(self, self.batch_size, "num_envs * rollout_length")
 
     @property
     def num_updates(self) -> int:
         return self.updates_per_chunk * self.num_logs
 
 
-def make_agent(config: PPOConfig) -> common.Agent:
-    """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
+def make_learner(config: PPOConfig) -> loop.Learner:
+    """The ``loop.Learner`` of ``config``, with the pieces of its update (``pieces``); ``make_train(config)``
+    is its whole run.
 
     ``train(key) -> (common.ActorCriticState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
     Per-chunk statistics beyond the common ones: ``policy_loss``, ``value_loss``,
     ``entropy``, ``approx_kl``, ``clip_fraction``, ``grad_norm`` (+ ``_max``).
     """
-    spec = common.make_environment(config.env, config.env_overrides)
+    spec = config.environment
     model = common.ActorCritic.build(spec, config.hidden_sizes, config.activation)
     minibatch_size = config.batch_size // config.num_minibatches
     steps_per_update = config.update_epochs * config.num_minibatches
@@ -233,9 +228,9 @@ def make_agent(config: PPOConfig) -> common.Agent:
         return new_state, finished, stats
 
     pieces = {"model": model, "optimizer": optimizer, "loss_fn": loss_fn, "minibatch_step": minibatch_step}
-    return common.actor_critic_agent(config, spec, model, optimizer, update, {**pieces, "epoch": epoch})
+    return common.actor_critic_learner(config, spec, model, optimizer, update, {**pieces, "epoch": epoch})
 
 
 def make_train(config: PPOConfig):
-    """``train(key) -> (state, metrics)``: the whole run of ``config`` (``make_agent(config).train``)."""
-    return make_agent(config).train
+    """``train(key, hyper=None) -> (state, metrics)``: the whole run of ``config``."""
+    return loop.train_of(make_learner(config))

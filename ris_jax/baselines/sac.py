@@ -54,9 +54,20 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ris_jax import fields, loop, losses, networks, policies
+from ris_jax import loop, losses, networks, policies
 from ris_jax.baselines import common
-from ris_jax.fields import RunFields, redefault
+from ris_jax.errors import ConfigError
+from ris_jax.fields import (
+    RunFields,
+    check_finite_or_none,
+    check_flag,
+    check_non_negative_int,
+    check_positive,
+    check_positive_int,
+    check_unit_interval_open_left,
+    redefault,
+    static,
+)
 from ris_jax.normalization import RunningMeanStd
 
 LOG_STD_MIN = policies.LOG_STD_MIN
@@ -134,78 +145,58 @@ class TwinQ(nn.Module):
 
 @dataclasses.dataclass(frozen=True)
 class SACConfig(RunFields):
-    """SAC hyperparameters; defaults (CleanRL) in the module docstring.
-
-    Attributes (besides the ``ris_jax.fields.RunFields`` ones):
-      buffer_size: replay capacity (the buffer holds ``min(buffer_size, total_steps)``).
-      batch_size: minibatch of each gradient step.
-      learning_starts: env steps of uniform random actions before learning.
-      utd_ratio: gradient steps per env step; ``utd_ratio * num_envs`` must be a positive integer.
-      tau: Polyak rate.
-      actor_lr, critic_lr, alpha_lr: Adam step sizes.
-      initial_alpha: initial temperature.
-      autotune_alpha: learn the temperature (SAC v2); False keeps ``initial_alpha``.
-      target_entropy: temperature target; None means ``-action_dim``.
-      normalize_observations: running mean/std normalisation of every network's input (module docstring).
-    """
+    """SAC hyperparameters (each field's ``help`` says what it is; defaults, CleanRL's, in the module
+    docstring)."""
 
     env: str = redefault(RunFields, "env", "Pendulum-v1")
     total_steps: int = redefault(RunFields, "total_steps", 1_000_000)
     num_envs: int = redefault(RunFields, "num_envs", 1)
     hidden_sizes: tuple[int, ...] = redefault(RunFields, "hidden_sizes", (256, 256))
-    buffer_size: int = 1_000_000
-    batch_size: int = 256
-    learning_starts: int = 5_000
-    utd_ratio: float = 1.0
-    tau: float = 0.005
-    actor_lr: float = 3e-4
-    critic_lr: float = 1e-3
-    alpha_lr: float = 1e-3
-    initial_alpha: float = 1.0
-    autotune_alpha: bool = True
-    target_entropy: float | None = None
-    normalize_observations: bool = False
+    buffer_size: int = static(
+        1_000_000, "replay capacity (the buffer holds min(buffer_size, total_steps))", check=check_positive_int
+    )
+    batch_size: int = static(256, "minibatch of each gradient step", check=check_positive_int)
+    learning_starts: int = static(
+        5_000, "env steps of uniform random actions before learning", check=check_non_negative_int
+    )
+    utd_ratio: float = static(
+        1.0, "gradient steps per env step; utd_ratio * num_envs must be a positive integer", check=check_positive
+    )
+    tau: float = static(0.005, "Polyak rate of the target critics, in (0, 1]", check=check_unit_interval_open_left)
+    actor_lr: float = static(3e-4, "Adam step of the actor", check=check_positive)
+    critic_lr: float = static(1e-3, "Adam step of the critics", check=check_positive)
+    alpha_lr: float = static(1e-3, "Adam step of the temperature", check=check_positive)
+    initial_alpha: float = static(1.0, "initial temperature", check=check_positive)
+    autotune_alpha: bool = static(True, "learn the temperature (SAC v2); off keeps initial_alpha", check=check_flag)
+    target_entropy: float | None = static(
+        None, "the temperature's entropy target; None means -action_dim", check=check_finite_or_none
+    )
+    normalize_observations: bool = static(
+        False, "running mean/std normalisation of every network's input (module docstring)", check=check_flag
+    )
 
     def __post_init__(self):
-        spec = common.check_common_fields(self)
-        for field in ("buffer_size", "batch_size"):
-            fields.check_positive(field, getattr(self, field), integer=True)
-        if (
-            isinstance(self.learning_starts, bool)
-            or not isinstance(self.learning_starts, int)
-            or self.learning_starts < 0
-        ):
-            raise common.ConfigError(
-                f"learning_starts={self.learning_starts!r} is not allowed; it must be an integer >= 0"
-            )
-        for field in ("utd_ratio", "actor_lr", "critic_lr", "alpha_lr", "initial_alpha"):
-            fields.check_positive(field, getattr(self, field))
-        fields.check_unit_interval("tau", self.tau, open_left=True)
-        fields.check_flag("autotune_alpha", self.autotune_alpha)
-        fields.check_flag("normalize_observations", self.normalize_observations)
-        if self.target_entropy is not None and not fields.is_finite_number(self.target_entropy):
-            raise common.ConfigError(
-                f"target_entropy={self.target_entropy!r} is not allowed; it must be a finite number or None"
-            )
+        super().__post_init__()
         grad_steps = self.utd_ratio * self.num_envs
         if abs(grad_steps - round(grad_steps)) > 1e-9 or round(grad_steps) < 1:
-            raise common.ConfigError(
+            raise ConfigError(
                 f"utd_ratio={self.utd_ratio!r} is not allowed with num_envs={self.num_envs}: "
                 f"utd_ratio * num_envs (gradient steps per iteration) must be a positive integer"
             )
         common.check_updates_fit(self, self.num_envs, "num_envs")
         if self.learning_starts >= self.env_steps:
-            raise common.ConfigError(
+            raise ConfigError(
                 f"learning_starts={self.learning_starts} is not allowed: it must be below the env steps of the run "
                 f"({self.env_steps}), or nothing is learned"
             )
+        spec = self.environment
         if spec.discrete:
-            raise common.ConfigError(
+            raise ConfigError(
                 f"env={self.env!r} is not allowed for SAC: its actions are discrete ({spec.env.action_space(spec.params)}); "
                 "this SAC handles continuous (Box) actions only"
             )
         if not (np.all(np.isfinite(spec.action_low)) and np.all(np.isfinite(spec.action_high))):
-            raise common.ConfigError(
+            raise ConfigError(
                 f"env={self.env!r} is not allowed for SAC: its action box [{spec.action_low}, {spec.action_high}] "
                 "is unbounded, and the tanh-squashed policy needs finite bounds"
             )
@@ -276,8 +267,9 @@ class SACState:
     obs_stats: RunningMeanStd
 
 
-def make_agent(config: SACConfig) -> common.Agent:
-    """The run and the pieces of its update; ``make_agent(config).train`` is ``make_train(config)``.
+def make_learner(config: SACConfig) -> loop.Learner:
+    """The ``loop.Learner`` of ``config``, with the pieces of its update (``pieces``); ``make_train(config)``
+    is its whole run.
 
     ``train(key) -> (SACState, metrics)``; see ``ris_jax.loop.chunked`` for the metrics.
 
@@ -286,7 +278,7 @@ def make_agent(config: SACConfig) -> common.Agent:
     ``actor_loss``, ``alpha``, ``alpha_loss``, ``entropy`` (``-log pi`` of the
     actor's samples), ``q_mean``, ``critic_grad_norm``, ``actor_grad_norm`` (+ ``_max``).
     """
-    spec = common.make_environment(config.env, config.env_overrides)
+    spec = config.environment
     dist = spec.distribution
     action_dim = dist.action_dim
     low, high = jnp.asarray(spec.action_low), jnp.asarray(spec.action_high)
@@ -467,12 +459,20 @@ def make_agent(config: SACConfig) -> common.Agent:
         return SACState(params, opt_states, buffer, env_state, obs, RunningMeanStd.create(spec.obs_dim)), loop_key
 
     learned = lambda state: (state.params, state.opt_states)  # noqa: E731
-    learner = loop.chunked(config, loop.scaled_init(init_state), update, evaluate, learned, config.updates_per_chunk, n)
     pieces = {"actor": actor, "critic": critic, "gradient_step": gradient_step, "init_params": init_params}
     losses_ = {"critic_loss_fn": critic_loss_fn, "actor_loss_fn": actor_loss_fn, "alpha_loss_fn": alpha_loss_fn}
-    return common.Agent(learner, update, evaluate, {**pieces, **losses_})
+    return loop.chunked(
+        config,
+        loop.scaled_init(init_state),
+        update,
+        evaluate,
+        learned,
+        config.updates_per_chunk,
+        n,
+        pieces={**pieces, **losses_},
+    )
 
 
 def make_train(config: SACConfig):
-    """``train(key) -> (state, metrics)``: the whole run of ``config`` (``make_agent(config).train``)."""
-    return make_agent(config).train
+    """``train(key, hyper=None) -> (state, metrics)``: the whole run of ``config``."""
+    return loop.train_of(make_learner(config))
