@@ -273,6 +273,9 @@ def test_sac_gradient_step_normalises_its_minibatch_with_the_running_statistics(
         (lambda: SACConfig(learning_starts=-1), "learning_starts"),
         (lambda: SACConfig(total_steps=1000, learning_starts=5000), "learning_starts"),
         (lambda: SACConfig(normalize_observations=1), "normalize_observations"),
+        (lambda: SACConfig(target_entropy=float("nan")), "target_entropy=nan"),
+        (lambda: A2CConfig(rmsprop_decay=1.0), r"rmsprop_decay=1\.0 is not allowed; it must lie in \[0, 1\)"),
+        (lambda: PPOConfig(clip_value="yes"), "clip_value='yes'"),
     ],
 )
 def test_bad_field_values_are_rejected(make, field):

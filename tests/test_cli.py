@@ -13,7 +13,8 @@ import pytest
 import stable_learning
 import sweep_beta
 
-from ris_jax import cli
+from ris_jax import cli, registry
+from ris_jax.baselines import A2CConfig, PGConfig, PPOConfig, SACConfig
 from ris_jax.config import TRACED_FIELDS, ConfigError, HyperParams, TrainConfig
 from ris_jax.fields import traced_names
 
@@ -54,6 +55,30 @@ def test_flags_parse_to_the_config_built_by_hand():
         fisher_damping=0.0,
     )
     assert dataclasses.replace(TrainConfig(), **cli.given(args, TrainConfig)) == by_hand
+
+
+@pytest.mark.parametrize("entry", registry.REGISTRY, ids=lambda e: e.config_class.__name__)
+def test_every_registered_config_is_on_marked_fields_with_a_generated_command_line(entry):
+    p = _parser(entry.config_class())
+    flags = {option for action in p._actions for option in action.option_strings}
+    for field in dataclasses.fields(entry.config_class):
+        assert "traced" in field.metadata and field.metadata["help"], field.name
+        assert field.metadata["check"] is not None or field.name == "env", field.name  # env: built, in __post_init__
+        assert cli.flag(field.name) in flags, field.name
+
+
+@pytest.mark.parametrize(
+    "config_class, argv, by_hand",
+    [
+        (A2CConfig, "--optimizer adam --rmsprop-decay 0.9 --num-envs 4", dict(optimizer="adam", rmsprop_decay=0.9, num_envs=4)),
+        (PPOConfig, "--no-anneal-lr --gae-lambda 0.9 --num-minibatches 8", dict(anneal_lr=False, gae_lambda=0.9, num_minibatches=8)),
+        (PGConfig, "--no-use-baseline --rollout-length 600", dict(use_baseline=False, rollout_length=600)),
+        (SACConfig, "--target-entropy -0.5 --learning-starts 0 --tau 1", dict(target_entropy=-0.5, learning_starts=0, tau=1.0)),
+    ],
+)  # fmt: skip
+def test_a_baseline_command_line_parses_to_the_config_built_by_hand(config_class, argv, by_hand):
+    args = _parser(config_class()).parse_args(argv.split())
+    assert dataclasses.replace(config_class(), **cli.given(args, config_class)) == config_class(**by_hand)
 
 
 def test_only_the_flags_given_are_reported():
