@@ -80,7 +80,7 @@ class Algorithm:
       name: the command-line name.
       label: the name in the tables.
       family: ``ris`` (``ris_jax.train``) or ``baseline`` (``ris_jax.baselines``).
-      learner: for ``ris``, ``TrainConfig.algo``; for ``baseline``, the key of ``BASELINES``.
+      learner: for ``ris``, ``TrainConfig.algo``; for ``baseline``, its name in ``ris_jax.registry``.
       weight: for ``ris``, ``TrainConfig.weight``.
       continuous_only: runs only on continuous actions (SAC).
       needs_time_limit: cannot run without a time limit (REINFORCE here needs whole
