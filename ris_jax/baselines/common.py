@@ -5,7 +5,7 @@ environments, actor-critic networks and state, and the learner of A2C and PPO on
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import chex
@@ -295,6 +295,20 @@ def actor_critic_learner(
     evaluate = actor_critic_evaluate(config, spec, model)
     init_state = actor_critic_init(config, spec, model, optimizer)
     learned = lambda state: (state.params, state.opt_state)  # noqa: E731
+    return baseline_learner(config, init_state, update, evaluate, learned, config.batch_size, pieces)
+
+
+def baseline_learner(
+    config: Any,
+    init_state: Callable[[chex.PRNGKey], tuple[Any, chex.PRNGKey]],
+    update: Callable[..., Any],
+    evaluate: Callable[..., Any],
+    learned: Callable[[Any], Any],
+    steps_per_update: int,
+    pieces: Mapping[str, Any],
+) -> loop.Learner:
+    """A baseline on ``loop.chunked``: ``config.updates_per_chunk`` updates a chunk, its ``init_state(key)``
+    taking a ``loop.StepScale`` (``loop.scaled_init``), the ``pieces`` of its update."""
     return loop.chunked(
         config,
         loop.scaled_init(init_state),
@@ -302,7 +316,7 @@ def actor_critic_learner(
         evaluate,
         learned,
         config.updates_per_chunk,
-        config.batch_size,
+        steps_per_update,
         pieces=pieces,
     )
 

@@ -195,16 +195,8 @@ def make_learner(config: PGConfig) -> loop.Learner:
         return PGState(params, optimizer.init(params), RunningMeanStd.create(spec.obs_dim)), loop_key
 
     learned = lambda state: (state.params, state.opt_state)  # noqa: E731
-    return loop.chunked(
-        config,
-        loop.scaled_init(init_state),
-        update,
-        evaluate,
-        learned,
-        config.updates_per_chunk,
-        config.batch_size,
-        pieces={"model": model, "optimizer": optimizer, "loss_fn": loss_fn},
-    )
+    pieces = {"model": model, "optimizer": optimizer, "loss_fn": loss_fn}
+    return common.baseline_learner(config, init_state, update, evaluate, learned, config.batch_size, pieces)
 
 
 def make_train(config: PGConfig):

@@ -461,16 +461,7 @@ def make_learner(config: SACConfig) -> loop.Learner:
     learned = lambda state: (state.params, state.opt_states)  # noqa: E731
     pieces = {"actor": actor, "critic": critic, "gradient_step": gradient_step, "init_params": init_params}
     losses_ = {"critic_loss_fn": critic_loss_fn, "actor_loss_fn": actor_loss_fn, "alpha_loss_fn": alpha_loss_fn}
-    return loop.chunked(
-        config,
-        loop.scaled_init(init_state),
-        update,
-        evaluate,
-        learned,
-        config.updates_per_chunk,
-        n,
-        pieces={**pieces, **losses_},
-    )
+    return common.baseline_learner(config, init_state, update, evaluate, learned, n, {**pieces, **losses_})
 
 
 def make_train(config: SACConfig):
