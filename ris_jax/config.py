@@ -52,7 +52,6 @@ __all__ = [
     "STEP_SIZES",
     "TRACED_FIELDS",
     "TrainConfig",
-    "check_traced",
     "config_to_dict",
 ]
 
@@ -175,11 +174,6 @@ class TrainConfig(RunFields):
 
 
 TRACED_FIELDS = traced_names(TrainConfig)
-
-
-def check_traced(name: str, value: Any, field: str | None = None) -> None:
-    """Raise ``ConfigError`` unless ``value`` is allowed for the traced field ``name`` (reported as ``field``)."""
-    check_value(TrainConfig, name, value, field)
 
 
 STEP_SIZES = ("actor_lr", "critic_lr")
