@@ -1,6 +1,6 @@
 """The one description of a learner's environment, built and validated in one place.
 
-``environment(name, overrides)`` builds ``envs.make(name, **overrides)``
+``describe(name, overrides)`` builds ``envs.make(name, **overrides)``
 (cached: configs build theirs at construction, and Humanoid takes seconds)
 and describes it as every learner needs it (``Environment``). It is the only
 check of a config's ``env`` and ``env_overrides`` (``RunFields.__post_init__``
@@ -61,7 +61,7 @@ class Environment:
 
 
 @functools.lru_cache(maxsize=64)
-def environment(name: str, overrides: tuple[tuple[str, Any], ...] = ()) -> Environment:
+def describe(name: str, overrides: tuple[tuple[str, Any], ...] = ()) -> Environment:
     """``envs.make(name, **dict(overrides))`` described; ``ConfigError`` for an unknown name or a bad override."""
     if name not in envs.registered():
         raise ConfigError(f"env={name!r} is not known; choose one of {list(envs.registered())}")

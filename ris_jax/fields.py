@@ -29,7 +29,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from ris_jax.environment import Environment, environment
+from ris_jax.environment import Environment, describe
 from ris_jax.errors import ConfigError
 from ris_jax.networks import ACTIVATIONS
 
@@ -198,9 +198,9 @@ class RunFields:
 
     def __post_init__(self):
         check_fields(self)
-        environment(self.env, self.env_overrides)
+        describe(self.env, self.env_overrides)
 
     @property
     def environment(self) -> Environment:
         """The built environment of ``env`` with ``env_overrides`` (``ris_jax.environment``; cached)."""
-        return environment(self.env, self.env_overrides)
+        return describe(self.env, self.env_overrides)

@@ -116,7 +116,7 @@ def test_hyperparams_takes_traced_values_as_the_readme_example_does():
 
 def test_every_learner_describes_its_environment_with_the_one_cached_description():
     sac, ris = SACConfig(), TrainConfig(env="Pendulum-v1")
-    assert sac.environment is ris.environment is environment.environment("Pendulum-v1", ())
+    assert sac.environment is ris.environment is environment.describe("Pendulum-v1", ())
     assert train.build_model(ris).environment is sac.environment
     described = sac.environment
     np.testing.assert_array_equal(described.action_low, [-2.0])
