@@ -13,6 +13,7 @@ import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
+from ris_jax import registry
 from ris_jax.compare.spec import ComparisonSpec
 from ris_jax.compare.tasks import (
     ALGORITHMS,
@@ -71,8 +72,7 @@ class Run:
     def step_sizes(self) -> dict[str, float]:
         """The actor's and critic's step sizes of this run (the defaults times ``step_scale``)."""
         scale = 1.0 if self.step_scale is None else self.step_scale
-        fields = ("learning_rate",) if hasattr(self.config, "learning_rate") else ("actor_lr", "critic_lr")
-        return {f: getattr(self.config, f) * scale for f in fields}
+        return {f: value * scale for f, value in registry.step_sizes(self.config).items()}
 
 
 def _steps_per_update(algo: str, config: Any) -> int:

@@ -81,7 +81,7 @@ class Algorithm:
       name: the command-line name.
       label: the name in the tables.
       family: ``ris`` (``ris_jax.train``) or ``baseline`` (``ris_jax.baselines``).
-      learner: for ``ris``, ``TrainConfig.algo``; for ``baseline``, the key of ``BASELINES``.
+      learner: for ``ris``, ``TrainConfig.algo``; for ``baseline``, its name in ``ris_jax.registry``.
       weight: for ``ris``, ``TrainConfig.weight``.
       continuous_only: runs only on continuous actions (SAC).
       needs_time_limit: cannot run without a time limit (REINFORCE here needs whole
@@ -133,11 +133,9 @@ TESTED_ALGOS = tuple(a for a in ALGORITHMS if ALGORITHMS[a].uses_beta)
 
 def config_class(algo: str) -> type:
     """The config class of ``algo``'s learner: the one place where the comparison tells a RIS learner from a baseline."""
-    if ALGORITHMS[algo].family == "ris":
-        return TrainConfig
-    from ris_jax.baselines import BASELINES
+    from ris_jax import registry
 
-    return BASELINES[ALGORITHMS[algo].learner][0]
+    return registry.by_name(ALGORITHMS[algo].learner).config_class
 
 
 def is_ris(algo: str) -> bool:
