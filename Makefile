@@ -1,6 +1,6 @@
 # Two entry points, both self-contained on a fresh machine with Python 3.11+:
 #   make sweep   set up .venv from uv.lock, then run the default beta sweep
-#   make test    set up .venv from uv.lock, then run the whole test suite
+#   make test    set up .venv from uv.lock, then run the whole test suite (and its `isa` tests under lower ISAs)
 # and the lock's own maintenance:
 #   make lock    re-resolve uv.lock on purpose (newest versions pyproject.toml allows)
 #   make gpu-wheels  download the locked Python 3.12 x86-64 wheels into .whl/ for an offline GPU machine
@@ -36,8 +36,16 @@ $(STAMP): pyproject.toml uv.lock | $(UV)
 sweep: $(STAMP)
 	$(VENV)/bin/python experiments/sweep_beta.py
 
+# XLA compiles CPU code per instruction set, and float results differ in the last bits between them: the
+# tests that compare floats with stored values or float64 references (marker `isa`) run again with XLA
+# capped at lower instruction sets than this machine's (docs/RELIABILITY.md, section 3).
+PORTABLE_ISAS := AVX SSE4_2
+
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile tests
+	for isa in $(PORTABLE_ISAS); do \
+	  XLA_FLAGS="$$XLA_FLAGS --xla_cpu_max_isa=$$isa" $(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m isa tests || exit 1; \
+	done
 
 lock: | $(UV)
 	$(UV) lock --upgrade

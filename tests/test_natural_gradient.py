@@ -685,6 +685,7 @@ def test_every_form_is_the_exact_weighted_update_in_float64(form, shape):
 CAPTURED_UPDATE = Path(__file__).parent / "data" / "fisher" / "humanoid_hidden_unit_update.npz"
 
 
+@pytest.mark.isa
 def test_square_root_form_keeps_an_ill_conditioned_captured_update_at_the_damping_floor():
     # One update of one hidden unit's 245 x 245 inverse-Fisher block, captured on
     # an H100 from a MJX Humanoid RIS-off-PNAC run (beta 1, unit Fisher, 256

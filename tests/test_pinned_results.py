@@ -1,18 +1,22 @@
 """Results do not change, on any x86-64 CPU: small runs of the public command lines against tests/data/pinned/.
 
-A small beta sweep, a small comparison (RIS learners, A3C, PPO, PG; SAC apart) and a small gap-factor run,
-each 200 updates or fewer: training that short is not chaotic, so on another instruction set its numbers
-move in the last bits only. Every numeric array the commands save (``runs_*.npz``) and every number of the
-CSVs they write is compared with the stored one within ``RTOL``/``ATOL`` (``within_tolerance``); strings and
-integers must be equal. The tolerance is fixed by measurement: the stored references were written on a CPU
-with AVX-512, and the commands rerun under AVX2, AVX and SSE4.2 (``XLA_FLAGS=--xla_cpu_max_isa=...``) stay
-within a tenth of it (docs/RELIABILITY.md, "Reproducibility"). What the test catches, a changed random
-stream or a changed update, moves the numbers by orders of magnitude more: ``test_tolerance_separates_runs``
-checks on the stored arrays themselves that two seeds of one configuration lie outside it. Only the wall
-times (``wall_s``, ``compile_s``, ``run_s``, ``timing_*``) are left out.
+A small beta sweep, a small comparison of the RIS learners, A3C, PPO and PG, a small SAC comparison and a
+small gap-factor run: each short enough not to be chaotic, so on another instruction set its numbers move in
+the last bits only. Every numeric array the commands save (``runs_*.npz``) and every number of the CSVs they
+write is compared with the stored one within ``RTOL``/``ATOL`` (``within_tolerance``); integers and text
+must be equal. The tolerance is fixed by measurement (docs/RELIABILITY.md, section 3): the references of the
+sweep, the comparison and the gap factor were written on a CPU with AVX-512, and reruns under AVX2, AVX and
+SSE4.2 (``XLA_FLAGS=--xla_cpu_max_isa=...``) stay within a hundredth of it. SAC is far more sensitive (its
+differences grow past the tolerance within a few hundred updates), so its command stops after 16 updates
+(``--sac-learning-starts 384`` of 400 steps); its reference was written under AVX2, and AVX and SSE4.2 stay
+within a tenth of the tolerance. What the test exists to catch, a changed random stream or a changed update,
+moves the numbers by far more: ``test_tolerance_separates_runs`` checks on the stored arrays that two seeds
+of one configuration lie outside the tolerance of each other. Wall times (``wall_s``, ``compile_s``,
+``run_s``, ``timing_*``) are left out.
 
-Regenerate the references after a deliberate change of results with
-``python tests/test_pinned_results.py --regenerate`` and say why in the commit.
+``make test`` runs this module again under ``--xla_cpu_max_isa=AVX`` and ``SSE4_2`` (marker ``isa``).
+Regenerate references after a deliberate change of results with
+``python tests/test_pinned_results.py --regenerate [NAME ...]`` and say why in the commit.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+pytestmark = pytest.mark.isa
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "pinned"
@@ -49,7 +55,7 @@ COMMANDS = {
     ),
     "compare_sac": (
         "compare.py",
-        "--tasks Pendulum-v1 --episodes Pendulum-v1=8 --algos sac".split() + COMPARE,
+        "--tasks Pendulum-v1 --episodes Pendulum-v1=2 --algos sac --sac-learning-starts 384".split() + COMPARE,
         ("table1.csv",),
     ),
     "gap_factor": (
@@ -148,7 +154,9 @@ def test_arrays_within_tolerance(outputs, name):
     got = _arrays(outputs[name])
     assert sorted(got) == sorted(expected)
     for key, value in expected.items():
-        assert got[key].dtype == value.dtype and got[key].shape == value.shape, key
+        # the kind of every array and the width of every float; an integer column may change width (seeds)
+        assert got[key].dtype.kind == value.dtype.kind and got[key].shape == value.shape, key
+        assert value.dtype.kind != "f" or got[key].dtype == value.dtype, key
         close = within_tolerance(got[key], value)
         worst = np.unravel_index(np.argmin(close), close.shape) if close.ndim else ()
         assert close.all(), (
@@ -184,12 +192,13 @@ def test_tolerance_separates_runs(name):
     assert separated >= 1
 
 
-if __name__ == "__main__" and sys.argv[1:] == ["--regenerate"]:
+if __name__ == "__main__" and sys.argv[1:2] == ["--regenerate"]:
     import tempfile
 
+    names = sys.argv[2:] or list(COMMANDS)  # all, or the named ones
     with tempfile.TemporaryDirectory() as tmp:
-        with ThreadPoolExecutor(max_workers=len(COMMANDS)) as pool:
-            done = {n: pool.submit(_run, n, Path(tmp) / n) for n in COMMANDS}
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            done = {n: pool.submit(_run, n, Path(tmp) / n) for n in names}
             for n, f in done.items():
                 _save_reference(n, f.result())
-    print(f"wrote {sorted(p.name for p in DATA.iterdir())}")
+    print(f"wrote {names} into {DATA}")

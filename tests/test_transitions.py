@@ -27,6 +27,8 @@ from ris_jax.baselines import a2c, ppo, sac
 from ris_jax.config import TrainConfig
 from ris_jax.train import Batch, make_learner, update
 
+pytestmark = pytest.mark.isa  # float64 references: make test runs these under lower ISAs too
+
 RNG = np.random.default_rng(7)
 N, OBS, ACTIONS, HIDDEN = 5, 4, 2, 8
 
