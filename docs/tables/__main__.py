@@ -1,4 +1,4 @@
-"""``python -m docs.tables [--check]``: rewrite (or check) the generated blocks of docs/RESULTS.md and README.md."""
+"""``python -m docs.tables [--check]``: rewrite (or check) the generated blocks of RESULTS.md, USAGE.md, BENCHMARKS.md."""
 
 import sys
 

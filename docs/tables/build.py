@@ -1,14 +1,16 @@
-"""Which builder makes which generated block of RESULTS.md and README.md, and the block rewriting;
-``main`` is the command line (``python -m docs.tables [--check]``)."""
+"""Which builder makes which generated block of which page (RESULTS.md, USAGE.md, BENCHMARKS.md), and the block
+rewriting; ``main`` is the command line (``python -m docs.tables [--check]``)."""
 
 from __future__ import annotations
 
 import argparse
+import functools
 import re
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
-from docs.tables import claims, comparison, stored, sweeps
+from docs.tables import benchmarks, claims, comparison, stored, sweeps
 from docs.tables.verdicts import verdict_table
 
 BLOCK = re.compile(r"<!-- table:(?P<name>[\w-]+) -->\n(?P<body>.*?)<!-- /table:(?P=name) -->", re.S)
@@ -29,8 +31,12 @@ SECTIONS: dict[str, Callable[[], tuple[str, list[dict[str, str]]]]] = {
 }
 """The builders of RESULTS.md's blocks, by block name: each returns its table and its verdict rows."""
 
-README_SECTIONS: dict[str, Callable[[], str]] = {"sweep_default": sweeps.readme_sweep_default}
-"""The generated blocks of README.md, by name (same markers as RESULTS.md's)."""
+PAGE_SECTIONS: dict[str, dict[str, Callable[[], str]]] = {
+    "USAGE_MD": {"sweep_default": sweeps.sweep_default},
+    "BENCHMARKS_MD": benchmarks.SECTIONS,
+}
+"""The generated blocks of the other pages (same markers as RESULTS.md's): per page, named by its path's attribute
+of ``stored``, the builder of each block by name."""
 
 
 def build_tables() -> dict[str, str]:
@@ -43,13 +49,19 @@ def build_tables() -> dict[str, str]:
     return tables
 
 
-def build_readme_tables() -> dict[str, str]:
-    """``{block name: markdown}`` for every generated block of README.md."""
-    return {name: section() for name, section in README_SECTIONS.items()}
+def build_page_tables(page: str) -> dict[str, str]:
+    """``{block name: markdown}`` for every generated block of ``page`` (a key of ``PAGE_SECTIONS``)."""
+    return {name: section() for name, section in PAGE_SECTIONS[page].items()}
+
+
+def pages() -> list[tuple[Path, Callable[[], dict[str, str]]]]:
+    """Every page with generated blocks and the function that rebuilds its blocks (paths looked up now)."""
+    others = [(getattr(stored, page), functools.partial(build_page_tables, page)) for page in PAGE_SECTIONS]
+    return [(stored.RESULTS_MD, build_tables), *others]
 
 
 def blocks(text: str) -> dict[str, str]:
-    """The generated blocks of a markdown text (RESULTS.md, README.md), ``{name: body}``."""
+    """The generated blocks of a markdown text, ``{name: body}``."""
     return {m["name"]: m["body"] for m in BLOCK.finditer(text)}
 
 
@@ -62,18 +74,18 @@ def rewrite(text: str, tables: dict[str, str]) -> str:
 
 
 def main(argv=None) -> int:
-    """Rewrite the blocks of RESULTS.md and README.md that differ from their rebuilt tables; with ``--check``
-    rewrite nothing and return 1 if any differs."""
+    """Rewrite the blocks of every page that differ from their rebuilt tables; with ``--check`` rewrite nothing and
+    return 1 if any differs."""
     parser = argparse.ArgumentParser(
         prog="python -m docs.tables",
-        description="Rebuild the generated tables of docs/RESULTS.md and README.md from docs/results/.",
+        description="Rebuild the generated tables of docs/RESULTS.md, docs/USAGE.md and BENCHMARKS.md from docs/results/.",
     )
-    parser.add_argument("--check", action="store_true", help="exit 1 if a block of RESULTS.md or README.md differs")
+    parser.add_argument("--check", action="store_true", help="exit 1 if a generated block of a page differs")
     args = parser.parse_args(argv)
     differ = []
-    for path, tables in ((stored.RESULTS_MD, build_tables()), (stored.README_MD, build_readme_tables())):
+    for path, build in pages():
         text = path.read_text()
-        new = rewrite(text, tables)
+        new = rewrite(text, build())
         if new == text:
             continue
         differ.append(path.name)

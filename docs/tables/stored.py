@@ -1,5 +1,5 @@
-"""Where the stored results are (``docs/results/``, the two markdown files with generated blocks) and how their
-files are read. Paths are looked up here at call time, so a test can point ``DATA`` elsewhere."""
+"""Where the stored results are (``docs/results/``, the markdown pages with generated blocks) and how their
+files are read. Paths are looked up here at call time, so a test can point ``DATA`` or a page elsewhere."""
 
 from __future__ import annotations
 
@@ -11,13 +11,19 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[2]
 
 RESULTS_MD = ROOT / "docs" / "RESULTS.md"
-README_MD = ROOT / "README.md"
+USAGE_MD = ROOT / "docs" / "USAGE.md"
+BENCHMARKS_MD = ROOT / "BENCHMARKS.md"
 DATA = ROOT / "docs" / "results"
 
 
 def rel(path: Path) -> str:
     """``path`` relative to ``docs/``, as RESULTS.md links it."""
     return path.relative_to(ROOT / "docs").as_posix()
+
+
+def repo_path(path: Path) -> str:
+    """``path`` relative to the repository root, as a command line run there names it."""
+    return path.relative_to(ROOT).as_posix()
 
 
 def config(folder: Path) -> dict[str, Any]:

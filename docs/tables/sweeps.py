@@ -1,5 +1,5 @@
 """The CartPole-v1 sweep tables: RESULTS.md's (the default sweep and ``--preset paper``, with their verdicts) and
-README.md's table of the default sweep (``make sweep``), from ``docs/results/sweep_default/`` and
+USAGE.md's table of the default sweep (``make sweep``), from ``docs/results/sweep_default/`` and
 ``docs/results/preset_paper/``."""
 
 from __future__ import annotations
@@ -88,13 +88,13 @@ def cartpole_sweeps() -> tuple[str, list[dict[str, str]]]:
     return table, verdicts
 
 
-README_SWEEP_BETAS = (0.0, 0.2, 0.5, 0.8, 1.0)
-"""The betas of the default sweep that README.md shows (all 11 are in docs/results/sweep_default/summary.md)."""
+SHOWN_BETAS = (0.0, 0.2, 0.5, 0.8, 1.0)
+"""The betas of the default sweep that USAGE.md shows (every beta is in docs/results/sweep_default/summary.md)."""
 
 
-def readme_sweep_default() -> str:
-    """README's table of the default sweep (``make sweep``), rebuilt from its per-run arrays: per algorithm and beta
-    of ``README_SWEEP_BETAS``, over the finite seeds, pi's final evaluation and the mean of the last (up to 100)
+def sweep_default() -> str:
+    """USAGE.md's table of the default sweep (``make sweep``), rebuilt from its per-run arrays: per algorithm and beta
+    of ``SHOWN_BETAS``, over the finite seeds, pi's final evaluation and the mean of the last (up to 100)
     behaviour episodes with Student-t 95% half-widths, and the run's mean weight variance averaged over seeds."""
     folder = stored.DATA / "sweep_default"
     rows = []
@@ -102,7 +102,7 @@ def readme_sweep_default() -> str:
         runs = _sweep_runs(folder, algo)
         ok = _finite(runs)
         behaviour = np.nanmean(runs["recent_returns"].astype(np.float64), axis=1)
-        for beta in README_SWEEP_BETAS:
+        for beta in SHOWN_BETAS:
             picked = np.isclose(runs["beta"], beta) & ok
             evals = runs["eval_return"][picked, -1].astype(np.float64)
             weight_var = runs["weight_var"][picked].astype(np.float64).mean(axis=1)
