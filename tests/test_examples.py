@@ -57,3 +57,16 @@ def test_read_results_builds_the_long_table_and_the_figure(sweep_folder, tmp_pat
             run = int(np.flatnonzero((runs["beta"] == beta) & (runs["seed"] == seed))[0])
             np.testing.assert_array_equal(rows["eval_return"].to_numpy(), runs["eval_return"][run])
             np.testing.assert_array_equal(rows["env_steps"].to_numpy(), runs["env_steps"][run])
+
+
+def test_readme_library_example_runs_as_written_at_a_small_budget():
+    """README's "library in ten lines", executed as it stands there but for its budget (15 RIS-off-PNAC runs)."""
+    section = (ROOT / "README.md").read_text().split("## The library in ten lines", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    budget = "total_steps=200_000"
+    assert code.count(budget) == 1
+    namespace: dict = {}
+    exec(code.replace(budget, "total_steps=32, num_logs=2, eval_episodes=1"), namespace)  # noqa: S102
+    assert float(namespace["mu"]) == pytest.approx(9.0, rel=1e-6)  # pi / b = 0.9 / 0.1 at beta = 0
+    evaluation = np.asarray(namespace["metrics"]["eval_return"])
+    assert evaluation.shape == (15, namespace["config"].num_logs) and np.all(evaluation >= 1.0)

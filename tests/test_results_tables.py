@@ -1,5 +1,6 @@
-"""docs/RESULTS.md agrees with the raw data stored in docs/results/: every table is rebuilt from the stored
-per-run, per-seed or per-MDP files (no training) and must equal the one in RESULTS.md, character for character."""
+"""docs/RESULTS.md and docs/USAGE.md agree with the raw data stored in docs/results/: every table is rebuilt from the
+stored per-run, per-seed or per-MDP files (no training) and must equal the one in the page, character for character;
+README.md and USAGE.md hold no other table of results, and README no dates, commit hashes or test counts."""
 
 from __future__ import annotations
 
@@ -211,66 +212,59 @@ def test_paper_budget_table2_agrees_with_what_the_comparison_wrote(rebuilt):
             assert cell == expected
 
 
-# --------------------------------------------------------------------------- README.md
+# --------------------------------------------------------------------------- USAGE.md and README.md
 
-README = ROOT / "README.md"
 SWEEP_DEFAULT = ROOT / "docs" / "results" / "sweep_default"
 
+TABLES_OF_NO_RESULT = {
+    stored.ROOT / "README.md": ["| page | what it holds |"],
+    stored.USAGE_MD: ["| experiment | command |"],
+}
+"""The header rows of the tables, outside generated blocks, that hold no measured number (links, commands)."""
 
-def _readme_words() -> str:
-    """README.md with every run of whitespace made one space, so that a sentence reads the same across line breaks."""
-    return " ".join(README.read_text().split())
 
-
-def test_every_generated_block_of_readme_equals_the_one_rebuilt_from_stored_data():
-    in_file = build.blocks(README.read_text())
-    rebuilt = build.build_readme_tables()
-    assert sorted(in_file) == sorted(rebuilt), "README.md blocks and builders differ"
+def test_every_generated_block_of_usage_md_equals_the_one_rebuilt_from_stored_data():
+    in_file = build.blocks(stored.USAGE_MD.read_text())
+    rebuilt = build.build_page_tables("USAGE_MD")
+    assert sorted(in_file) == sorted(rebuilt), "USAGE.md blocks and builders differ"
     for name, body in rebuilt.items():
-        assert in_file[name] == body, f"README block {name!r} differs from its stored data: run python -m docs.tables"
+        assert in_file[name] == body, f"USAGE.md block {name!r} differs from its stored data: run python -m docs.tables"
 
 
-README_TABLES_OF_NO_RESULT = ("| path | what |", "| experiment | command |")
-"""The header rows of README's tables that hold no measured number (the layout, the commands)."""
+@pytest.mark.parametrize("page", list(TABLES_OF_NO_RESULT), ids=lambda p: p.name)
+def test_no_table_of_results_lies_outside_a_generated_block(page):
+    lines = build.BLOCK.sub("", page.read_text()).splitlines()
+    headers = [line for line, below in zip(lines, lines[1:]) if re.match(r"^\|\s*-", below)]
+    assert headers == TABLES_OF_NO_RESULT[page]
 
 
-def test_every_readme_table_of_results_is_generated_or_marked_as_having_no_stored_data():
-    """Outside the generated blocks, a table is one of README_TABLES_OF_NO_RESULT or its caption (the paragraph just
-    before it) says "no stored raw data"."""
-    paragraphs = build.BLOCK.sub("", README.read_text()).split("\n\n")
-    unmarked = [
-        text.splitlines()[0]
-        for before, text in zip(paragraphs, paragraphs[1:], strict=False)
-        if text.startswith("|")
-        and text.splitlines()[0] not in README_TABLES_OF_NO_RESULT
-        and "no stored raw data" not in " ".join(before.split())
-    ]
-    assert not unmarked, f"README tables neither generated nor marked: {unmarked}"
+def test_readme_prose_has_no_dates_commit_hashes_or_test_counts():
+    text = (stored.ROOT / "README.md").read_text()
+    assert not re.findall(r"\b20\d\d-\d\d-\d\d\b", text)
+    assert not [w for w in re.findall(r"\b[0-9a-f]{7,40}\b", text) if re.search(r"[a-f]", w) and re.search(r"\d", w)]
+    assert not re.findall(r"\d+ (?:passed|skipped|tests)\b", text)
 
 
-def test_check_fails_on_a_changed_readme_block_and_the_rewrite_restores_it(tmp_path, monkeypatch):
-    readme = tmp_path / "README.md"
+def test_check_fails_on_a_changed_block_and_the_rewrite_restores_it(tmp_path, monkeypatch):
+    usage = tmp_path / "USAGE.md"
     # A digit put before the first eval cell of the sweep table, whatever the stored sweep's numbers are.
-    edited = README.read_text().replace("| ris-off-pac | 0.0 | ", "| ris-off-pac | 0.0 | 9", 1)
-    assert edited != README.read_text()
-    readme.write_text(edited)
-    results = tmp_path / "RESULTS.md"
-    results.write_text(stored.RESULTS_MD.read_text())
-    monkeypatch.setattr(stored, "README_MD", readme)
-    monkeypatch.setattr(stored, "RESULTS_MD", results)  # nothing in the repository is written
-    # RESULTS.md's own blocks stand in for its (slower) rebuild: this test is about README.md.
-    monkeypatch.setattr(build, "build_tables", lambda: build.blocks(results.read_text()))
+    edited = stored.USAGE_MD.read_text().replace("| ris-off-pac | 0.0 | ", "| ris-off-pac | 0.0 | 9", 1)
+    assert edited != stored.USAGE_MD.read_text()
+    usage.write_text(edited)
+    monkeypatch.setattr(stored, "USAGE_MD", usage)  # nothing in the repository is written
+    # Only this page: the other pages' builders are slower and this test is about the rewriting.
+    monkeypatch.setattr(build, "pages", lambda: [(usage, lambda: build.build_page_tables("USAGE_MD"))])
     assert build.main(["--check"]) == 1
     assert build.main([]) == 0
-    assert readme.read_text() == README.read_text()
+    assert usage.read_text() == (ROOT / "docs" / "USAGE.md").read_text()
 
 
-def test_readme_sweep_table_agrees_with_the_summary_the_sweep_wrote():
+def test_usage_sweep_table_agrees_with_the_summary_the_sweep_wrote():
     """The rebuilt table against summary.csv, which sweep_beta.py wrote when it ran (to its own rounding)."""
     summary = {(r["algo"], float(r["beta"])): r for r in stored.read_csv(SWEEP_DEFAULT / "summary.csv")}
-    rows = _cells(build.build_readme_tables()["sweep_default"])
+    rows = _cells(build.build_page_tables("USAGE_MD")["sweep_default"])
     assert [(a, float(b)) for a, b, *_ in rows] == [
-        (algo, beta) for algo in ("ris-off-pac", "ris-off-pnac") for beta in sweeps.README_SWEEP_BETAS
+        (algo, beta) for algo in ("ris-off-pac", "ris-off-pnac") for beta in sweeps.SHOWN_BETAS
     ]
     for algo, beta, evaluation, behaviour, weight_var in rows:
         written = summary[(algo, float(beta))]
@@ -280,130 +274,3 @@ def test_readme_sweep_table_agrees_with_the_summary_the_sweep_wrote():
                 beta,
             )
         assert weight_var == f"{float(written['weight_var_mean']):.3f}", (algo, beta)
-
-
-def _json(*parts: str) -> dict:
-    return json.loads(ROOT.joinpath("docs", "results", *parts).read_text())
-
-
-def _summary(*parts: str) -> list[dict[str, str]]:
-    return stored.read_csv(ROOT.joinpath("docs", "results", *parts))
-
-
-def test_readme_sweep_prose_numbers_equal_the_stored_files():
-    """The default sweep's Kruskal-Wallis p-values (SciPy on the per-run arrays), wall times (summary.csv), the
-    setting's selection (selection/*.csv) and the paper preset's numbers (preset_paper/)."""
-    words = _readme_words()
-    p = {}
-    for algo in ("ris-off-pac", "ris-off-pnac"):
-        with np.load(SWEEP_DEFAULT / f"runs_{algo}.npz") as data:
-            final, betas = data["eval_return"][:, -1].astype(np.float64), data["beta"]
-        p[algo] = scipy.stats.kruskal(*(final[betas == b] for b in np.unique(betas))).pvalue
-    assert f"p = {p['ris-off-pac']:.2f} for PAC, p = {p['ris-off-pnac']:.2f} for PNAC" in words
-    weight_var = {
-        (r["algo"], float(r["beta"])): float(r["weight_var_mean"]) for r in _summary("sweep_default", "summary.csv")
-    }
-    at_zero = {f"{weight_var[(algo, 0.0)]:.2f}" for algo in p}
-    assert len(at_zero) == 1 and all(weight_var[(algo, 1.0)] == 0 for algo in p)
-    assert f"beta does change the update (weight variance {at_zero.pop()} at beta 0, 0 at beta 1)" in words
-    wall = {r["algo"]: float(r["wall_s"]) for r in _summary("sweep_default", "summary.csv")}
-    assert f"PAC {wall['ris-off-pac']:.1f} s, PNAC {wall['ris-off-pnac']:.0f} s" in words
-    beta0 = {
-        form: float(_summary("sweep_default", "selection", f"{form}_0.3.csv")[0]["weight_var_mean"])
-        for form in ("paper", "exact")
-    }
-    assert f"(variance {beta0['paper']:.3f} at beta 0)" in words
-    assert f"the exact ratio at the same gap gives {beta0['exact']:.3f}" in words
-    preset = _summary("preset_paper", "summary.csv")
-    pac = [r for r in preset if r["algo"] == "ris-off-pac"]
-    behaviour = {(float(r["return_last100_mean"]), float(r["return_last100_ci95"])) for r in pac}
-    assert len(behaviour) == 1  # the behaviour network learns the same at every beta: pi's beta does not touch it
-    ((mean, half),) = behaviour
-    evals = [float(r["eval_return_mean"]) for r in pac]
-    default = [
-        float(r["eval_return_mean"])
-        for r in _summary("sweep_default", "summary.csv")
-        if float(r["beta"]) in {float(r["beta"]) for r in preset}
-    ]
-    assert (
-        f"(last 100 behaviour episodes {mean:.0f} ± {half:.0f}) but pi does not (final evaluation "
-        f"{min(evals):.0f}-{max(evals):.0f} at every beta, against {min(default):.0f}-{max(default):.0f} for the "
-        "default above)" in words
-    )
-    nonfinite = _summary("preset_paper", "nonfinite.csv")
-    pnac_runs = [r for r in preset if r["algo"] == "ris-off-pnac"]
-    assert all(r["n_seeds"] == "0" for r in pnac_runs) and len(nonfinite) == 5 * len(pnac_runs)
-    updates = [int(r["first_nonfinite_update"]) for r in nonfinite]
-    assert f"every RIS-off-PNAC run went non-finite, between updates {min(updates)} and {max(updates)}" in words
-
-
-def test_readme_humanoid_and_host_control_numbers_equal_the_stored_files():
-    words = _readme_words()
-    sweep = {float(r["beta"]): float(r["eval_return_mean"]) for r in _summary("gpu", "humanoid_sweep_summary.csv")}
-    assert (
-        f"pi's evaluation return {sweep[0.0]:.0f} (beta 0), {sweep[0.25]:.0f} (0.25), {sweep[0.5]:.0f} (0.5), "
-        f"{sweep[1.0]:.0f} (1)" in words
-    )
-    wall = {float(r["wall_s"]) for r in _summary("gpu", "humanoid_sweep_summary.csv")}
-    assert len(wall) == 1 and f"in one program, {wall.pop():.0f} s including compilation" in words
-    rows = {r["program"]: r for r in _json("gpu", "throughput_gpu.json")["rows"] if r["runs"] in (1, 16)}
-    curve = rows["brax ppo"]["curve"]
-    assert curve[-1]["env_steps"] == 5_242_880
-    assert f"brax's PPO after the same steps: {curve[-1]['eval_return']:.0f}" in words
-    pac = rows["ris-off-pac"]
-    # brax PPO's steady rate from its second progress call on, as BENCHMARKS.md computes it.
-    ppo_rate = (curve[-1]["env_steps"] - curve[2]["env_steps"]) / (curve[-1]["wall_s"] - curve[2]["wall_s"])
-    assert (
-        f"Training runs at {pac['steps_per_s'] / 1e3:.0f}k env steps/s, {100 * pac['fraction_of_limit']:.0f}% of the "
-        f"bare MJX stepping rate and {pac['steps_per_s'] / ppo_rate:.1f}x brax PPO's" in words
-    )
-    t = _json("gpu", "2026-12-16-h100", "time_to_500.json")
-    final = np.asarray(t["ris"]["curve"][-1]["eval_return"], np.float64)
-    half = scipy.stats.t.ppf(0.975, final.size - 1) * final.std(ddof=1) / np.sqrt(final.size)
-    assert f"one brax PPO run passes it after {t['brax_ppo']['seconds_to_target']:.1f} s" in words
-    assert (
-        f"{t['ris']['seeds']} RIS-off-PAC runs (beta 0.5) in one program take "
-        f"{t['ris']['compile_s'] + t['ris']['run_s']:.0f} s for 5.24M steps each and end at a mean of "
-        f"{final.mean():.0f} [{final.mean() - half:.0f}, {final.mean() + half:.0f}]" in words
-    )
-    ratio = {
-        algo: _json("host_control", f"cpu_{algo}.json")["algos"][f"ris-off-{algo}"]["per_chunk_over_one_call_time"]
-        for algo in ("pac", "pnac")
-    }
-    assert f"they took {ratio['pac']:.2f}x (PAC) and {ratio['pnac']:.2f}x (PNAC) the time" in words
-
-
-def test_readme_comparison_headline_equals_the_rebuilt_tables(rebuilt):
-    """The paper-budget comparison's headline against RESULTS.md's Tables 1 and 2, rebuilt from the per-seed files."""
-    words = _readme_words()
-    table1 = {(r[1].split(":")[0], r[2]): r for r in _cells(rebuilt["paper_table1"]) if r[0].endswith("steps")}
-
-    def behaviour(task: str, label: str) -> tuple[float, float]:
-        mean, half = table1[(task, label)][5].split(" ± ")
-        return float(mean), float(half)
-
-    pendulum = {label: behaviour(task, label)[0] for task, label in table1 if task == "Pendulum-v1"}
-    discrete = [m for label, m in pendulum.items() if label != "SAC"]
-    ris = [m for label, m in pendulum.items() if label.startswith("RIS")]
-    assert sorted(discrete)[: len(ris)] == sorted(ris)  # "the RIS rows lowest"
-    assert (
-        f"SAC, on continuous actions, scores {pendulum['SAC']:.0f} and every discrete learner {max(discrete):.0f} to "
-        f"{min(discrete):.0f}, the RIS rows lowest" in words
-    )
-    mean, half = behaviour("Humanoid", "RIS-off-PAC")
-    assert (
-        f"RIS-off-PAC's behaviour episodes average {mean:.0f} [{mean - half:.0f}, {mean + half:.0f}] against A3C's "
-        f"{behaviour('Humanoid', 'A3C (as A2C)')[0]:.0f} and PPO's {behaviour('Humanoid', 'PPO')[0]:.0f}" in words
-    )
-    unlimited = {}
-    for row in _cells(rebuilt["paper_table1"]):
-        if row[0].startswith("none"):  # the no-time-limit reading: each learner's mean over its seeds
-            unlimited.setdefault(row[1].split(":")[0], []).append(float(row[5].split(" ± ")[0]))
-    cartpole, mountaincar = unlimited["CartPole-v0"], unlimited["MountainCar-v0"]
-    assert (
-        f"CartPole-v0 scores {min(cartpole):.0f}-{max(cartpole):.0f} and MountainCar-v0 {max(mountaincar):.0f} to "
-        f"{min(mountaincar):.0f}" in words
-    )
-    (test,) = [r for r in _cells(rebuilt["paper_table2"]) if r[1] == "Humanoid" and r[2] == "RIS-off-PAC vs. PPO"]
-    raw, holm = (float(x) for x in test[4].split(" (")[0].split(" / "))
-    assert f"(p {raw:.2g} against PPO before Holm, {holm:.2g} after)" in words
