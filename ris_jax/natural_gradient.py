@@ -1,118 +1,9 @@
-"""Inverse-Fisher recursion and natural-gradient direction of RIS-off-PNAC.
-
-Algorithm 2 of the paper takes Bhatnagar et al. (2009), eq. 26: with
-psi = grad_theta log pi(a|s) flattened over the actor's parameters and a
-rate alpha in [0, 1),
-
-    G_t = (1 - alpha) G_{t-1} + alpha psi psi^T,            G_0 = I,
-
-and keeps only G_t^{-1}, updated in O(P^2) by Sherman-Morrison. The actor
-direction is G_t^{-1} (mu delta psi): the paper updates G first, then applies
-the NEW inverse. It is recursive least squares with exponential forgetting.
-
-One update of the learner brings N scores psi_0..psi_{N-1} (one per parallel
-environment). N steps of the recursion in that order give exactly
-
-    G' = (1 - A) G + sum_i w_i psi_i psi_i^T,   A = 1 - (1 - alpha)^N,
-                                                 w_i = alpha (1 - alpha)^(N-1-i)
-
-(the weights sum to A), so `batched_sherman_morrison` folds all N in at once
-by one weighted Woodbury update (`weighted_woodbury_update`): an N x N
-capacitance solve, or a P x P square-root (Cholesky and QR) form when N >= P. It reads G^-1 once per
-update, where the N rank-one steps (`sequential_sherman_morrison`, kept as the
-reference) pass over it 2N times; the two agree to rounding when damping = 0.
-
-Forgetting shrinks the whole of G, including the directions no score ever
-excites. Those exist in every softmax policy (adding a constant to all
-logits changes nothing, so the scores of the last layer sum to zero over
-actions) and for every dead ReLU unit. Along them G_t^{-1} grows like
-(1 - alpha)^-t ~ e^(alpha t) per score: in float32 its rounding noise swamps
-the other directions once that factor nears 1 / epsilon (about 16 / alpha
-scores) and the matrix overflows to inf, then NaN, after about 88 / alpha
-scores. `damping` (below) is the cure offered here; a small alpha with a
-short run is the other.
-
-Damping pulls the inverse towards the identity ONCE PER UPDATE, after the
-batch of N scores is folded in:
-
-    G_inv_t = (1 - D) * G_inv_t' + D * I,        D = 1 - (1 - damping)^N,
-
-where G_inv_t' is the exact inverse of G' above. `damping` is thus a rate
-per score like alpha, compounded over the N scores of an update as alpha is
-(N = 1: one Sherman-Morrison step, then a pull of `damping`, exactly as
-before). Before the batched update the pull came after
-every score; the two agree for N = 1 only (`sequential_sherman_morrison`
-still computes the per-score form, as a reference). The matrix kept is still
-an exact inverse (of a harmonic mixture of the Fisher recursion with the
-identity), the pull costs O(P), and with alpha < damping < 1 it is bounded
-for all t:
-
-    D * I  <=  G_inv_t  <=  D (1 - A) / (D - A) * I.
-
-(Proof: M = sum_i w_i psi_i psi_i^T >= 0, so G_inv_t' = inv((1 - A) G + M)
-<= G_inv_{t-1} / (1 - A), and the largest eigenvalue obeys s_t <= (1 - D) /
-(1 - A) s_{t-1} + D, a contraction when 1 - D < 1 - A, i.e. (1 - damping)^N <
-(1 - alpha)^N, i.e. damping > alpha, whatever N; its fixed point is the
-upper bound. G_inv_t' >= 0 gives the lower one.) The direction d = G_inv g
-then leans towards the plain gradient: g . d >= D |g|^2 and |d| <= D (1 - A)
-/ (D - A) |g|. With 0 < damping <= alpha only the lower bound holds.
-damping = 0 (the default) is the paper's recursion exactly. Compounding is
-what keeps "damping > alpha bounds it" true at every N: the same `damping`
-applied unchanged once per update would need damping > A, and at the
-defaults (alpha = 0.01, damping = 0.02, N = 16: A = 0.149) G_inv would grow
-by (1 - 0.02) / (1 - 0.149) = 1.15 per update along an unexcited direction
-(measured: default CartPole-v1 runs went non-finite at updates 209-229 of
-3125).
-The price: the floor D rises with N (0.28 at N = 16, 0.73 at N = 64), so with
-many parallel environments per update a damped direction may be closer to
-the plain gradient than the per-score pull made it (on CartPole-v1 at N =
-16 the spectrum of G_inv barely moved: BENCHMARKS.md). This is NOT Tikhonov damping
-inv(G + lambda I): that is not a low-rank change of G_inv, so it would cost
-O(P^3) per update.
-
-Structures for large actors (P parameters, N scores per update):
-
-* "full": one P x P matrix, `batched_sherman_morrison`: the paper's
-  per-score recursion, folded in once per update.
-* "block": one matrix per parameter leaf (per layer's kernel and bias):
-  block-diagonal Fisher, sum of n_i^2 memory, `batched_sherman_morrison` per
-  block.
-* "unit": one block per output unit of every Dense layer, the unitwise
-  Fisher metric of Ollivier (2015, "Riemannian metrics for neural networks
-  I: feedforward networks", Information and Inference 4(2), arXiv:1303.0818).
-  A 2-D leaf named 'kernel' [in, out] gives `out` blocks; unit j's block
-  covers kernel[:, j] AND, when the same dict holds a 'bias' of shape [out],
-  bias[j] (block size in + 1; Ollivier likewise treats the bias as the
-  weight from an always-active input). Every other leaf (log_std, a lone
-  bias, a kernel of other rank) is one block of its own.
-  `batched_sherman_morrison` per block, vmapped over a layer's units. (Until
-  the batched update, "unit" folded a batch in by its mean outer product
-  with rate alpha per update, the semantics of "woodbury"; it now follows
-  the per-score recursion like "full" and "block", which forgets by
-  1 - (1 - alpha)^N per update instead of alpha.)
-* "woodbury": one P x P matrix, the N scores folded in by their MEAN outer
-  product, one recursion step per update whatever N (`batch_fisher_update`):
-
-      G' = (1 - alpha) G + alpha (1/N) sum_i psi_i psi_i^T,
-
-  with `damping` applied unchanged once per update (bounded for damping >
-  alpha). Not redundant with "full": it forgets by alpha per update, not
-  by 1 - (1 - alpha)^N, and weights the N scores equally.
-
-All of them go through the one exact core `weighted_woodbury_update`.
-
-Bytes of the state per run (`fisher_memory_bytes`, float32), for the
-networks.py actors with one hidden layer of 24 units:
-
-    actor                                      P     full, woodbury        block      unit
-    MJX Humanoid (244 -> 24 -> 17, log_std)  6322       159,870,736  137,841,416  5,806,056
-    CartPole (4 -> 24 -> 2 logits)            170           115,600       48,400      7,400
-
-("block" is dominated by the first kernel's 5856 x 5856 block.)
-
-Matrix products use `Precision.HIGHEST`: the recursion compounds rounding,
-and TF32 matmuls on GPUs would lose three decimal digits per product.
-"""
+"""Inverse-Fisher recursion and natural-gradient direction of RIS-off-PNAC (Algorithm 2; Bhatnagar et al.
+2009, eq. 26): ``G = (1 - alpha) G + alpha psi psi^T``, kept as its inverse, a batch of N scores folded in by one
+exact weighted Woodbury update (``batched_sherman_morrison``), pulled towards I by ``damping`` once per update so
+that it stays bounded, as one matrix or in blocks per leaf or per unit, and ``scale_by_natural_gradient``, the
+optax transformation. The derivations, the bounds and why the float32 update takes a square-root form:
+docs/NATURAL_GRADIENT.md."""
 
 from __future__ import annotations
 
@@ -340,7 +231,7 @@ def weighted_woodbury_update(
     float32 LU solve of "direct" then returns an indefinite matrix (smallest
     eigenvalue -0.89 on a GPU and -0.013 on the CPU where float64 gives the
     floor 0.9943), the natural direction blows up and the run goes
-    non-finite (docs/ARCHITECTURE.md, "The non-finite Humanoid runs").
+    non-finite (docs/NATURAL_GRADIENT.md, "The non-finite Humanoid runs").
     "square-root" stays at the floor and within 6e-6 of float64 on the same
     inputs (tests/test_natural_gradient.py). It needs S numerically
     positive-definite for its Cholesky factor, which damping > 0 guarantees
