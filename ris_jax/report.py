@@ -161,13 +161,39 @@ def summary_markdown(spec: Any, rows: Sequence[dict[str, Any]], results: dict[st
     return header + markdown_table(rows, SUMMARY_TABLE_COLUMNS) + "\n" + beta_effect(results)
 
 
+BETA_TEST_ALPHA = 0.05
+"""The level of each algorithm's Kruskal-Wallis test across betas in ``summary.md``."""
+
+
+def _detectable_text(samples: Sequence[np.ndarray]) -> str:
+    """What the test across ``samples`` (one per beta) detects with 80% power at their smallest seed count."""
+    from ris_jax import power
+
+    seeds = min(x.size for x in samples)
+    if len(samples) < 2 or seeds < 2:
+        return "Too few seeds per beta for a power statement."
+    spread = power.detectable_spread(len(samples), seeds, BETA_TEST_ALPHA)
+    dof = sum(x.size - 1 for x in samples)
+    sd = float(np.sqrt(sum(np.sum((x - x.mean()) ** 2) for x in samples) / dof))
+    return (
+        f"With {len(samples)} betas x {seeds} seeds it detects with {power.TARGET_POWER:.0%} power a difference "
+        f"of {spread:.2f} seed standard deviations between the best and the worst beta ({spread * sd:.1f} in "
+        f"return at the measured pooled seed SD {sd:.1f}; least favourable configuration: the other betas "
+        "midway; normal noise; simulated by `ris_jax.power`)."
+    )
+
+
 def beta_effect(results: dict[str, dict[str, np.ndarray]]) -> str:
     """Markdown: does beta change the outcome? Kruskal-Wallis across betas, and the weights per beta.
 
     For each algorithm, the Kruskal-Wallis test (``stats.kruskal``) of the
-    final evaluation returns of pi of the finite runs, one sample per beta;
-    then per beta the range of the importance weights the runs applied: the
-    mean weight, the mean per-batch variance and the largest weight seen.
+    final evaluation returns of pi of the finite runs, one sample per beta, at
+    level ``BETA_TEST_ALPHA``, and the smallest range of the beta means it
+    detects with 80% power (``power.detectable_spread``: least favourable
+    configuration, normal noise, in units of the pooled seed standard
+    deviation, converted to returns with the measured one); then per beta the
+    range of the importance weights the runs applied: the mean weight, the
+    mean per-batch variance and the largest weight seen.
     """
     from ris_jax import stats
 
@@ -176,18 +202,21 @@ def beta_effect(results: dict[str, dict[str, np.ndarray]]) -> str:
         scores = run_scores(metrics)
         betas = np.unique(metrics["beta"])
         samples = [scores["eval_return"][(metrics["beta"] == b) & scores["finite"]] for b in betas]
-        samples = [x for x in samples if x.size]
+        samples = [np.asarray(x, np.float64) for x in samples if x.size]
         try:
             h, p = stats.kruskal(*samples)
-            verdict = (
-                "differs across betas (p < 0.05)" if p < 0.05 else "no detectable difference across betas (p >= 0.05)"
-            )
-            lines.append(
-                f"- {algo}: Kruskal-Wallis over {len(samples)} betas of the final evaluation return: "
-                f"H = {h:.2f}, p = {p:.3g}: {verdict}."
-            )
         except ValueError as err:  # fewer than two betas, or every return identical
             lines.append(f"- {algo}: no Kruskal-Wallis test ({err}).")
+            continue
+        verdict = (
+            f"differs across betas (p < {BETA_TEST_ALPHA})"
+            if p < BETA_TEST_ALPHA
+            else f"no detectable difference across betas (p >= {BETA_TEST_ALPHA})"
+        )
+        lines.append(
+            f"- {algo}: Kruskal-Wallis over {len(samples)} betas of the final evaluation return: "
+            f"H = {h:.2f}, p = {p:.3g}: {verdict}. {_detectable_text(samples)}"
+        )
     lines.append("\nImportance weights applied per beta (over all updates of the finite runs):\n")
     rows = []
     for algo, metrics in results.items():

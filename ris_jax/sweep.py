@@ -159,10 +159,16 @@ class SweepSpec:
 
 
 # The default sweep (README, "The default sweep"; ``experiments/sweep_beta.py`` with no options): the
-# library's defaults with the exact weight form (with the default mixture behaviour eq. 4 keeps every
-# weight within about 20% of 1, so beta barely acts) and 200k env steps per run (the best beta solves
-# CartPole-v1; the sweep fits 5 minutes on 2 cores).
-DEFAULT_SWEEP = SweepSpec(TrainConfig(form="exact", total_steps=200_000), segments=4)
+# regime-map study's CartPole-v1 learner (100k env steps, 10 chunks) in its regime where beta matters most
+# (docs/results/regime_map/: the uniform behaviour, gap 1, with the exact weight; near pi every weight stays
+# close to 1 and beta barely acts), at the map's betas, with 16 seeds so that a difference of the size the
+# map found is detectable (summary.md states the detectable difference); it fits 5 minutes on 2 cores.
+DEFAULT_SWEEP = SweepSpec(
+    TrainConfig(form="exact", gap=1.0, total_steps=100_000, num_logs=10),
+    betas=(0.0, 0.2, 0.5, 0.8, 1.0),
+    seeds=16,
+    segments=5,
+)
 
 
 _SWEEP_FILES = ("runs_*.npz", "progress_*.npz", "checkpoint_*", "policies")

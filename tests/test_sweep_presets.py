@@ -9,9 +9,9 @@ def _config(*argv: str):
     return sweep_beta.build_spec(sweep_beta.parse_args(list(argv))).config
 
 
-def test_default_sweep_is_the_exact_weight_at_200k_steps():
+def test_default_sweep_is_the_regime_maps_uniform_behaviour_with_the_exact_weight_at_100k_steps():
     config = _config()
-    assert (config.form, config.behaviour, config.gap, config.total_steps) == ("exact", "mixture", 0.3, 200_000)
+    assert (config.form, config.behaviour, config.gap, config.total_steps) == ("exact", "mixture", 1.0, 100_000)
     assert config.actor_optimizer == "adam" and config.fisher_damping == 0.02
 
 
