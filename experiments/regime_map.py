@@ -67,7 +67,8 @@ def _run(args: argparse.Namespace, out: Path, should_stop) -> int:
     tables = regime_map.regime_rows(config, results)
     regime_map.save_per_run(out / "per_run.npz", results)
     for name, rows in tables.items():
-        _common.write_csv(out / f"{name}.csv", rows)
+        if rows:  # a study without the IS kinds has no baselines
+            _common.write_csv(out / f"{name}.csv", rows)
     regime_map.plot(config, tables, out)
     elapsed = time.perf_counter() - start
     _common.write_markdown(out / "summary.md", regime_map.summary_markdown(config, tables, timings, elapsed))
