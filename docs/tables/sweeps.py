@@ -26,13 +26,29 @@ def _finite(runs: dict[str, np.ndarray]) -> np.ndarray:
     return ok & (runs["nonfinite"].sum(axis=1) == 0)
 
 
+def _improves_verdict(p: float, tendency: dict) -> str:
+    """The verdict on "performance improves as beta grows" from the Kruskal-Wallis p across betas and the
+    trend of the per-beta means."""
+    if p >= ALPHA and tendency["p"] >= ALPHA:
+        return "not detectable at this budget"
+    if tendency["word"] == "increases":
+        return "holds"
+    if tendency["word"] == "decreases":
+        return "does not hold: performance falls as beta grows"
+    return "beta matters, without a monotone trend"
+
+
 def cartpole_sweeps() -> tuple[str, list[dict[str, str]]]:
     """The CartPole-v1 sweeps (the default and ``--preset paper``): finite runs and pi's final evaluation per beta,
     with the verdicts on "performance improves as beta grows" and on "RIS-off-PAC learns well"."""
     rows, verdicts = [], []
-    for name, label in (("sweep_default", "mixture g 0.3, exact weight"), ("preset_paper", "--preset paper")):
+    for name in ("sweep_default", "preset_paper"):
         folder = stored.DATA / name
         spec = json.loads((folder / "sweep_spec.json").read_text())
+        setting = spec["config"]
+        label = (
+            f"mixture g {setting['gap']:g}, {setting['form']} weight" if name == "sweep_default" else "--preset paper"
+        )
         for algo in spec["algos"]:
             runs = _sweep_runs(folder, algo)
             ok = _finite(runs)
@@ -58,9 +74,7 @@ def cartpole_sweeps() -> tuple[str, list[dict[str, str]]]:
                 verdicts.append(
                     {
                         "claim": f'"performance improves as beta grows" (CartPole-v1, {algo})',
-                        "verdict": "not detectable at this budget"
-                        if p >= ALPHA and tendency["p"] >= ALPHA
-                        else "mixed",
+                        "verdict": _improves_verdict(p, tendency),
                         "evidence": f"pi's final evaluation per beta {means[0]:.0f} (beta 0) to {means[-1]:.0f} "
                         f"(beta 1); Kruskal-Wallis across betas p {significant(p, 2)}; Kendall tau {tendency['tau']:.2f} (p "
                         f"{significant(tendency['p'], 2)})",
