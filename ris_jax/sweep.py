@@ -159,14 +159,15 @@ class SweepSpec:
 
 
 # The default sweep (README, "The default sweep"; ``experiments/sweep_beta.py`` with no options): the
-# regime-map study's CartPole-v1 learner (100k env steps, 10 chunks) in its regime where beta matters most
-# (docs/results/regime_map/: the uniform behaviour, gap 1, with the exact weight; near pi every weight stays
-# close to 1 and beta barely acts), at the map's betas, with 16 seeds so that a difference of the size the
-# map found is detectable (summary.md states the detectable difference); it fits 5 minutes on 2 cores.
+# regime-map study's CartPole-v1 learner (100k env steps, 10 chunks) in a regime where the map shows beta to
+# matter (docs/results/regime_map/: the uniform behaviour, gap 1, with the exact weight, where beta = 1 loses
+# about 95 of a return of 200, 2.9 pooled seed SDs; near pi every weight stays close to 1 and beta barely acts), at
+# the map's betas, with 10 seeds: enough to detect a difference of 1.7 seed SDs between betas with 80% power
+# (summary.md states it in returns), few enough for 5 minutes on 2 cores.
 DEFAULT_SWEEP = SweepSpec(
     TrainConfig(form="exact", gap=1.0, total_steps=100_000, num_logs=10),
     betas=(0.0, 0.2, 0.5, 0.8, 1.0),
-    seeds=16,
+    seeds=10,
     segments=5,
 )
 
