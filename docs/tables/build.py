@@ -8,7 +8,7 @@ import re
 import sys
 from collections.abc import Callable
 
-from docs.tables import claims, comparison, stored, sweeps
+from docs.tables import claims, comparison, regime_map, stored, sweeps
 from docs.tables.verdicts import verdict_table
 
 BLOCK = re.compile(r"<!-- table:(?P<name>[\w-]+) -->\n(?P<body>.*?)<!-- /table:(?P=name) -->", re.S)
@@ -16,6 +16,7 @@ BLOCK = re.compile(r"<!-- table:(?P<name>[\w-]+) -->\n(?P<body>.*?)<!-- /table:(
 
 
 SECTIONS: dict[str, Callable[[], tuple[str, list[dict[str, str]]]]] = {
+    "regime_map": regime_map.regime_map,
     "variance_vs_beta": claims.variance_vs_beta,
     "q_estimators": claims.q_estimators,
     "gap_factor": claims.gap_factor,

@@ -26,15 +26,17 @@ def _finite(runs: dict[str, np.ndarray]) -> np.ndarray:
     return ok & (runs["nonfinite"].sum(axis=1) == 0)
 
 
-def _improves_verdict(p: float, tendency: dict) -> str:
-    """The verdict on "performance improves as beta grows" from the Kruskal-Wallis p across betas and the
-    trend of the per-beta means."""
+def _improves_verdict(p: float, tendency: dict, means: list[float]) -> str:
+    """The verdict on "performance improves as beta grows" from the Kruskal-Wallis p across betas, the trend of the
+    per-beta means and the means themselves (the last at the largest beta)."""
     if p >= ALPHA and tendency["p"] >= ALPHA:
         return "not detectable at this budget"
     if tendency["word"] == "increases":
         return "holds"
     if tendency["word"] == "decreases":
         return "does not hold: performance falls as beta grows"
+    if p < ALPHA and means[-1] == min(means):
+        return f"does not hold: beta differs (p {significant(p, 2)}), and the largest beta does worst"
     return "beta matters, without a monotone trend"
 
 
@@ -74,7 +76,7 @@ def cartpole_sweeps() -> tuple[str, list[dict[str, str]]]:
                 verdicts.append(
                     {
                         "claim": f'"performance improves as beta grows" (CartPole-v1, {algo})',
-                        "verdict": _improves_verdict(p, tendency),
+                        "verdict": _improves_verdict(p, tendency, means),
                         "evidence": f"pi's final evaluation per beta {means[0]:.0f} (beta 0) to {means[-1]:.0f} "
                         f"(beta 1); Kruskal-Wallis across betas p {significant(p, 2)}; Kendall tau {tendency['tau']:.2f} (p "
                         f"{significant(tendency['p'], 2)})",
