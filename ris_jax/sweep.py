@@ -159,10 +159,17 @@ class SweepSpec:
 
 
 # The default sweep (README, "The default sweep"; ``experiments/sweep_beta.py`` with no options): the
-# library's defaults with the exact weight form (with the default mixture behaviour eq. 4 keeps every
-# weight within about 20% of 1, so beta barely acts) and 200k env steps per run (the best beta solves
-# CartPole-v1; the sweep fits 5 minutes on 2 cores).
-DEFAULT_SWEEP = SweepSpec(TrainConfig(form="exact", total_steps=200_000), segments=4)
+# regime-map study's CartPole-v1 learner (100k env steps, 10 chunks) in a regime where the map shows beta to
+# matter (docs/results/regime_map/: the uniform behaviour, gap 1, with the exact weight, where beta = 1 loses
+# about 95 of a return of 200, 2.9 pooled seed SDs; near pi every weight stays close to 1 and beta barely acts), at
+# the map's betas, with 10 seeds: enough to detect a difference of 1.7 seed SDs between betas with 80% power
+# (summary.md states it in returns), few enough for 5 minutes on 2 cores.
+DEFAULT_SWEEP = SweepSpec(
+    TrainConfig(form="exact", gap=1.0, total_steps=100_000, num_logs=10),
+    betas=(0.0, 0.2, 0.5, 0.8, 1.0),
+    seeds=10,
+    segments=5,
+)
 
 
 _SWEEP_FILES = ("runs_*.npz", "progress_*.npz", "checkpoint_*", "policies")
