@@ -45,7 +45,7 @@ COMPARE = "--seeds 0 1 --num-logs 2 --eval-episodes 2 --bootstrap-reps 50 --quie
 COMMANDS = {
     "sweep": (
         "sweep_beta.py",
-        ["--betas", "0", "0.5", "1", "--seeds", "2", "--form", "paper", *SMALL, "--quiet"],
+        ["--betas", "0", "0.5", "1", "--seeds", "2", "--form", "paper", "--gap", "0.3", *SMALL, "--quiet"],
         ("summary.csv",),
     ),
     "compare": (
