@@ -31,8 +31,8 @@ import time
 import jax
 import numpy as np
 
-from ris_jax import registry
-from ris_jax.baselines import A2CConfig, PPOConfig, SACConfig
+from ris_jax.learners import registry
+from ris_jax.learners.baselines import A2CConfig, PPOConfig, SACConfig
 
 # name -> (learner, config, threshold). num_logs divides each run into whole
 # chunks (PPO: 976 updates of 512 steps = 61 x 16), evaluated at every chunk end.

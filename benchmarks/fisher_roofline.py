@@ -35,9 +35,9 @@ import jax
 import jax.numpy as jnp
 import throughput
 
-from ris_jax import natural_gradient
-from ris_jax.config import TrainConfig
-from ris_jax.train import build_model
+from ris_jax.core import natural_gradient
+from ris_jax.learners.config import TrainConfig
+from ris_jax.learners.train import build_model
 
 _HIGHEST = jax.lax.Precision.HIGHEST  # as natural_gradient's products
 

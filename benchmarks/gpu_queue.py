@@ -65,7 +65,7 @@ CARRY_LIMIT_MB = 64
 STATE_LIMIT_BYTES = 4 * 2**20
 """The carried state's size limit: the tracked tree and the wheels already take most of the 64 MiB."""
 RESUME_FILES = ("checkpoint_*", "progress_*")
-"""A resumable item's saved running state (``ris_jax.store``): carried back only while the state fits."""
+"""A resumable item's saved running state (``ris_jax.run.store``): carried back only while the state fits."""
 PART_BYTES = 15 * 2**20  # the device returns files of at most 16 MiB
 STOP_GRACE_S = 60.0  # after SIGTERM, how long an item may take to save its chunk before it is killed
 PACK_INTERVAL_S = 60.0
@@ -588,11 +588,11 @@ def _signal(process: subprocess.Popen, sig: signal.Signals) -> None:
 
 def _source() -> dict:
     """The commit and code version of the code the items run: ``SOURCE.json`` in a packed tree (``pack``),
-    else this checkout's (``ris_jax.provenance``)."""
+    else this checkout's (``ris_jax.run.provenance``)."""
     path = ROOT / "SOURCE.json"
     if path.exists():
         return json.loads(path.read_text())
-    from ris_jax import provenance
+    from ris_jax.run import provenance
 
     commit = provenance.git_commit(ROOT)
     return {"commit": commit["commit"], "dirty": commit["dirty"], "code_version": provenance.code_version()}
@@ -797,7 +797,7 @@ def time_to_return_summary(data: dict) -> str:
     """The table of a ``benchmarks/time_to_return.py`` JSON: per program, compilation, time to the target (of the
     mean over seeds, and per seed), the final evaluation with its 95% CI, and the wall time of a study of
     ``data["ris"]["seeds"]`` seeds (the vmapped RIS program runs them at once, brax PPO one after another)."""
-    from ris_jax.analysis import mean_ci
+    from ris_jax.studies.analysis import mean_ci
 
     ris, target = data["ris"], data["target"]
     final = data["ris"]["curve"][-1]

@@ -6,9 +6,9 @@ ahead and compilation excluded:
 
 - ``one_call``: the chunks as ONE compiled call (``jit(vmap(run(state, chunks)))``, states donated), what
   a segment was before the host took control per chunk; the metrics read once at the end;
-- ``per_chunk``: ``ris_jax.grid.GridRun.advance``, one asynchronously dispatched call per chunk, the
+- ``per_chunk``: ``ris_jax.run.grid.GridRun.advance``, one asynchronously dispatched call per chunk, the
   next queued before the previous chunk's metrics are read and handed to ``on_chunk``, here a
-  streamed ``curves.csv`` (``ris_jax.live.CurvesCSV``), as ``sweep_beta.py`` does.
+  streamed ``curves.csv`` (``ris_jax.run.live.CurvesCSV``), as ``sweep_beta.py`` does.
 
 The two alternate ``--repeats`` times each on fresh states, and the fastest of each counts (on a
 shared machine load only ever slows a call). Writes JSON with the machine's load average.
@@ -31,9 +31,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ris_jax import grid as grid_lib
-from ris_jax import live, registry
-from ris_jax.sweep import DEFAULT_SWEEP
+from ris_jax.learners import registry
+from ris_jax.run import grid as grid_lib
+from ris_jax.run import live
+from ris_jax.studies.sweep import DEFAULT_SWEEP
 
 
 def one_call(grid: grid_lib.Grid, chunks: int):

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ris_jax import report
+from ris_jax.studies import report
 
 SWEEP_SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "sweep_beta.py"
 

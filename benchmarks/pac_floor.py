@@ -6,13 +6,13 @@
 Benchmark-only programs, never used by the library, to bound what any implementation of the library's
 update could reach at 16 runs (betas) x 64 envs of CartPole-v1. Every one keeps the library's
 algorithm and its pieces: the same environment (``envs`` CartPole-v1 through ``envs.AutoReset``), the
-same randomness (``ris_jax.train._step_randomness``: one fused draw per update), the same mixture
-behaviour (``ris_jax.behaviour``), TD error and critic loss (``ris_jax.losses``), RIS weight
-(``Model.importance``, ``ris_jax.weights``), Adam for the actor and the critic with the library's
+same randomness (``ris_jax.learners.train._step_randomness``: one fused draw per update), the same mixture
+behaviour (``ris_jax.learners.behaviour``), TD error and critic loss (``ris_jax.core.losses``), RIS weight
+(``Model.importance``, ``ris_jax.core.weights``), Adam for the actor and the critic with the library's
 rates. What they leave out, and the only differences measured:
 
 ``floor: library update``
-    ``ris_jax.train.update`` itself, on the library's ``RunState``, in one ``lax.scan`` over all
+    ``ris_jax.learners.train.update`` itself, on the library's ``RunState``, in one ``lax.scan`` over all
     updates: no chunk metrics, no episode bookkeeping, no in-loop evaluation, no non-finite counts.
 ``floor: fused network``
     as above, and the actor and critic as ONE network: one [4, 48] first layer (actor units 0-23,
@@ -50,8 +50,9 @@ import pac_profile
 import throughput
 
 from envs import prng
-from ris_jax import behaviour, losses, train
-from ris_jax.config import TrainConfig
+from ris_jax.core import losses
+from ris_jax.learners import behaviour, train
+from ris_jax.learners.config import TrainConfig
 
 HIDDEN = 24  # the paper's width, of the actor and of the critic
 

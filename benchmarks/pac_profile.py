@@ -37,8 +37,8 @@ import jax
 import jax.numpy as jnp
 import throughput
 
-from ris_jax.config import TrainConfig
-from ris_jax.train import make_train
+from ris_jax.learners.config import TrainConfig
+from ris_jax.learners.train import make_train
 
 # Instructions that cost no thunk (or none worth counting).
 _FREE_OPS = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}

@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ris_jax.config import TrainConfig
-from ris_jax.natural_gradient import NaturalGradientState
-from ris_jax.train import make_learner
+from ris_jax.core.natural_gradient import NaturalGradientState
+from ris_jax.learners.config import TrainConfig
+from ris_jax.learners.train import make_learner
 
 
 def fisher_blocks(opt_state) -> list[jax.Array]:

@@ -3,7 +3,7 @@
 Reads a state written by ``pnac_health.py --dump-before-loss``, rebuilds the
 learner from the same options, and runs that one chunk again on this machine's
 backend. ``--form`` forces the form of the exact inverse-Fisher update
-(`ris_jax.natural_gradient.weighted_woodbury_update`: "direct" is the P x P
+(`ris_jax.core.natural_gradient.weighted_woodbury_update`: "direct" is the P x P
 solve that "auto" picks when N >= P, "capacitance" the N x N Woodbury one).
 ``--capture`` saves, for the first update in which a unit block that was
 above half the damping floor falls below it, that update's inputs and result
@@ -30,8 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 import pnac_health
 
-from ris_jax import natural_gradient
-from ris_jax.train import make_learner
+from ris_jax.core import natural_gradient
+from ris_jax.learners.train import make_learner
 
 
 def load_state(path: Path, learner, hyper):

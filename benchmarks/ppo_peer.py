@@ -10,7 +10,7 @@ what each variant of ours changes to find out which of them explains a gap:
   clipping, truncation bootstrapped);
 - ``ours-constant-lr``: no annealing (rejax keeps the learning rate constant);
 - ``ours-constant-lr-lecun``: also flax's default LeCun-normal weights, rejax's initialisation (patched
-  in for this measurement only: ``ris_jax.networks.he_uniform`` is the initialiser every layer reads);
+  in for this measurement only: ``ris_jax.core.networks.he_uniform`` is the initialiser every layer reads);
 - ``rejax``: rejax 0.1.3's PPO (element-wise gradient clipping ``optax.clip``, separate actor and critic
   optimizers, truncation treated as termination, gymnax's CartPole-v1).
 
@@ -48,8 +48,8 @@ def run_ours(side: str) -> np.ndarray:
     import flax.linen as nn
     import jax
 
-    from ris_jax import networks
-    from ris_jax.baselines import ppo
+    from ris_jax.core import networks
+    from ris_jax.learners.baselines import ppo
 
     if side == "ours-constant-lr-lecun":
         networks.he_uniform = nn.initializers.lecun_normal()

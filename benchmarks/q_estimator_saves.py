@@ -1,8 +1,8 @@
 """What saving the Q-estimator experiment's running state costs, beside the chunks it saves.
 
-Runs one behaviour of ``ris_jax.paper.q_estimators.run`` at the paper's size (100 MDPs x 100
+Runs one behaviour of ``ris_jax.studies.paper.q_estimators.run`` at the paper's size (100 MDPs x 100
 states, every estimator; ``--episodes`` of them, chunks of 100) with a save after EVERY chunk
-(``save_interval_s=0``), and times each chunk and each save (``ris_jax.store.save_result``: npz
+(``save_interval_s=0``), and times each chunk and each save (``ris_jax.run.store.save_result``: npz
 written, fsync-ed, renamed). Writes JSON with the machine's load average before and after.
 
     python benchmarks/q_estimator_saves.py --out docs/results/q_estimator_saves/cpu.json
@@ -21,8 +21,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ris_jax import store
-from ris_jax.paper import q_estimators
+from ris_jax.run import store
+from ris_jax.studies.paper import q_estimators
 
 
 def measure(episodes: int, behaviour: str) -> dict:

@@ -40,9 +40,10 @@ import jax.numpy as jnp
 
 import envs
 from envs import prng
-from ris_jax import policies, provenance
-from ris_jax.config import TrainConfig
-from ris_jax.train import make_train
+from ris_jax.core import policies
+from ris_jax.learners.config import TrainConfig
+from ris_jax.learners.train import make_train
+from ris_jax.run import provenance
 
 REPEATS = 1
 """Steady-state calls timed per program (``--repeats``); the fastest counts."""

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import throughput
 
-from ris_jax.train import make_learner
+from ris_jax.learners.train import make_learner
 
 
 def first_reaching(times: np.ndarray, returns: np.ndarray, target: float) -> float | None:

@@ -13,7 +13,7 @@ same command runs again; ``--fresh`` recomputes. A first SIGINT/SIGTERM stops it
 once the current chunk (with ``--segments``) or program is saved, a second at
 once; exit status 128 + signal.
 
-Every option is a field (``ris_jax.compare.ComparisonSpec``, its ``Tuning`` as
+Every option is a field (``ris_jax.studies.compare.ComparisonSpec``, its ``Tuning`` as
 ``--tune-*``) or a field of one learner's config: ``--<algo>-<field>`` for one
 algorithm (``--ppo-clip-eps 0.1``, ``--ris-off-pnac-fisher-lr 0.02``),
 ``--ris-<field>`` for every RIS learner (``--ris-beta 0.3``); an option that
@@ -37,8 +37,9 @@ from pathlib import Path
 
 import _common
 
-from ris_jax import cli, compare
-from ris_jax.errors import ConfigError
+from ris_jax.core.errors import ConfigError
+from ris_jax.run import cli
+from ris_jax.studies import compare
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

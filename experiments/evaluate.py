@@ -1,7 +1,7 @@
 """Evaluate a saved policy of a sweep: episodes of pi, their mean return and 95% CI; optionally a video.
 
 Every sweep (``sweep_beta.py``, the gap factor, stable learning) saves the final
-policy of each run in ``FOLDER/policies/<algo>/`` (``ris_jax.policy_io``).
+policy of each run in ``FOLDER/policies/<algo>/`` (``ris_jax.run.policy_io``).
 
     python experiments/evaluate.py results/sweep_beta/CartPole-v1 --algo ris-off-pac --beta 0.5 --seed 0
     python experiments/evaluate.py FOLDER --algo ris-off-pac --beta 0 --video out.mp4   # MuJoCo envs (Humanoid)
@@ -41,8 +41,9 @@ def parse_args(argv: list[str] | None = None):
 def main(argv: list[str] | None = None) -> int:
     """Print the evaluation; 0 when done, 2 (one line on stderr) on a bad folder, run or a machine that cannot render."""
     args = parse_args(argv)
-    from ris_jax import analysis, policy_io
-    from ris_jax.config import ConfigError
+    from ris_jax.learners.config import ConfigError
+    from ris_jax.run import policy_io
+    from ris_jax.studies import analysis
 
     folder = Path(args.folder)
     algo = args.algo
@@ -59,13 +60,13 @@ def main(argv: list[str] | None = None) -> int:
     import jax
     import numpy as np
 
-    from ris_jax.evaluation import evaluate_policy
+    from ris_jax.learners.evaluation import evaluate_policy
 
     act = saved.act_fn(run)
     key = jax.random.PRNGKey(args.key)
     label = ", ".join(f"{name}={values[run]:g}" for name, values in saved.runs.items())
     if args.video:
-        from ris_jax import rendering
+        from ris_jax.run import rendering
 
         try:
             video = rendering.render_rollout(

@@ -1,7 +1,7 @@
 """Gap factor between target and behaviour policy (paper section "Gap Factor
 Between Target and Behavior Policy"): rewards and variances versus the gap.
 
-The command line of ``ris_jax.paper.gap_factor``, where the gap, the measures
+The command line of ``ris_jax.studies.paper.gap_factor``, where the gap, the measures
 and the verdict are defined: ``--gaps``, ``--algos``, ``--full`` (the paper's
 500 simulations per gap) and the flags of the grid's and the learner's fields.
 Writes ``gap_factor.csv``, ``gap_factor.png``, ``per_run_<algo>.npz``,
@@ -14,7 +14,7 @@ again, it resumes from what it saved.
 
 import _common
 
-from ris_jax.paper.gap_factor import EXPERIMENT
+from ris_jax.studies.paper.gap_factor import EXPERIMENT
 
 parse_args, main = _common.simulation_script(EXPERIMENT, __doc__)
 

@@ -1,7 +1,7 @@
 """Off-policy Q estimators on random MDPs (paper section "Empirical Comparison
 with Q-Estimators", the set-up of Precup, Sutton & Singh 2000).
 
-The command line of ``ris_jax.paper.q_estimators`` (the set-up is written
+The command line of ``ris_jax.studies.paper.q_estimators`` (the set-up is written
 there): one flag per field of ``QEstimatorConfig``. Computed in float64
 (``jax_enable_x64``). Writes ``q_estimators_curves.csv``,
 ``q_estimators_final.csv``, ``q_estimators_per_mdp.csv`` (the raw data of
@@ -24,9 +24,9 @@ import time
 
 import _common
 
-from ris_jax import cli
-from ris_jax.config import config_to_dict
-from ris_jax.paper import q_estimators as experiment
+from ris_jax.learners.config import config_to_dict
+from ris_jax.run import cli
+from ris_jax.studies.paper import q_estimators as experiment
 
 DEFAULTS = experiment.QEstimatorConfig()
 
@@ -36,7 +36,7 @@ def parse_args(argv=None):
     p.add_argument("--out", default="results/q_estimators", help="output folder")
     p.add_argument("--full", action="store_true", help="the paper's counts: 100 MDPs x 100 states x 1000 episodes")
     _common.add_quiet_option(p)
-    cli.add_options(p, DEFAULTS, title="the experiment (ris_jax.paper.q_estimators.QEstimatorConfig)")
+    cli.add_options(p, DEFAULTS, title="the experiment (ris_jax.studies.paper.q_estimators.QEstimatorConfig)")
     return p.parse_args(argv)
 
 

@@ -1,6 +1,6 @@
 """Where beta matters: RIS-off-PAC over behaviours x betas x seeds on CartPole-v1 and Pendulum-v1, beside IS.
 
-The command line of ``ris_jax.paper.regime_map``, where the regimes, the
+The command line of ``ris_jax.studies.paper.regime_map``, where the regimes, the
 programs, the test families and the statistics are defined; its flags are the
 fields of ``RegimeMapConfig``. Writes ``regime_map.png``, ``betas.csv``,
 ``regimes.csv``, ``baselines.csv``, ``per_run.npz``, ``runs_<program>.npz``,
@@ -19,18 +19,18 @@ from pathlib import Path
 
 import _common
 
-from ris_jax import cli
-from ris_jax.paper.regime_map import RegimeMapConfig
+from ris_jax.run import cli
+from ris_jax.studies.paper.regime_map import RegimeMapConfig
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     """``--out``, ``--quiet`` and one flag per field of ``RegimeMapConfig``; ``config`` is the study."""
-    from ris_jax.errors import ConfigError
+    from ris_jax.core.errors import ConfigError
 
     p = _common.ArgumentParser(prog="regime_map.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="results/regime_map", help="output folder")
     _common.add_quiet_option(p)
-    cli.add_options(p, RegimeMapConfig(envs=("CartPole-v1",)), title="the study (ris_jax.paper.regime_map)")
+    cli.add_options(p, RegimeMapConfig(envs=("CartPole-v1",)), title="the study (ris_jax.studies.paper.regime_map)")
     args = p.parse_args(argv)
     try:
         args.config = RegimeMapConfig(**cli.given(args, RegimeMapConfig))
@@ -47,8 +47,8 @@ def main(argv=None) -> int:
 
 
 def _run(args: argparse.Namespace, out: Path, should_stop) -> int:
-    from ris_jax.paper import regime_map
-    from ris_jax.progress import ChunkProgress, messages_to_stderr
+    from ris_jax.run.progress import ChunkProgress, messages_to_stderr
+    from ris_jax.studies.paper import regime_map
 
     config = args.config
     grids = config.grids()

@@ -2,7 +2,7 @@
 Variance"): RIS-off-PAC and RIS-off-PNAC on Pendulum with discrete torques,
 total reward and its variance across simulations for each beta.
 
-The command line of ``ris_jax.paper.stable_learning``, where the set-up, the
+The command line of ``ris_jax.studies.paper.stable_learning``, where the set-up, the
 measures and the verdict are defined: ``--betas``, ``--algos``, ``--full`` (the
 paper's 500 simulations per beta) and the flags of the grid's and the
 learner's fields. Writes ``stable_learning.csv``, ``stable_learning_<algo>.png``,
@@ -15,7 +15,7 @@ into ``--out``; run again, it resumes from what it saved.
 
 import _common
 
-from ris_jax.paper.stable_learning import EXPERIMENT
+from ris_jax.studies.paper.stable_learning import EXPERIMENT
 
 parse_args, main = _common.simulation_script(EXPERIMENT, __doc__)
 

@@ -21,12 +21,12 @@ from pathlib import Path
 
 import _common
 
-from ris_jax import cli
-from ris_jax.config import ConfigError, TrainConfig
-from ris_jax.progress import ChunkProgress, messages_to_stderr
-from ris_jax.sweep import DEFAULT_SWEEP, SweepSpec
+from ris_jax.learners.config import ConfigError, TrainConfig
+from ris_jax.run import cli
+from ris_jax.run.progress import ChunkProgress, messages_to_stderr
+from ris_jax.studies.sweep import DEFAULT_SWEEP, SweepSpec
 
-# What this script writes into --out besides the sweep's own files (ris_jax.sweep); --fresh removes them too.
+# What this script writes into --out besides the sweep's own files (ris_jax.studies.sweep); --fresh removes them too.
 REPORT_FILES = (
     "summary.csv",
     "summary.md",
@@ -79,7 +79,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--fresh", action="store_true", help="discard what --out holds and start over")
     _common.add_quiet_option(p)
     cli.add_options(p, DEFAULT_SWEEP, exclude=("config",), title="the sweep")
-    cli.add_options(p, DEFAULT_SWEEP.config, exclude=("algo", "beta"), title="the learner (ris_jax.config.TrainConfig)")
+    cli.add_options(
+        p, DEFAULT_SWEEP.config, exclude=("algo", "beta"), title="the learner (ris_jax.learners.config.TrainConfig)"
+    )
     return p.parse_args(argv)
 
 
@@ -110,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     if out.exists() and not out.is_dir():
         return _error(f"--out {str(out)!r} exists and is not a folder")
 
-    # Messages of ris_jax.sweep (resumed, damaged file recomputed) go to stderr for this call only.
+    # Messages of ris_jax.studies.sweep (resumed, damaged file recomputed) go to stderr for this call only.
     with messages_to_stderr("sweep_beta.py"):
         return _common.run_stoppable("sweep_beta.py", out, lambda should_stop: _run(args, spec, out, should_stop))
 
@@ -120,9 +122,10 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
 
     import jax
 
-    from ris_jax import grid as grid_lib
-    from ris_jax import live, provenance, report
-    from ris_jax.sweep import config_to_dict, run_sweep, save_json
+    from ris_jax.run import grid as grid_lib
+    from ris_jax.run import live, provenance
+    from ris_jax.studies import report
+    from ris_jax.studies.sweep import config_to_dict, run_sweep, save_json
 
     # Sinks are made before anything compiles, so that a missing extra fails at once.
     curves = live.CurvesCSV(out / "curves.csv")

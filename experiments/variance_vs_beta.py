@@ -1,7 +1,7 @@
 """Variance of the RIS weight and of the RIS estimate of E_pi[R] versus beta,
 beside the closed form of the paper's Theorem 1 (section "Variance versus Beta").
 
-The command line of ``ris_jax.paper.variance_vs_beta`` (what is sampled and
+The command line of ``ris_jax.studies.paper.variance_vs_beta`` (what is sampled and
 measured is written there): one flag per field of ``VarianceConfig``. Writes
 ``variance_vs_beta.csv``, ``per_simulation.npz`` (the per-simulation
 statistics behind every mean), ``variance_vs_beta.png``, ``summary.md`` and
@@ -22,9 +22,9 @@ import time
 
 import _common
 
-from ris_jax import cli
-from ris_jax.config import config_to_dict
-from ris_jax.paper import variance_vs_beta as experiment
+from ris_jax.learners.config import config_to_dict
+from ris_jax.run import cli
+from ris_jax.studies.paper import variance_vs_beta as experiment
 
 DEFAULTS = experiment.VarianceConfig()
 
@@ -38,7 +38,7 @@ def parse_args(argv=None):
         help=f"the paper's counts ({experiment.PAPER_SIMS} simulations per beta; the default already uses them)",
     )
     _common.add_quiet_option(p)
-    cli.add_options(p, DEFAULTS, title="the experiment (ris_jax.paper.variance_vs_beta.VarianceConfig)")
+    cli.add_options(p, DEFAULTS, title="the experiment (ris_jax.studies.paper.variance_vs_beta.VarianceConfig)")
     return p.parse_args(argv)
 
 

@@ -5,9 +5,8 @@ networks, the training loops (``train``), sweeps and statistics. Each paper
 equation is named in the docstring of the function that implements it.
 """
 
-from ris_jax.config import ConfigError, HyperParams, TrainConfig
-from ris_jax.losses import critic_loss, discount_from_flags, td_error, weighted_policy_gradient_loss
-from ris_jax.natural_gradient import (
+from ris_jax.core.losses import critic_loss, discount_from_flags, td_error, weighted_policy_gradient_loss
+from ris_jax.core.natural_gradient import (
     STRUCTURES,
     NaturalGradientState,
     batched_sherman_morrison,
@@ -20,9 +19,7 @@ from ris_jax.natural_gradient import (
     sherman_morrison_update,
     woodbury_update,
 )
-from ris_jax.policy_io import load_policies, load_policy
-from ris_jax.train import make_learner, make_train
-from ris_jax.weights import (
+from ris_jax.core.weights import (
     WEIGHT_FORMS,
     WEIGHT_KINDS,
     importance_weight,
@@ -30,6 +27,9 @@ from ris_jax.weights import (
     ris_weight,
     truncated_is_weight,
 )
+from ris_jax.learners.config import ConfigError, HyperParams, TrainConfig
+from ris_jax.learners.train import make_learner, make_train
+from ris_jax.run.policy_io import load_policies, load_policy
 
 __version__ = "0.1.0"
 

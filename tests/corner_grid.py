@@ -9,7 +9,7 @@ step and damping), so a corner costs no extra compilation:
 - ``sm-near-zero``: RIS-off-PNAC with ``fisher_lr = 0.999`` and no damping,
   so the Sherman-Morrison denominator ``1 - a + a psi^T G^-1 psi`` starts
   near ``1 - a = 0.001`` and G^-1 grows 1000-fold per update along unexcited
-  directions (``ris_jax.natural_gradient``);
+  directions (``ris_jax.core.natural_gradient``);
 - ``actor-lr-1``: a huge actor step, driving pi to a deterministic policy, so
   ``pi / b`` becomes as large as the behaviour policy allows (a ``fixed``
   behaviour network does not follow pi: ratios up to ``1 / min b``).
@@ -41,7 +41,7 @@ VARIANTS: dict[str, dict[str, float]] = {
 
 
 def corner_config(env: str, form: str, algo: str = "ris-off-pnac", behaviour: str = "mixture"):
-    from ris_jax.config import TrainConfig
+    from ris_jax.learners.config import TrainConfig
 
     return TrainConfig(
         algo=algo, env=env, form=form, behaviour=behaviour, total_steps=512, num_envs=4, num_logs=2, eval_episodes=1
@@ -55,7 +55,7 @@ def run_corners(
     import jax
     import jax.numpy as jnp
 
-    from ris_jax.train import make_train
+    from ris_jax.learners.train import make_train
 
     train = make_train(config)
     names = list(variants)
@@ -110,7 +110,7 @@ def grid() -> list[tuple[str, str, str, str, dict[str, dict[str, float]]]]:
 
 
 def main() -> None:
-    from ris_jax.report import markdown_table
+    from ris_jax.studies.report import markdown_table
 
     rows = []
     for env, form, algo, behaviour, variants in grid():

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 import scipy.integrate
 
-from ris_jax import registry
-from ris_jax.baselines import A2CConfig, ConfigError, PGConfig, PPOConfig, SACConfig, a2c, pg, ppo, sac
+from ris_jax.learners import registry
+from ris_jax.learners.baselines import A2CConfig, ConfigError, PGConfig, PPOConfig, SACConfig, a2c, pg, ppo, sac
 
 PER_CHUNK = ("env_steps", "episode_return", "episode_length", "episodes", "eval_return", "eval_length", "nonfinite")
 

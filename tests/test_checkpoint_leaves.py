@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from ris_jax.store import non_empty_leaves, with_empty_leaves
+from ris_jax.run.store import non_empty_leaves, with_empty_leaves
 
 
 def test_state_with_zero_size_leaf_round_trips_through_orbax(tmp_path):

@@ -1,4 +1,4 @@
-"""Command lines generated from the config dataclasses (``ris_jax.cli``) and the fields' static/traced marks.
+"""Command lines generated from the config dataclasses (``ris_jax.run.cli``) and the fields' static/traced marks.
 
 Nothing here compiles: these are checks of parsing and validation only.
 """
@@ -13,10 +13,11 @@ import pytest
 import stable_learning
 import sweep_beta
 
-from ris_jax import cli, registry
-from ris_jax.baselines import A2CConfig, PGConfig, PPOConfig, SACConfig
-from ris_jax.config import TRACED_FIELDS, ConfigError, HyperParams, TrainConfig
-from ris_jax.fields import traced_names
+from ris_jax.learners import registry
+from ris_jax.learners.baselines import A2CConfig, PGConfig, PPOConfig, SACConfig
+from ris_jax.learners.config import TRACED_FIELDS, ConfigError, HyperParams, TrainConfig
+from ris_jax.learners.fields import traced_names
+from ris_jax.run import cli
 
 
 def _parser(defaults, **kwargs) -> argparse.ArgumentParser:

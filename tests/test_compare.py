@@ -1,4 +1,4 @@
-"""The comparison (experiments/compare.py, ris_jax/compare/): statistics against SciPy, table shapes,
+"""The comparison (experiments/compare.py, ris_jax/studies/compare/): statistics against SciPy, table shapes,
 resume, bad input, and one end-to-end run of the script.
 
 Only the end-to-end fixture compiles (2 tiny programs, once, through the
@@ -28,7 +28,8 @@ import pytest
 import scipy.stats
 import stop_signal
 
-from ris_jax import analysis, compare, grid
+from ris_jax.run import grid
+from ris_jax.studies import analysis, compare
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "compare.py"

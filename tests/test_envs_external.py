@@ -308,7 +308,7 @@ def test_time_limit_true_is_the_default_and_traced():
 def test_a_learner_runs_on_a_gymnax_env_and_a_registered_one(clean_registry):
     """The learners take these names unchanged (TrainConfig validates against `registered()`)."""
     from ris_jax import TrainConfig
-    from ris_jax.train import make_train
+    from ris_jax.learners.train import make_train
 
     envs.register("Walk", functools.partial(envs.from_constructor, Walk))
     for name in ("gymnax:CartPole-v1", "Walk"):

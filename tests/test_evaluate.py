@@ -16,12 +16,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import scipy.stats  # noqa: E402
 
-from ris_jax import grid as grid_lib  # noqa: E402
-from ris_jax import policy_io  # noqa: E402
-from ris_jax.config import TrainConfig  # noqa: E402
-from ris_jax.evaluation import evaluate_policy  # noqa: E402
-from ris_jax.sweep import SweepSpec, run_sweep  # noqa: E402
-from ris_jax.train import make_learner  # noqa: E402
+from ris_jax.learners.config import TrainConfig  # noqa: E402
+from ris_jax.learners.evaluation import evaluate_policy  # noqa: E402
+from ris_jax.learners.train import make_learner  # noqa: E402
+from ris_jax.run import grid as grid_lib  # noqa: E402
+from ris_jax.run import policy_io  # noqa: E402
+from ris_jax.studies.sweep import SweepSpec, run_sweep  # noqa: E402
 
 MUJOCO_ENV = "brax:inverted_pendulum"  # the smallest MuJoCo model: cheap to compile and to render
 

@@ -171,8 +171,8 @@ def test_flags_parse_to_the_configs_built_by_hand():
     import q_estimators
     import variance_vs_beta
 
-    from ris_jax.paper.q_estimators import QEstimatorConfig
-    from ris_jax.paper.variance_vs_beta import PAPER_SIMS, VarianceConfig
+    from ris_jax.studies.paper.q_estimators import QEstimatorConfig
+    from ris_jax.studies.paper.variance_vs_beta import PAPER_SIMS, VarianceConfig
 
     args = variance_vs_beta.parse_args(
         ["--betas", "1", "0", "--samples", "5", "--logit-scale", "2", "--key-seed", "-3"]
@@ -201,8 +201,8 @@ def test_flags_parse_to_the_configs_built_by_hand():
     ],
 )
 def test_a_bad_value_is_refused_at_construction(config_class, field, value):
-    from ris_jax.errors import ConfigError
-    from ris_jax.paper import q_estimators, variance_vs_beta
+    from ris_jax.core.errors import ConfigError
+    from ris_jax.studies.paper import q_estimators, variance_vs_beta
 
     cls = getattr(variance_vs_beta if config_class == "VarianceConfig" else q_estimators, config_class)
     with pytest.raises(ConfigError, match=f"^{field}="):

@@ -19,8 +19,10 @@ import numpy as np
 import optax
 import pytest
 
-from ris_jax import compare, grid, loop
-from ris_jax.errors import ConfigError
+from ris_jax.core.errors import ConfigError
+from ris_jax.learners import loop
+from ris_jax.run import grid
+from ris_jax.studies import compare
 
 ROOT = Path(__file__).resolve().parents[1]
 

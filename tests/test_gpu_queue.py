@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 import stop_signal
 
-from ris_jax import compare, provenance
+from ris_jax.run import provenance
+from ris_jax.studies import compare
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -9,9 +9,9 @@ import jax
 import numpy as np
 import pytest
 
-from ris_jax import grid as grid_lib
-from ris_jax.baselines import PPOConfig, ppo
-from ris_jax.config import ConfigError, TrainConfig
+from ris_jax.learners.baselines import PPOConfig, ppo
+from ris_jax.learners.config import ConfigError, TrainConfig
+from ris_jax.run import grid as grid_lib
 
 PPO = PPOConfig(
     env="CartPole-v1", num_envs=2, rollout_length=16, total_steps=128, num_logs=4, eval_episodes=1, hidden_sizes=(8,)

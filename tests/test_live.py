@@ -23,8 +23,10 @@ import numpy as np
 import pytest
 import sweep_beta  # experiments/ is on pytest's pythonpath (pyproject.toml)
 
-from ris_jax import grid as grid_lib
-from ris_jax import live, registry, sweep
+from ris_jax.learners import registry
+from ris_jax.run import grid as grid_lib
+from ris_jax.run import live
+from ris_jax.studies import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 

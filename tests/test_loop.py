@@ -1,4 +1,4 @@
-"""The one training loop (``ris_jax.loop.chunked``) on a toy learner, against NumPy and ``jax.random``.
+"""The one training loop (``ris_jax.learners.loop.chunked``) on a toy learner, against NumPy and ``jax.random``.
 
 The toy learner has no environment: its "parameters" record the keys and
 indices the loop hands it, so the key schedule, the chunk statistics, the
@@ -14,8 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ris_jax import loop
-from ris_jax.episodes import FinishedEpisodes
+from ris_jax.learners import loop
+from ris_jax.learners.episodes import FinishedEpisodes
 
 NUM_LOGS, UPDATES, ENVS = 3, 4, 2
 CONFIG = types.SimpleNamespace(num_logs=NUM_LOGS, recent_episodes=5)

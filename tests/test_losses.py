@@ -5,13 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ris_jax.losses import (
+from ris_jax.core.losses import (
     critic_loss,
     discount_from_flags,
     td_error,
     weighted_policy_gradient_loss,
 )
-from ris_jax.weights import ris_weight
+from ris_jax.core.weights import ris_weight
 
 GAMMA = 0.9
 

@@ -12,7 +12,7 @@ import numpy as np
 import optax
 import pytest
 
-from ris_jax.natural_gradient import (
+from ris_jax.core.natural_gradient import (
     STRUCTURES,
     NaturalGradientState,
     batched_sherman_morrison,
@@ -31,7 +31,7 @@ from ris_jax.natural_gradient import (
     weighted_woodbury_update,
     woodbury_update,
 )
-from ris_jax.networks import GaussianPolicy
+from ris_jax.core.networks import GaussianPolicy
 
 ALPHA = 0.05
 

@@ -24,8 +24,8 @@ import pytest
 import script_errors
 import stop_signal
 
-from ris_jax.paper.simulations import group_stats, summary_table
-from ris_jax.stats import spread_test, trend
+from ris_jax.core.stats import spread_test, trend
+from ris_jax.studies.paper.simulations import group_stats, summary_table
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -270,8 +270,8 @@ def test_group_stats_against_numpy():
 def test_simulation_keys_repeat_across_groups():
     import jax
 
-    from ris_jax.config import TrainConfig
-    from ris_jax.grid import Grid
+    from ris_jax.learners.config import TrainConfig
+    from ris_jax.run.grid import Grid
 
     config = TrainConfig(total_steps=64, num_envs=4, num_logs=1)
     keys = np.asarray(Grid(config, {"gap": (0.0, 0.5, 1.0)}, 4, key_seed=7).keys())
@@ -285,7 +285,7 @@ def test_algorithm_names_are_the_library_ones(capsys):
     import gap_factor
     import stable_learning
 
-    from ris_jax.config import ALGORITHMS
+    from ris_jax.learners.config import ALGORITHMS
 
     for script in (gap_factor, stable_learning):
         with pytest.raises(SystemExit):

@@ -1,4 +1,4 @@
-"""Trained policies as outputs (ris_jax.policy_io): a sweep saves the final policy of every run, and a
+"""Trained policies as outputs (ris_jax.run.policy_io): a sweep saves the final policy of every run, and a
 reloaded policy acts exactly as the run's own in-run evaluation with the same key."""
 
 from __future__ import annotations
@@ -10,12 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ris_jax import grid as grid_lib
-from ris_jax import policy_io
-from ris_jax.config import ConfigError, TrainConfig
-from ris_jax.evaluation import evaluate_policy
-from ris_jax.sweep import SweepSpec, run_sweep
-from ris_jax.train import make_learner
+from ris_jax.learners.config import ConfigError, TrainConfig
+from ris_jax.learners.evaluation import evaluate_policy
+from ris_jax.learners.train import make_learner
+from ris_jax.run import grid as grid_lib
+from ris_jax.run import policy_io
+from ris_jax.studies.sweep import SweepSpec, run_sweep
 
 # Observation normalisation on, so that the saved running statistics matter to the actions.
 CONFIG = TrainConfig(

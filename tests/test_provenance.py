@@ -8,7 +8,7 @@ import re
 import jax
 import numpy as np
 
-from ris_jax import provenance, store
+from ris_jax.run import provenance, store
 
 
 def _tree(root, files):

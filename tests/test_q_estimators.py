@@ -1,4 +1,4 @@
-"""ris_jax.q_estimators against float64 NumPy definitions, exact Q^pi and
+"""ris_jax.core.q_estimators against float64 NumPy definitions, exact Q^pi and
 Monte Carlo unbiasedness checks on a tiny random MDP."""
 
 import functools
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from envs.random_mdp import Episode, exact_q, generate_mdp, sample_episode
-from ris_jax import q_estimators as qe
+from ris_jax.core import q_estimators as qe
 
 S, MAX_LEN, GAMMA = 3, 40, 0.95
 PI = np.array([[0.8, 0.2], [0.6, 0.4], [0.3, 0.7]], np.float32)

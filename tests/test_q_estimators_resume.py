@@ -23,8 +23,8 @@ import pytest
 import q_estimators as script
 import stop_signal
 
-from ris_jax.grid import Stopped
-from ris_jax.paper import q_estimators as experiment
+from ris_jax.run.grid import Stopped
+from ris_jax.studies.paper import q_estimators as experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 OPTIONS = ["--mdps", "2", "--states", "5", "--episodes", "40", "--chunk", "10", "--betas", "0", "1"]

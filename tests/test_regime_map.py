@@ -1,4 +1,4 @@
-"""The regime map (``ris_jax.paper.regime_map``, ``experiments/regime_map.py``) and ``ris_jax.power``.
+"""The regime map (``ris_jax.studies.paper.regime_map``, ``experiments/regime_map.py``) and ``ris_jax.core.power``.
 
 One tiny study (CartPole-v1, exact RIS weight only, 2 behaviours x 2 betas x 3 seeds, 2 chunks) is
 compiled once and shared: the script runs it, a stopped run resumes to the same bits, and the statistics
@@ -12,9 +12,11 @@ import pytest
 import regime_map as script
 import scipy.stats
 
-from ris_jax import grid, power, report, store
-from ris_jax.errors import ConfigError
-from ris_jax.paper import regime_map
+from ris_jax.core import power
+from ris_jax.core.errors import ConfigError
+from ris_jax.run import grid, store
+from ris_jax.studies import report
+from ris_jax.studies.paper import regime_map
 
 TINY = regime_map.RegimeMapConfig(
     envs=("CartPole-v1",),
@@ -131,7 +133,7 @@ def test_a_bad_study_is_one_line_naming_the_value():
         regime_map.RegimeMapConfig(weightings=("is",))
 
 
-# --------------------------------------------------------------------------- ris_jax.power
+# --------------------------------------------------------------------------- ris_jax.core.power
 
 
 @pytest.mark.parametrize(("groups", "per_group"), [(2, 3), (5, 24), (6, 20)])

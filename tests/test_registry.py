@@ -10,10 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ris_jax import environment, loop, registry, train
-from ris_jax import grid as grid_lib
-from ris_jax.baselines import A2CConfig, PGConfig, PPOConfig, SACConfig
-from ris_jax.config import STEP_SIZES, TRACED_FIELDS, ConfigError, HyperParams, TrainConfig
+from ris_jax.learners import environment, loop, registry, train
+from ris_jax.learners.baselines import A2CConfig, PGConfig, PPOConfig, SACConfig
+from ris_jax.learners.config import STEP_SIZES, TRACED_FIELDS, ConfigError, HyperParams, TrainConfig
+from ris_jax.run import grid as grid_lib
 
 TINY = {
     TrainConfig: dict(total_steps=64, num_envs=4, num_logs=2, hidden_sizes=(4,)),

@@ -34,9 +34,10 @@ import pytest
 import scipy.stats
 import sweep_beta
 
-from ris_jax import grid, report, sweep
-from ris_jax.config import ConfigError, TrainConfig
-from ris_jax.weights import WEIGHT_FORMS, WEIGHT_KINDS, importance_weight
+from ris_jax.core.weights import WEIGHT_FORMS, WEIGHT_KINDS, importance_weight
+from ris_jax.learners.config import ConfigError, TrainConfig
+from ris_jax.run import grid
+from ris_jax.studies import report, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,7 +46,7 @@ BASE = TrainConfig(env="CartPole-v1", total_steps=1024, num_envs=4, num_logs=4, 
 
 @pytest.fixture
 def nothing_compiles(monkeypatch):
-    """Fail the test if a sweep gets as far as building its compiled program (``ris_jax.grid``)."""
+    """Fail the test if a sweep gets as far as building its compiled program (``ris_jax.run.grid``)."""
 
     def refuse(*args, **kwargs):
         raise AssertionError("a sweep program was built: validation came too late")
@@ -335,7 +336,7 @@ def test_corner_cases_never_hide_a_non_finite_value():
 
 
 def test_weights_are_finite_for_extreme_log_probabilities():
-    """Huge IS ratios saturate (exponents clipped in ris_jax.weights) instead of overflowing.
+    """Huge IS ratios saturate (exponents clipped in ris_jax.core.weights) instead of overflowing.
 
     The one non-finite case is an action impossible under both policies
     (log pi = log b = -inf), which the learner counts as non-finite.

@@ -15,7 +15,8 @@ import scipy.stats
 
 from docs.tables import build, stored, sweeps
 from docs.tables.comparison import comparison_folders, limit_text, paper_table1
-from ris_jax import compare, store
+from ris_jax.run import store
+from ris_jax.studies import compare
 
 ROOT = Path(__file__).resolve().parents[1]
 

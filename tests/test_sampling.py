@@ -14,9 +14,9 @@ from scipy import stats
 
 import envs
 from envs import prng
-from ris_jax import behaviour
-from ris_jax.policies import Categorical, DiagGaussian
-from ris_jax.train import _step_randomness
+from ris_jax.core.policies import Categorical, DiagGaussian
+from ris_jax.learners import behaviour
+from ris_jax.learners.train import _step_randomness
 
 GRID = 4096  # uniforms (i + 1/2) / GRID: inverse-CDF frequencies are then exact to 1/GRID
 

@@ -1,4 +1,4 @@
-"""ris_jax.stats against SciPy and closed forms."""
+"""ris_jax.core.stats against SciPy and closed forms."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from ris_jax import stats
+from ris_jax.core import stats
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False, allow_subnormal=False)
 

@@ -2,7 +2,7 @@
 
 One tiny configuration (the ``REFERENCE`` command line: RIS-off-PNAC on
 CartPole-v1, 3 betas x 2 seeds, 8 segments) serves every test here, so the
-in-process tests share one compiled program (``ris_jax.grid`` caches it).
+in-process tests share one compiled program (``ris_jax.run.grid`` caches it).
 The uninterrupted in-process run of the command is the reference that
 everything is compared against, bit for bit unless said otherwise: a second
 run of the same command, each run alone through ``make_train`` (float
@@ -32,10 +32,10 @@ import numpy as np
 import pytest
 import sweep_beta
 
-from ris_jax import grid as grid_lib
-from ris_jax import sweep
-from ris_jax.config import ConfigError
-from ris_jax.train import make_train
+from ris_jax.learners.config import ConfigError
+from ris_jax.learners.train import make_train
+from ris_jax.run import grid as grid_lib
+from ris_jax.studies import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -11,9 +11,10 @@ import jax
 import numpy as np
 import pytest
 
-from ris_jax import grid as grid_lib
-from ris_jax import policy_io, store, sweep
-from ris_jax.config import TrainConfig
+from ris_jax.learners.config import TrainConfig
+from ris_jax.run import grid as grid_lib
+from ris_jax.run import policy_io, store
+from ris_jax.studies import sweep
 
 ALGO = "ris-off-pac"
 CONFIG = TrainConfig(env="CartPole-v1", total_steps=1024, num_envs=4, num_logs=2, eval_episodes=2)

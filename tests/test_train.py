@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ris_jax.config import ConfigError, TrainConfig
-from ris_jax.train import make_train
+from ris_jax.learners.config import ConfigError, TrainConfig
+from ris_jax.learners.train import make_train
 
 # Random uniform CartPole-v1 policy: mean episode return about 22.
 RANDOM_CARTPOLE_RETURN = 22.0

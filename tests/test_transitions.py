@@ -23,9 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ris_jax.baselines import a2c, ppo, sac
-from ris_jax.config import TrainConfig
-from ris_jax.train import Batch, make_learner, update
+from ris_jax.learners.baselines import a2c, ppo, sac
+from ris_jax.learners.config import TrainConfig
+from ris_jax.learners.train import Batch, make_learner, update
 
 pytestmark = pytest.mark.isa  # float64 references: make test runs these under lower ISAs too
 

@@ -21,8 +21,8 @@ import pytest
 import stop_signal
 import variance_vs_beta as script
 
-from ris_jax.grid import Stopped
-from ris_jax.paper import variance_vs_beta as experiment
+from ris_jax.run.grid import Stopped
+from ris_jax.studies.paper import variance_vs_beta as experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 # 5 betas, 2 per call: 3 blocks, the last padded.

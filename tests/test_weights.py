@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ris_jax.weights import (
+from ris_jax.core.weights import (
     WEIGHT_FORMS,
     WEIGHT_KINDS,
     importance_weight,

@@ -14,8 +14,8 @@ benchmark table with its command and machine) use the same markers. ``tests/test
     python -m docs.tables --check   # exit 1 if any block differs
 
 These builders are tied to this repository's docs layout, so they live here and not in the
-``ris_jax`` library; what is general (reading a stored comparison back, ``ris_jax.compare.load_comparison``;
-trend tests, ``ris_jax.stats.trend``) is the library's. One module per responsibility:
+``ris_jax`` library; what is general (reading a stored comparison back, ``ris_jax.studies.compare.load_comparison``;
+trend tests, ``ris_jax.core.stats.trend``) is the library's. One module per responsibility:
 
 - ``stored``: where the stored results are and how their files are read.
 - ``cells``: how the tables write numbers, and the significance level of their verdicts.

@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 
 from docs.tables import stored
-from ris_jax.analysis import markdown_table
-from ris_jax.stats import mean_ci95
+from ris_jax.core.stats import mean_ci95
+from ris_jax.studies.analysis import markdown_table
 
 ONE_LOOP_RUNS = (1, 2, 3, 4)
 """The runs of ``docs/results/oneloop/throughput_branch_r<K>.json`` (the current chunk loop)."""

@@ -12,8 +12,8 @@ import scipy.stats
 
 from docs.tables import stored
 from docs.tables.cells import ALPHA, significant
-from ris_jax.analysis import markdown_table
-from ris_jax.stats import holm, kruskal, mean_ci95, trend
+from ris_jax.core.stats import holm, kruskal, mean_ci95, trend
+from ris_jax.studies.analysis import markdown_table
 
 # --------------------------------------------------------------------------- variance versus beta
 
@@ -222,7 +222,7 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
 # --------------------------------------------------------------------------- gap factor and stable learning
 
 TREND_WORDS = {"increases": "rises", "decreases": "falls", "no significant trend": "no trend"}
-"""How the tables word ``ris_jax.stats.trend``'s verdict (Mann-Kendall at ``ALPHA``)."""
+"""How the tables word ``ris_jax.core.stats.trend``'s verdict (Mann-Kendall at ``ALPHA``)."""
 
 
 def _form_label(form: str) -> str:

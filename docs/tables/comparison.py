@@ -1,5 +1,5 @@
 """The comparison's tables and verdicts: the paper's Tables 1 and 2 at its budgets (every stored comparison folder
-under ``docs/results/compare_*/``, read back by ``ris_jax.compare.load_comparison``), the old comparison's stored
+under ``docs/results/compare_*/``, read back by ``ris_jax.studies.compare.load_comparison``), the old comparison's stored
 aggregates (``docs/results/compare/``), the Kruskal-Wallis separation p-values, and our PPO against rejax's
 (``docs/results/ppo_peer/``)."""
 
@@ -16,9 +16,9 @@ import numpy as np
 
 from docs.tables import stored
 from docs.tables.cells import ALPHA, interval, pm, significant
-from ris_jax import analysis, compare
-from ris_jax.analysis import markdown_table
-from ris_jax.stats import holm, mean_ci95
+from ris_jax.core.stats import holm, mean_ci95
+from ris_jax.studies import analysis, compare
+from ris_jax.studies.analysis import markdown_table
 
 # --------------------------------------------------------------------------- the old comparison (aggregates only)
 

@@ -1,5 +1,5 @@
 """RESULTS.md's regime map: the table of every regime and a verdict per environment and weight form, rebuilt from
-the per-run arrays of ``docs/results/regime_map/`` by ``ris_jax.paper.regime_map`` (the code that wrote
+the per-run arrays of ``docs/results/regime_map/`` by ``ris_jax.studies.paper.regime_map`` (the code that wrote
 ``summary.md``)."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ from __future__ import annotations
 from typing import Any
 
 from docs.tables import stored
-from ris_jax import store
-from ris_jax.paper import regime_map as study
+from ris_jax.run import store
+from ris_jax.studies.paper import regime_map as study
 
 
 def _stored_config(record: dict[str, Any]) -> study.RegimeMapConfig:

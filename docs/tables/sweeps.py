@@ -12,8 +12,8 @@ import numpy as np
 
 from docs.tables import stored
 from docs.tables.cells import ALPHA, significant
-from ris_jax.analysis import markdown_table
-from ris_jax.stats import kruskal, mean_ci95, trend
+from ris_jax.core.stats import kruskal, mean_ci95, trend
+from ris_jax.studies.analysis import markdown_table
 
 
 def _sweep_runs(folder: Path, algo: str) -> dict[str, np.ndarray]:

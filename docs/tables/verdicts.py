@@ -3,7 +3,7 @@ printed order."""
 
 from __future__ import annotations
 
-from ris_jax.analysis import markdown_table
+from ris_jax.studies.analysis import markdown_table
 
 DERIVED = [
     {

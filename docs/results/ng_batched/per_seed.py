@@ -7,7 +7,7 @@ import numpy as np
 from scipy import stats
 
 sys.path.insert(0, ".")
-from ris_jax.report import run_scores
+from ris_jax.studies.report import run_scores
 
 
 def per_seed(npz_path, label, out_path):

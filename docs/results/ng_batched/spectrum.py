@@ -3,8 +3,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import ris_jax
-from ris_jax.config import TrainConfig
-from ris_jax.train import make_train
+from ris_jax.learners.config import TrainConfig
+from ris_jax.learners.train import make_train
 
 print(ris_jax.__file__)
 config = TrainConfig(algo="ris-off-pnac", total_steps=50_000, num_envs=16)

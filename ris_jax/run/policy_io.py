@@ -1,0 +1,264 @@
+"""Trained policies as outputs: the final parameters of every run of a grid, saved and loaded again.
+
+When a grid (``ris_jax.run.grid``) of a RIS learner finishes with an output folder,
+the parameters pi acts with (``Learner.policy``: the actor's parameters and the
+observation statistics) of ALL its runs are saved, stacked on the runs axis, in
+
+- ``<folder>/policies/<name>/final/``: an orbax checkpoint of the stacked
+  policy pytree (leading axis: the grid's runs, in grid order);
+- ``<folder>/policies/<name>/policy.json``: written last and atomically: the
+  exact configuration (so that ``load_policy`` rebuilds the network without the
+  user passing it), the environment, the kind of policy, the axes and seeds,
+  the axis values and seed of every run, and the grid's fingerprint.
+
+``load_policy(folder, algo, beta, seed)`` returns the pure ``act(key, obs)``
+of one run; ``load_policies(folder, algo)`` all of them with their config and
+environment (``experiments/evaluate.py`` evaluates and renders them).
+
+Covered: the RIS learners (RIS-off-PAC, RIS-off-PNAC) on any grid, so the beta
+sweep, the gap-factor and the stable-learning runs. The baselines' learners
+expose no ``policy`` yet and the comparison does not run on the grid, so their
+parameters are not saved.
+
+A custom environment (``envs.register``) must be registered again in the
+process that loads its policy: only its name is saved.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ris_jax.learners.config import ConfigError, TrainConfig, config_to_dict
+from ris_jax.run import store
+
+__all__ = [
+    "POLICY_FORMAT",
+    "SavedPolicies",
+    "abstract_policies",
+    "load_policies",
+    "load_policy",
+    "load_stacked",
+    "policy_folder",
+    "save_policies",
+]
+
+POLICY_FORMAT = 1
+"""Version of the layout of ``policies/<name>/``; a folder of another version is refused."""
+
+
+def policy_folder(folder: str | Path, name: str) -> Path:
+    """``<folder>/policies/<name>``: where the policies of the grid ``name`` are saved."""
+    return Path(folder) / "policies" / name
+
+
+def save_policies(folder: Path, name: str, grid: Any, fingerprint: str, policies: Any) -> Path:
+    """Save the stacked ``policies`` (leading axis ``grid.num_runs``) of ``grid`` as ``policies/<name>/``.
+
+    The checkpoint is written first and ``policy.json`` last (atomically), so a
+    folder whose ``policy.json`` names this ``fingerprint`` holds a whole
+    checkpoint; a save interrupted before that is overwritten by the next one.
+    """
+    import orbax.checkpoint as ocp
+
+    chex.assert_tree_shape_prefix(policies, (grid.num_runs,))
+    out = policy_folder(folder, name)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "policy.json").unlink(missing_ok=True)
+    checkpoint = (out / "final").absolute()
+    if checkpoint.exists():
+        shutil.rmtree(checkpoint)
+    with ocp.StandardCheckpointer() as checkpointer:
+        checkpointer.save(checkpoint, store.non_empty_leaves(jax.tree.map(np.asarray, policies)))
+        checkpointer.wait_until_finished()
+    config = grid.config
+    base_env, env_params = _env_of(config)
+    record = {
+        "format": POLICY_FORMAT,
+        "name": name,
+        "fingerprint": fingerprint,
+        "config_class": type(config).__name__,
+        "config": config_to_dict(config),
+        "env": config.env,
+        "action_space": type(base_env.action_space(env_params)).__name__,
+        "axes": [[axis, list(values)] for axis, values in grid.axes],
+        "seeds": list(grid.seed_values),
+        "seed_name": grid.seed_name,
+        "runs": {
+            **{axis: grid.run_values(axis).tolist() for axis, _ in grid.axes},
+            grid.seed_name: grid.run_seeds().tolist(),
+        },
+        "saved": ["final"],
+    }
+    store.save_json(out / "policy.json", record)
+    return out
+
+
+def _env_of(config: TrainConfig):
+    import envs
+
+    return envs.make(config.env, **dict(config.env_overrides))
+
+
+def config_from_dict(values: dict[str, Any]) -> TrainConfig:
+    """The ``TrainConfig`` that ``config_to_dict`` wrote (JSON lists back to tuples), validated at construction."""
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(values) - fields)
+    if unknown:
+        raise ConfigError(f"config fields {unknown} are not fields of TrainConfig (saved by another version?)")
+    values = dict(values)
+    for key in ("hidden_sizes", "behaviour_hidden_sizes"):
+        if key in values:
+            values[key] = tuple(values[key])
+    if "env_overrides" in values:
+        values["env_overrides"] = tuple(tuple(pair) for pair in values["env_overrides"])
+    return TrainConfig(**values)
+
+
+def load_stacked(folder: Path, name: str, fingerprint: str, abstract: Any) -> Any | None:
+    """The stacked policies saved as ``policies/<name>`` under ``fingerprint`` (structure ``abstract``), or None.
+
+    None when nothing is saved there, or (reported by ``store.discard``, folder
+    removed) when it belongs to another run or cannot be restored.
+    """
+    import orbax.checkpoint as ocp
+
+    out = policy_folder(folder, name)
+    if not (out / "policy.json").exists():
+        return None
+    try:
+        record = json.loads((out / "policy.json").read_text())
+        if record.get("fingerprint") != fingerprint:
+            store.discard(out, "it belongs to another run", f"the policies of {name}")
+            return None
+        with ocp.StandardCheckpointer() as checkpointer:
+            saved = checkpointer.restore((out / "final").absolute(), store.non_empty_leaves(abstract))
+    # Orbax and tensorstore raise many types for a missing or damaged checkpoint.
+    except Exception as err:  # noqa: BLE001
+        store.discard(out, f"it cannot be restored ({type(err).__name__}: {str(err)[:200]})", f"the policies of {name}")
+        return None
+    return store.with_empty_leaves(abstract, saved)
+
+
+def abstract_policies(config: TrainConfig, num_runs: int) -> Any:
+    """The shapes and dtypes of ``num_runs`` stacked policies of ``config`` (nothing computed)."""
+    from ris_jax.learners.train import make_learner
+
+    learner = make_learner(config)
+    keys = jax.ShapeDtypeStruct((num_runs, 2), jnp.uint32)
+    hyper = jax.tree.map(lambda leaf: jax.ShapeDtypeStruct((num_runs,), leaf.dtype), config.hyperparams())
+    return jax.eval_shape(lambda k, h: jax.vmap(learner.policy)(jax.vmap(learner.init)(k, h)), keys, hyper)
+
+
+class SavedPolicies(NamedTuple):
+    """The saved policies of one grid.
+
+    Attributes:
+      config: the exact ``TrainConfig`` of the runs (the traced fields on an axis vary per run).
+      env: the environment, not auto-resetting; env_params: its params.
+      params: the stacked policy pytree, leading axis ``[num_runs]``.
+      runs: ``{axis or seed name: [num_runs] values}`` of every run, in grid order.
+      act: ``act(policy, key, obs) -> action`` for ONE observation (``Learner.act``).
+      record: the whole ``policy.json``.
+    """
+
+    config: TrainConfig
+    env: Any
+    env_params: Any
+    params: Any
+    runs: dict[str, np.ndarray]
+    act: Callable[[Any, chex.PRNGKey, jax.Array], jax.Array]
+    record: dict[str, Any]
+
+    def index(self, **selection: float) -> int:
+        """The run whose axis values and seed are ``selection`` (every axis with more than one value given).
+
+        Values are compared in float32, as the grid tells runs apart.
+        """
+        match = np.ones(len(next(iter(self.runs.values()))), bool)
+        for key, value in selection.items():
+            if key not in self.runs:
+                raise ConfigError(
+                    f"{key}={value!r}: the saved runs have no axis {key!r}; they have {sorted(self.runs)}"
+                )
+            column = np.asarray(self.runs[key])
+            match &= column == np.asarray(value, column.dtype if key == self.record["seed_name"] else np.float32)
+        for key, column in self.runs.items():
+            if key not in selection and len(np.unique(column)) > 1:
+                raise ConfigError(f"{key} is not given; the saved runs have {key} in {sorted(set(column))}")
+        if not match.any():
+            available = {k: sorted(set(v)) for k, v in self.runs.items()}
+            raise ConfigError(f"no saved run has {selection}; the saved runs have {available}")
+        return int(np.flatnonzero(match)[0])
+
+    def policy(self, run: int) -> Any:
+        """The policy pytree of run ``run``."""
+        return jax.tree.map(lambda leaf: leaf[run], self.params)
+
+    def act_fn(self, run: int) -> Callable[[chex.PRNGKey, jax.Array], jax.Array]:
+        """The pure ``act(key, obs) -> action`` of run ``run``."""
+        policy = self.policy(run)
+        return lambda key, obs: self.act(policy, key, obs)
+
+
+def load_policies(folder: str | Path, algo: str) -> SavedPolicies:
+    """Every saved policy of the grid ``algo`` in ``folder`` (a sweep's output folder); raises ``ConfigError``
+    naming the file when nothing usable is saved there."""
+    import orbax.checkpoint as ocp
+
+    from ris_jax.learners.train import make_learner
+
+    out = policy_folder(folder, algo)
+    meta_path = out / "policy.json"
+    if not meta_path.exists():
+        saved = sorted(p.parent.name for p in (Path(folder) / "policies").glob("*/policy.json"))
+        raise ConfigError(f"algo={algo!r}: {meta_path} does not exist; saved policies in {folder}: {saved or 'none'}")
+    try:
+        record = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ConfigError(f"{meta_path} is unreadable ({type(err).__name__}: {err})") from None
+    if record.get("format") != POLICY_FORMAT or record.get("config_class") != "TrainConfig":
+        raise ConfigError(
+            f"{meta_path} has format {record.get('format')!r} of {record.get('config_class')!r}; "
+            f"this version reads format {POLICY_FORMAT} of TrainConfig"
+        )
+    config = config_from_dict(record["config"])
+    learner = make_learner(config)
+    abstract = abstract_policies(config, len(record["runs"][record["seed_name"]]))
+    try:
+        with ocp.StandardCheckpointer() as checkpointer:
+            saved = checkpointer.restore((out / "final").absolute(), store.non_empty_leaves(abstract))
+    # Orbax and tensorstore raise many types for a missing or damaged checkpoint.
+    except Exception as err:  # noqa: BLE001
+        raise ConfigError(f"{out / 'final'} cannot be restored ({type(err).__name__}: {str(err)[:200]})") from None
+    env, env_params = _env_of(config)
+    runs = {
+        key: np.asarray(values, np.int32 if key == record["seed_name"] else np.float32)
+        for key, values in record["runs"].items()
+    }
+    params = store.with_empty_leaves(abstract, saved)
+    return SavedPolicies(config, env, env_params, params, runs, learner.act, record)
+
+
+def load_policy(
+    folder: str | Path, algo: str, beta: float | None = None, seed: int = 0, **axes: float
+) -> Callable[[chex.PRNGKey, jax.Array], jax.Array]:
+    """The pure ``act(key, obs [obs_dim]) -> action`` of the saved run ``(algo, beta, seed)`` of ``folder``.
+
+    ``act`` samples pi (clipped to the action box for continuous actions) from the
+    run's final parameters, normalising ``obs`` as the run did; ``jax.vmap`` it
+    for batches. ``axes`` select runs of grids over other traced fields
+    (``gap=0.3``); ``beta`` may be left out when the grid has one beta.
+    """
+    saved = load_policies(folder, algo)
+    selection = {**({} if beta is None else {"beta": beta}), saved.record["seed_name"]: seed, **axes}
+    return saved.act_fn(saved.index(**selection))
