@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import envs
+from ris_jax import envs
 
 # PendulumDiscrete-v1 (Pendulum's dynamics, no Gymnasium counterpart) on request: --envs.
 DEFAULT_ENVS = ("CartPole-v1", "MountainCar-v0", "Pendulum-v1")

@@ -25,7 +25,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-import envs
+from ris_jax import envs
 
 _VERSIONS = (
     "jax",

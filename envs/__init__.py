@@ -9,10 +9,10 @@ See `envs.core` for the contract, `envs.registered()` for the names,
 and brax environments (`envs.gymnax_adapter`, `envs.brax_adapter`).
 """
 
-from envs import spaces
-from envs.core import AutoReset, AutoResetState, Environment
-from envs.gymnax_adapter import from_gymnax
-from envs.registry import from_constructor, make, register, registered
+from ris_jax.envs import spaces
+from ris_jax.envs.core import AutoReset, AutoResetState, Environment
+from ris_jax.envs.gymnax_adapter import from_gymnax
+from ris_jax.envs.registry import from_constructor, make, register, registered
 
 __all__ = [
     "AutoReset",

@@ -18,7 +18,7 @@ Actions are brax's: float (action_size,), nominally in [-1, 1], not clipped.
 The dynamics are deterministic, so `step` ignores its key.
 
 `envs.humanoid.Humanoid` is a `BraxEnv` with its own params (reset noise).
-brax is imported only by this module and `envs.humanoid`, so `import envs`
+brax is imported only by this module and `envs.humanoid`, so `import ris_jax.envs`
 stays light.
 """
 
@@ -32,8 +32,7 @@ import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
-
-from envs import core, registry, spaces
+from ris_jax.envs import core, registry, spaces
 
 
 @struct.dataclass

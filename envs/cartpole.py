@@ -29,9 +29,8 @@ import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
-
-from envs import prng, spaces
-from envs.core import Environment
+from ris_jax.envs import prng, spaces
+from ris_jax.envs.core import Environment
 
 _VERSIONS = {"v0": 200, "v1": 500}
 REWARD_THRESHOLDS = {"v0": 195.0, "v1": 475.0}

@@ -24,7 +24,7 @@ Spaces: gymnax `Discrete` and `Box` map to `envs.spaces`; observations are
 flattened to float32 vectors (the learners take vectors), the observation
 `Box` with them. Other spaces (`Tuple`, `Dict`) raise ValueError.
 
-gymnax is imported only when used, so `import envs` stays light.
+gymnax is imported only when used, so `import ris_jax.envs` stays light.
 """
 
 from __future__ import annotations
@@ -35,9 +35,8 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-
-from envs import registry, spaces
-from envs.core import Environment
+from ris_jax.envs import registry, spaces
+from ris_jax.envs.core import Environment
 
 # A time that is never reached: `is_terminal` with it keeps only the env's own termination.
 _NO_TIME_LIMIT = int(jnp.iinfo(jnp.int32).max)

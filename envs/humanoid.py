@@ -32,7 +32,7 @@ Stepping, spaces and the time limit are those of every brax environment
 `EpisodeWrapper`/`AutoResetWrapper` are not used, `envs.core.Environment`
 counts time and truncates, `envs.AutoReset` starts new episodes.
 
-brax is imported only here and in `envs.brax_adapter`, so `import envs` stays light.
+brax is imported only here and in `envs.brax_adapter`, so `import ris_jax.envs` stays light.
 """
 
 from __future__ import annotations
@@ -42,8 +42,7 @@ import math
 import jax
 import jax.numpy as jnp
 from flax import struct
-
-from envs.brax_adapter import BraxEnv, BraxState
+from ris_jax.envs.brax_adapter import BraxEnv, BraxState
 
 
 @struct.dataclass

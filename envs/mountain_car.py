@@ -23,9 +23,8 @@ import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
-
-from envs import prng, spaces
-from envs.core import Environment
+from ris_jax.envs import prng, spaces
+from ris_jax.envs.core import Environment
 
 REWARD_THRESHOLD = -110.0
 

@@ -36,9 +36,8 @@ import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
-
-from envs import spaces
-from envs.core import Environment
+from ris_jax.envs import spaces
+from ris_jax.envs.core import Environment
 
 
 @struct.dataclass

@@ -1,7 +1,7 @@
 """Names of the environments: `register`, `make`, `registered`.
 
 A name maps to a `make_fn(**overrides) -> (env, params)`. The built-in names
-resolve their module on first use, so that `import envs` stays light
+resolve their module on first use, so that `import ris_jax.envs` stays light
 (Humanoid imports brax only when made). Two prefixes resolve whole families
 without registering each name, importing their package only when used:
 
@@ -25,12 +25,12 @@ import importlib
 from collections.abc import Callable
 from typing import Any
 
-from envs.core import Environment
+from ris_jax.envs.core import Environment
 
 MakeFn = Callable[..., tuple[Environment, Any]]
 
 # prefix -> module with `names() -> tuple[str, ...]` and `make(name, **overrides)`
-_PREFIXES = {"gymnax": "envs.gymnax_adapter", "brax": "envs.brax_adapter"}
+_PREFIXES = {"gymnax": "ris_jax.envs.gymnax_adapter", "brax": "ris_jax.envs.brax_adapter"}
 
 
 def from_constructor(constructor: Callable[..., Environment], **overrides: Any) -> tuple[Environment, Any]:
@@ -75,12 +75,12 @@ def _builtin(path: str, **kwargs: Any) -> MakeFn:
 
 
 _REGISTRY: dict[str, MakeFn] = {
-    "CartPole-v0": _builtin("envs.cartpole:CartPole", version="v0"),
-    "CartPole-v1": _builtin("envs.cartpole:CartPole", version="v1"),
-    "MountainCar-v0": _builtin("envs.mountain_car:MountainCar"),
-    "Pendulum-v1": _builtin("envs.pendulum:Pendulum"),
-    "PendulumDiscrete-v1": _builtin("envs.pendulum:PendulumDiscrete"),
-    "Humanoid": _builtin("envs.humanoid:Humanoid"),
+    "CartPole-v0": _builtin("ris_jax.envs.cartpole:CartPole", version="v0"),
+    "CartPole-v1": _builtin("ris_jax.envs.cartpole:CartPole", version="v1"),
+    "MountainCar-v0": _builtin("ris_jax.envs.mountain_car:MountainCar"),
+    "Pendulum-v1": _builtin("ris_jax.envs.pendulum:Pendulum"),
+    "PendulumDiscrete-v1": _builtin("ris_jax.envs.pendulum:PendulumDiscrete"),
+    "Humanoid": _builtin("ris_jax.envs.humanoid:Humanoid"),
 }
 
 

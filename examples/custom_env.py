@@ -14,8 +14,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-import envs
-from ris_jax import TrainConfig, make_train
+from ris_jax import TrainConfig, envs, make_train
 
 
 @struct.dataclass

@@ -2,8 +2,8 @@
 
 Scripts run as ``python experiments/<name>.py``, so this module imports as
 ``import _common`` (Python puts the script's folder first on ``sys.path``;
-the tests name the folder in pytest's ``pythonpath``). ``ris_jax`` and
-``envs`` come from the installed project (``make venv`` installs it editable).
+the tests name the folder in pytest's ``pythonpath``). ``ris_jax`` (and
+``ris_jax.envs``) comes from the installed project (``make venv`` installs it editable).
 What the scripts compute lives in the library (``ris_jax.studies.paper`` and the
 modules it uses); this module only parses, reports and writes.
 

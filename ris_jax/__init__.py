@@ -1,8 +1,11 @@
 """ris_jax: relative importance sampling off-policy actor-critic in JAX.
 
-Pure functions first (``weights``, ``losses``, ``natural_gradient``), then
-networks, the training loops (``train``), sweeps and statistics. Each paper
-equation is named in the docstring of the function that implements it.
+Layers, lowest first, each importing only those below it: ``ris_jax.envs``
+(the environments), ``core`` (the maths: ``weights``, ``losses``,
+``natural_gradient``, networks, statistics), ``learners``, ``run`` (grids,
+the store) and ``studies`` (sweeps, the comparison, the paper's experiments).
+This module re-exports the public names. Each paper equation is named in the
+docstring of the function that implements it.
 """
 
 from ris_jax.core.losses import critic_loss, discount_from_flags, td_error, weighted_policy_gradient_loss

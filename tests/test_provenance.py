@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import hashlib
 import re
+from pathlib import Path
 
 import jax
 import numpy as np
 
 from ris_jax.run import provenance, store
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _tree(root, files):
@@ -18,16 +21,30 @@ def _tree(root, files):
         path.write_text(text)
 
 
-def test_code_version_is_the_sha256_of_the_sorted_sources_and_follows_every_edit(tmp_path, monkeypatch):
+def test_code_version_is_the_sha256_of_the_sources_under_their_installed_paths_and_follows_every_edit(
+    tmp_path, monkeypatch
+):
+    # A checkout: envs/ beside ris_jax/, imported as ris_jax.envs.
     files = {"ris_jax/a.py": "x = 1\n", "ris_jax/sub/b.py": "y = 2\n", "envs/c.py": "z = 3\n", "ris_jax/notes.txt": "-"}
-    _tree(tmp_path, files)
-    monkeypatch.setattr(provenance, "REPO_ROOT", tmp_path)
+    _tree(tmp_path / "checkout", files)
+    folders = {"ris_jax": tmp_path / "checkout/ris_jax", "ris_jax.envs": tmp_path / "checkout/envs"}
+    monkeypatch.setattr(provenance, "source_folders", lambda: folders)
     digest = hashlib.sha256()
-    for name in ("ris_jax/a.py", "ris_jax/sub/b.py", "envs/c.py"):  # per package, sorted paths; .txt is no source
-        digest.update(name.encode() + b"\0" + files[name].encode() + b"\0")
+    for name, text in (("ris_jax/a.py", "x = 1\n"), ("ris_jax/envs/c.py", "z = 3\n"), ("ris_jax/sub/b.py", "y = 2\n")):
+        digest.update(name.encode() + b"\0" + text.encode() + b"\0")  # sorted installed paths; .txt is no source
     assert provenance.code_version.__wrapped__() == digest.hexdigest()[:16]
-    (tmp_path / "envs/c.py").write_text("z = 4\n")
+    # A wheel: the same sources with envs inside ris_jax have the same version.
+    _tree(
+        tmp_path / "wheel", {"ris_jax/a.py": "x = 1\n", "ris_jax/sub/b.py": "y = 2\n", "ris_jax/envs/c.py": "z = 3\n"}
+    )
+    folders = {"ris_jax": tmp_path / "wheel/ris_jax", "ris_jax.envs": tmp_path / "wheel/ris_jax/envs"}
+    assert provenance.code_version.__wrapped__() == digest.hexdigest()[:16]
+    (tmp_path / "wheel/ris_jax/envs/c.py").write_text("z = 4\n")
     assert provenance.code_version.__wrapped__() != digest.hexdigest()[:16]
+
+
+def test_the_sources_are_this_checkouts_packages():
+    assert provenance.source_folders() == {"ris_jax": ROOT / "ris_jax", "ris_jax.envs": ROOT / "envs"}
 
 
 def test_saved_result_of_another_code_version_is_recomputed_not_reused(tmp_path, monkeypatch, caplog):

@@ -7,8 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from ris_jax.envs.random_mdp import Episode, exact_q, generate_mdp, sample_episode
 
-from envs.random_mdp import Episode, exact_q, generate_mdp, sample_episode
 from ris_jax.core import q_estimators as qe
 
 S, MAX_LEN, GAMMA = 3, 40, 0.95

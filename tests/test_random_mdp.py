@@ -6,8 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from envs.random_mdp import (
+from ris_jax.envs.random_mdp import (
     RandomMDP,
     RandomMDPParams,
     exact_q,

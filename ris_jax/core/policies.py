@@ -24,7 +24,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from envs import prng
+from ris_jax.envs import prng
 
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import envs
+from ris_jax import envs
 from ris_jax.core import policies
 from ris_jax.core.errors import ConfigError
 

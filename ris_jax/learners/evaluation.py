@@ -9,7 +9,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from envs import prng
+from ris_jax.envs import prng
 
 
 def evaluate_policy(

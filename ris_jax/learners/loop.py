@@ -46,8 +46,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from envs import prng
 from ris_jax.core.errors import ConfigError
+from ris_jax.envs import prng
 from ris_jax.learners.episodes import EpisodeTally, FinishedEpisodes, RecentReturns
 
 Metrics = dict[str, jax.Array]

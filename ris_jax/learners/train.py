@@ -48,9 +48,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from envs import prng
 from ris_jax.core import losses, natural_gradient, networks, policies, weights
 from ris_jax.core.normalization import RunningMeanStd
+from ris_jax.envs import prng
 from ris_jax.learners import behaviour as behaviour_lib
 from ris_jax.learners import loop
 from ris_jax.learners.config import HyperParams, TrainConfig

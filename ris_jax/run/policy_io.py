@@ -104,7 +104,7 @@ def save_policies(folder: Path, name: str, grid: Any, fingerprint: str, policies
 
 
 def _env_of(config: TrainConfig):
-    import envs
+    from ris_jax import envs
 
     return envs.make(config.env, **dict(config.env_overrides))
 

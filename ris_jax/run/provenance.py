@@ -1,7 +1,7 @@
 """Where a result came from: the code version, the git commit and the package versions.
 
 - ``code_version()``: a hash of the source files that compute results (the
-  ``ris_jax`` and ``envs`` packages). The store puts it into every fingerprint
+  ``ris_jax`` and ``ris_jax.envs`` packages, wherever they are installed). The store puts it into every fingerprint
   (``ris_jax.run.store.fingerprint_text``), so saved runs are reused only by the
   code that made them: a changed learner, environment or statistic recomputes
   instead of mixing outputs of older code with newer ones.
@@ -20,6 +20,7 @@ import datetime
 import functools
 import hashlib
 import importlib.metadata
+import importlib.util
 import os
 import platform
 import re
@@ -29,25 +30,34 @@ from pathlib import Path
 from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-SOURCE_PACKAGES = ("ris_jax", "envs")
-"""Folders under the repository root whose ``.py`` files make up the code version."""
+SOURCE_PACKAGES = ("ris_jax", "ris_jax.envs")
+"""The packages whose ``.py`` files make up the code version."""
 
 PACKAGES = ("jax", "jaxlib", "numpy", "scipy", "flax", "optax", "chex", "gymnasium", "brax", "mujoco", "mujoco-mjx")
 """The installed packages whose versions a ``config.json`` records."""
 
 
+def source_folders() -> dict[str, Path]:
+    """``{package: folder}`` of ``SOURCE_PACKAGES`` as imported (a checkout's ``envs/`` is ``ris_jax.envs``)."""
+    return {package: Path(importlib.util.find_spec(package).origin).parent for package in SOURCE_PACKAGES}
+
+
 @functools.cache
 def code_version() -> str:
-    """16 hex digits of the SHA-256 over the relative path and bytes of every source file (sorted).
+    """16 hex digits of the SHA-256 over the installed path and bytes of every source file (sorted by path).
 
-    Computed once per process: a run's saved files carry the version of the
-    code it imported, even if files change while it runs.
+    A file's path is the one it has in an installed wheel (``ris_jax/envs/core.py``), so a checkout, an
+    editable install and a wheel of the same sources have one version. Computed once per process: a run's
+    saved files carry the version of the code it imported, even if files change while it runs.
     """
+    files = {}
+    for package, folder in source_folders().items():
+        for path in folder.rglob("*.py"):
+            files[Path(*package.split("."), path.relative_to(folder)).as_posix()] = path
     digest = hashlib.sha256()
-    for package in SOURCE_PACKAGES:
-        for path in sorted((REPO_ROOT / package).rglob("*.py")):
-            digest.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0")
-            digest.update(path.read_bytes() + b"\0")
+    for name in sorted(files):
+        digest.update(name.encode() + b"\0")
+        digest.update(files[name].read_bytes() + b"\0")
     return digest.hexdigest()[:16]
 
 
@@ -165,5 +175,6 @@ __all__ = [
     "machine",
     "package_versions",
     "provenance",
+    "source_folders",
     "xla_cpu_isa",
 ]

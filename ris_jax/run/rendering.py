@@ -36,7 +36,7 @@ class RenderError(RuntimeError):
 
 def mujoco_model(env: Any) -> Any:
     """The C ``mujoco.MjModel`` of a MuJoCo (brax/MJX) environment; ``RenderError`` for any other."""
-    from envs.brax_adapter import BraxEnv
+    from ris_jax.envs.brax_adapter import BraxEnv
 
     if not isinstance(env, BraxEnv):
         raise RenderError(

@@ -74,7 +74,7 @@ def fingerprint_text(obj: Any) -> str:
     """The canonical JSON text (sorted keys) of the fingerprint ``obj`` together with the code version.
 
     The code version keys reuse on the code as well as the config: a run saved by
-    other source files of ``ris_jax``/``envs`` "belongs to another run".
+    other source files of ``ris_jax`` (``ris_jax.envs`` included) "belongs to another run".
     """
     return json.dumps({"code_version": code_version(), "spec": obj}, sort_keys=True)
 

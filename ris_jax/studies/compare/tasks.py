@@ -67,7 +67,7 @@ class Task:
 @functools.cache
 def env_info(name: str) -> tuple[int, bool]:
     """``(time_limit, continuous_actions)`` of the ``envs`` environment ``name``."""
-    import envs
+    from ris_jax import envs
 
     env, params = envs.make(name)
     return int(params.max_steps_in_episode), not hasattr(env.action_space(params), "n")

@@ -45,10 +45,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.random_mdp import exact_q, generate_mdp, sample_episode
 from ris_jax.core.errors import ConfigError
 from ris_jax.core.q_estimators import QTable, update_q
 from ris_jax.core.stats import mean_ci95
+from ris_jax.envs.random_mdp import exact_q, generate_mdp, sample_episode
 from ris_jax.learners import fields
 from ris_jax.learners.config import config_to_dict
 from ris_jax.run import store
