@@ -18,7 +18,6 @@ from ris_jax.core.natural_gradient import (
     batched_sherman_morrison,
     block_diagonal_direction,
     block_diagonal_update,
-    direct_batch_update,
     fisher_memory_bytes,
     init_block_diagonal,
     init_unit_blocks,
@@ -40,7 +39,7 @@ ALPHA = 0.05
 scan_sherman_morrison = jax.jit(lambda g_inv, psis, a, d: sequential_sherman_morrison(g_inv, psis, a, damping=d))
 jit_batched = jax.jit(lambda g_inv, psis, a, d: batched_sherman_morrison(g_inv, psis, a, damping=d))
 jit_sherman_morrison = jax.jit(sherman_morrison_update)
-jit_woodbury = jax.jit(woodbury_update)
+jit_woodbury = jax.jit(functools.partial(woodbury_update, form="capacitance"))
 
 
 def fisher_recursion(psis, alpha, g0=None):
@@ -426,7 +425,7 @@ def test_bad_arguments_raise_value_errors_naming_them():
         transform.update(PARAMS, state, PARAMS, scores=PARAMS)
 
 
-jit_direct_batch = jax.jit(direct_batch_update)
+jit_direct_batch = jax.jit(functools.partial(woodbury_update, form="direct"))
 
 
 # Few shapes, so few compilations: N < P, N = P, N > P and P = 1.

@@ -99,14 +99,7 @@ def sherman_morrison_update(
     return _damp(updated, damping)
 
 
-def sequential_sherman_morrison(
-    g_inv: chex.Array,
-    psis: chex.Array,
-    alpha: chex.Numeric,
-    *,
-    damping: chex.Numeric = 0.0,
-    eps: float = 1e-8,
-) -> chex.Array:
+def sequential_sherman_morrison(g_inv: chex.Array, psis: chex.Array, alpha: chex.Numeric, **step: Any) -> chex.Array:
     """Reference: N `sherman_morrison_update` steps in order, each followed by its pull.
 
     The per-score form of the recursion, the paper's algorithm read
@@ -118,11 +111,9 @@ def sequential_sherman_morrison(
     reference the tests hold the batched update to.
 
     Args:
-      g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
+      g_inv, alpha: as `sherman_morrison_update`.
       psis: [N, P] score vectors in the order they are folded in.
-      alpha: rate a in [0, 1); may be traced.
-      damping: pull towards I after each score, in [0, 1); may be traced.
-      eps: floor of the Sherman-Morrison denominator, > 0.
+      step: `damping` (the pull after each score) and `eps` of `sherman_morrison_update`, with its defaults.
 
     Returns:
       [P, P] updated inverse.
@@ -130,10 +121,10 @@ def sequential_sherman_morrison(
     chex.assert_rank([g_inv, psis], [2, 2])
     chex.assert_shape(g_inv, (psis.shape[1], psis.shape[1]))
 
-    def step(matrix, psi):
-        return sherman_morrison_update(matrix, psi, alpha, damping=damping, eps=eps), None
+    def fold(matrix, psi):
+        return sherman_morrison_update(matrix, psi, alpha, **step), None
 
-    return jax.lax.scan(step, g_inv, psis)[0]
+    return jax.lax.scan(fold, g_inv, psis)[0]
 
 
 _FORMS = ("auto", "capacitance", "direct", "square-root")
@@ -330,23 +321,8 @@ def batched_sherman_morrison(
     return weighted_woodbury_update(g_inv, psis, keep, sample_weights, damping=update_damping)
 
 
-def _mean_update(g_inv, psis, alpha, damping, form):
-    """inv((1 - a) G + a mean_i psi_i psi_i^T), then `damping` unchanged."""
-    chex.assert_rank(psis, 2)
-    _check_unit_interval("alpha", alpha)
-    num_samples = psis.shape[0]
-    sample_weights = jnp.full((num_samples,), alpha / num_samples, g_inv.dtype)
-    return weighted_woodbury_update(g_inv, psis, 1.0 - alpha, sample_weights, damping=damping, form=form)
-
-
-def woodbury_update(
-    g_inv: chex.Array,
-    psis: chex.Array,
-    alpha: chex.Numeric,
-    *,
-    damping: chex.Numeric = 0.0,
-) -> chex.Array:
-    """Fold N score vectors in by their mean outer product (Woodbury identity, N x N solve).
+def woodbury_update(g_inv: chex.Array, psis: chex.Array, alpha: chex.Numeric, **fold: Any) -> chex.Array:
+    """Fold N score vectors in by their mean outer product (Woodbury identity).
 
     Returns the exact inverse of
 
@@ -354,9 +330,12 @@ def woodbury_update(
 
     i.e. one recursion step whose rank-one term is replaced by the batch mean
     (N = 1 is `sherman_morrison_update`), then the pull G_inv <- (1 -
-    damping) G_inv + damping I, once. `weighted_woodbury_update`'s
-    "capacitance" form with keep = 1 - a and w_i = a / N: with S = G_inv / (1
-    - a) and V = S Psi^T it is S - a V (N I + a Psi V)^-1 V^T. This is NOT
+    damping) G_inv + damping I, once: `weighted_woodbury_update` with keep =
+    1 - a and w_i = a / N. In its "capacitance" form, with S = G_inv / (1 -
+    a) and V = S Psi^T, it is S - a V (N I + a Psi V)^-1 V^T; "direct" is (I
+    + a S M)^-1 S with M = (1/N) Psi^T Psi (a P x P solve, cheaper once N >=
+    P); "auto", the default (structure "woodbury" of
+    `scale_by_natural_gradient`), picks from the static shapes. This is NOT
     `batched_sherman_morrison` (N sequential steps), which forgets by (1 -
     a)^N and weights recent scores more.
 
@@ -364,48 +343,17 @@ def woodbury_update(
       g_inv: [P, P] symmetric positive-definite inverse Fisher estimate.
       psis: [N, P] score vectors, one per row.
       alpha: rate a in [0, 1); may be traced.
-      damping: in [0, 1); may be traced.
+      fold: `damping` (in [0, 1), may be traced) and `form` (static) of `weighted_woodbury_update`, with its
+        defaults.
 
     Returns:
       [P, P] updated inverse.
     """
-    return _mean_update(g_inv, psis, alpha, damping, "capacitance")
-
-
-def direct_batch_update(
-    g_inv: chex.Array,
-    psis: chex.Array,
-    alpha: chex.Numeric,
-    *,
-    damping: chex.Numeric = 0.0,
-) -> chex.Array:
-    """`woodbury_update`'s result through a P x P solve instead of an N x N one.
-
-    `weighted_woodbury_update`'s "direct" form with keep = 1 - a and w_i = a
-    / N: with S = G_inv / (1 - a) and M = (1/N) Psi^T Psi,
-    inv((1 - a) G + a M) = (I + a S M)^-1 S. Cheaper than the N x N form once
-    N >= P.
-
-    Args and returns: as `woodbury_update`.
-    """
-    return _mean_update(g_inv, psis, alpha, damping, "direct")
-
-
-def batch_fisher_update(
-    g_inv: chex.Array,
-    psis: chex.Array,
-    alpha: chex.Numeric,
-    *,
-    damping: chex.Numeric = 0.0,
-) -> chex.Array:
-    """Exact inverse of (1 - a) G + a (1/N) sum_i psi_i psi_i^T, then damping (structure "woodbury").
-
-    `woodbury_update` when N < P, else `direct_batch_update`: the cheaper
-    form from the static shapes (`weighted_woodbury_update`, form "auto").
-
-    Args and returns: as `woodbury_update` (damping applied once).
-    """
-    return _mean_update(g_inv, psis, alpha, damping, "auto")
+    chex.assert_rank(psis, 2)
+    _check_unit_interval("alpha", alpha)
+    num_samples = psis.shape[0]
+    sample_weights = jnp.full((num_samples,), alpha / num_samples, g_inv.dtype)
+    return weighted_woodbury_update(g_inv, psis, 1.0 - alpha, sample_weights, **fold)
 
 
 def natural_direction(g_inv: chex.Array, grad: chex.Array) -> chex.Array:
@@ -622,11 +570,7 @@ def unit_block_update(
 
     Args:
       blocks: from `init_unit_blocks(params)`.
-      psi_batch: N score vectors grad log pi(a_i|s_i) as a params-shaped
-        pytree whose leaves have a leading axis N, in recursion order.
-      alpha: rate in [0, 1) per score; may be traced.
-      damping: in [0, 1) per score, applied once per call per block; may be
-        traced.
+      psi_batch, alpha, damping: as `block_diagonal_update`.
 
     Returns:
       Updated blocks, same shapes.
@@ -712,7 +656,7 @@ def scale_by_natural_gradient(
     * "block": the same per parameter leaf (`block_diagonal_update`).
     * "unit": the same per output unit of each Dense layer
       (`unit_block_update`).
-    * "woodbury": one `batch_fisher_update` with the N scores' mean outer
+    * "woodbury": one `woodbury_update` with the N scores' mean outer
       product.
 
     Compose with a step rule, e.g.
@@ -766,8 +710,10 @@ def scale_by_natural_gradient(
         flat_grad, unravel = ravel_pytree(updates)
         psis = jax.vmap(lambda tree: ravel_pytree(tree)[0])(scores)
         psis = psis.astype(state.g_inv.dtype)
-        fold = batch_fisher_update if structure == "woodbury" else batched_sherman_morrison
-        g_inv = fold(state.g_inv, psis, fisher_lr, damping=damping)
+        if structure == "woodbury":
+            g_inv = woodbury_update(state.g_inv, psis, fisher_lr, damping=damping)
+        else:
+            g_inv = batched_sherman_morrison(state.g_inv, psis, fisher_lr, damping=damping)
         direction = natural_direction(g_inv, flat_grad.astype(g_inv.dtype))
         return unravel(direction.astype(flat_grad.dtype)), NaturalGradientState(g_inv)
 

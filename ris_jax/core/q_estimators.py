@@ -240,9 +240,7 @@ def update_q(
     gamma: chex.Numeric,
     *,
     estimator: str,
-    beta: chex.Numeric = 1.0,
-    form: str = "exact",
-    ris_mode: str = "single",
+    **ris: Any,
 ) -> QTable:
     """One offline, every-visit update of `table` at the end of `episode`.
 
@@ -256,21 +254,14 @@ def update_q(
       target_probs, behaviour_probs: float [S, A].
       alpha: step size (may be traced).
       gamma: discount in [0, 1] (may be traced).
-      estimator, beta, form, ris_mode: see `estimator_targets`.
+      estimator: one of `ESTIMATORS` (static).
+      ris: `beta`, `form`, `ris_mode` of `estimator_targets`, with its defaults (only "ris").
     Returns:
       The updated `QTable`.
     """
     values = table.values
     targets, weights = estimator_targets(
-        values,
-        episode,
-        target_probs,
-        behaviour_probs,
-        gamma,
-        estimator=estimator,
-        beta=beta,
-        form=form,
-        ris_mode=ris_mode,
+        values, episode, target_probs, behaviour_probs, gamma, estimator=estimator, **ris
     )
     num_states = values.shape[0]
     # Padded steps point at the terminal index S: out of range, so dropped.

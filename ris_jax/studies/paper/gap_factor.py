@@ -25,26 +25,20 @@ numbers): key i of `jax.random.split(PRNGKey(key_seed), seeds)`.
 
 ``EXPERIMENT`` is this experiment as a ``ris_jax.studies.paper.simulations.Experiment``:
 ``analyse_algo`` turns one algorithm's finished runs into rows, findings, a
-verdict and curves, ``plot`` draws the figure, ``setup`` opens ``summary.md``
+verdict and curves, ``plot`` draws the figure, ``returns`` says what a return is in ``summary.md``
 (``experiments/gap_factor.py`` runs it and writes the files).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from ris_jax.core.stats import TREND_ALPHA, trend
 from ris_jax.learners.config import TrainConfig
 from ris_jax.studies import figures
 from ris_jax.studies.paper import simulations
 
-PAPER_SIMS = 500
-DEFAULT_SIMS = 100
-DEFAULT_GAPS = tuple(round(0.1 * i, 1) for i in range(11))
 # The learner of this experiment: CartPole-v1, mixture behaviour (the gap is the axis), eq. 4, beta 0.5.
 BASE = TrainConfig(total_steps=60_000, num_logs=10, eval_episodes=5)
 
@@ -55,70 +49,52 @@ def summarise(algo: str, gaps, sims: int, metrics) -> list[dict[str, Any]]:
     final_weight_var = metrics["weight_var"][:, -1].reshape(len(gaps), sims)
     weight_max = metrics["weight_max"].max(axis=1).reshape(len(gaps), sims)
     episodes = metrics["episodes_total"].reshape(len(gaps), sims)
-    rows = []
-    for g, gap in enumerate(gaps):
+    columns = ("eval_return", ("return_last100", "behaviour_return"), "within_run_var", "weight_var")
+    rows = simulations.group_rows(algo, "gap", gaps, scores, columns)
+    for g, row in enumerate(rows):
         ok = scores["finite"][g]
-        row = simulations.group_row(algo, "gap", gap, ok)
-        row.update(simulations.group_stats(scores["eval_return"][g][ok], "eval_return"))
-        row.update(simulations.group_stats(scores["return_last100"][g][ok], "behaviour_return"))
-        row.update(simulations.group_stats(scores["within_run_var"][g][ok], "within_run_var"))
-        row.update(simulations.group_stats(scores["weight_var"][g][ok], "weight_var"))
         row["weight_var_final_mean"] = float(np.mean(final_weight_var[g][ok])) if ok.any() else float("nan")
         row["weight_max"] = float(np.max(weight_max[g][ok])) if ok.any() else float("nan")
         row["episodes_mean"] = float(np.mean(episodes[g][ok])) if ok.any() else float("nan")
-        rows.append(row)
     return rows
 
 
-# (measure key in the rows, label): the reward variances the verdict weighs.
+# (measure key in the rows, table header, label): the reward variances the verdict weighs.
 REWARD_VARIANCES = (
-    ("eval_return_var", "variance of pi's final evaluation return across simulations"),
-    ("behaviour_return_var", "variance of the behaviour last-100 mean return across simulations"),
-    ("within_run_var_mean", "variance of behaviour episode returns within a run (last 100 episodes)"),
+    ("eval_return_var", "Var pi eval (across)", "variance of pi's final evaluation return across simulations"),
+    (
+        "behaviour_return_var",
+        "Var behaviour (across)",
+        "variance of the behaviour last-100 mean return across simulations",
+    ),
+    (
+        "within_run_var_mean",
+        "Var episodes (within run)",
+        "variance of behaviour episode returns within a run (last 100 episodes)",
+    ),
 )
-
-
-def _argmax(values: Sequence[float]) -> int:
-    """Index of the largest value, NaN ignored."""
-    return max(range(len(values)), key=lambda i: values[i] if math.isfinite(values[i]) else float("-inf"))
 
 
 def findings(algo: str, rows, scores_by_gap) -> tuple[str, str]:
     """(verdict, markdown lines) for one algorithm, computed from `rows`."""
     gaps = [r["gap"] for r in rows]
     lines = [f"**{algo}**", ""]
-    rewards = []
     for key, label in (
         ("eval_return_mean", "pi's final evaluation return"),
         ("behaviour_return_mean", "behaviour last-100 mean return"),
     ):
-        values = [r[key] for r in rows]
-        t = trend(gaps, values)
-        peak = _argmax(values)
-        lines.append(
-            f"- {label}: {simulations.ends_text(values, gaps, 'gap', '.1f')}, largest {values[peak]:.1f} at gap {gaps[peak]:g}; "
-            f"{simulations.trend_text(t, 'the gap')}."
-        )
-        rewards.append(t)
+        line, _ = simulations.measure_line(label, [r[key] for r in rows], gaps, "gap", ".1f", "largest", "the gap")
+        lines.append(line + ".")
     words = []
-    for key, label in REWARD_VARIANCES:
-        t = trend(gaps, [r[key] for r in rows])
+    for key, _, label in REWARD_VARIANCES:
+        line, t = simulations.measure_line(label, [r[key] for r in rows], gaps, "gap", ".4g", "largest", "the gap")
         words.append(t["word"])
-        values = [r[key] for r in rows]
-        peak = _argmax(values)
-        line = (
-            f"- {label}: {simulations.ends_text(values, gaps, 'gap', '.4g')}, largest {values[peak]:.4g} at gap {gaps[peak]:g}; "
-            f"{simulations.trend_text(t, 'the gap')}"
-        )
         if key in scores_by_gap:
             line += simulations.spread_text(scores_by_gap[key][0], scores_by_gap[key][-1], gaps, "gap")
         lines.append(line + ".")
     weight_var = [r["weight_var_mean"] for r in rows]
-    tw = trend(gaps, weight_var)
-    lines.append(
-        f"- importance-weight variance: {simulations.ends_text(weight_var, gaps, 'gap', '.4g')}; {simulations.trend_text(tw, 'the gap')}; "
-        f"largest single weight {max(r['weight_max'] for r in rows):.3g}."
-    )
+    line, tw = simulations.measure_line("importance-weight variance", weight_var, gaps, "gap", ".4g", against="the gap")
+    lines.append(f"{line}; largest single weight {max(r['weight_max'] for r in rows):.3g}.")
     verdict, rising, why = simulations.claim_verdict(words, "increase", tw["word"] == "increases", rows, "gap")
     lines.append(
         f'- **verdict: the claim "when the gap widens, variance escalates" {verdict.upper()}**: '
@@ -180,39 +156,21 @@ def analyse_algo(algo: str, metrics: dict[str, np.ndarray], gaps, sims: int):
     return rows, verdict, text, (metrics["env_steps"][0], eval_curves.mean(axis=1))
 
 
-def setup(config: TrainConfig, seeds: int, key_seed: int) -> str:
-    """The set-up paragraph of ``summary.md`` (the wall time follows it)."""
-    return (
-        f"Behaviour b = (1 - g) pi + g uniform; RIS weight form `{config.form}`, beta = {config.beta}; "
-        f"{seeds} simulations per gap, {config.env_steps:,} environment steps per run "
-        f"({config.num_envs} parallel envs), actor lr {config.actor_lr:g}, critic lr {config.critic_lr:g}; "
-        f"pi evaluated on {config.eval_episodes} episodes at the end of each of {config.num_logs} chunks; "
-        f"key seed {key_seed}. "
-        "CartPole-v1 returns lie in [0, 500]. Variances are sample variances (ddof = 1); "
-        f"trends are Mann-Kendall tests (Kendall's tau against the gap, significant at p < {TREND_ALPHA}). "
-    )
-
-
 EXPERIMENT = simulations.Experiment(
     name="gap_factor",
     title="Gap factor between target and behaviour policy",
     axis="gap",
     axis_help="gap factors g in [0, 1] of the behaviour b = (1-g) pi + g uniform",
-    values=DEFAULT_GAPS,
+    values=tuple(round(0.1 * i, 1) for i in range(11)),
     algos=("ris-off-pac",),
     base=BASE,
-    seeds=DEFAULT_SIMS,
-    paper_seeds=PAPER_SIMS,
+    seeds=100,
+    paper_seeds=500,  # the paper's simulations per gap
     analyse_algo=analyse_algo,
     plot=lambda analysis, out: plot(analysis.rows_by_algo, analysis.figure_data, out / "gap_factor.png"),
-    setup=setup,
+    returns="CartPole-v1 returns lie in [0, 500].",
     table_means=(("pi eval return", "eval_return"), ("behaviour return", "behaviour_return")),
-    table_others=(
-        ("Var pi eval (across)", "eval_return_var"),
-        ("Var behaviour (across)", "behaviour_return_var"),
-        ("Var episodes (within run)", "within_run_var_mean"),
-        ("Var weight", "weight_var_mean"),
-    ),
+    table_others=(*((header, key) for key, header, _ in REWARD_VARIANCES), ("Var weight", "weight_var_mean")),
     figure="![rewards and variances vs gap](gap_factor.png)\n\n",
     files="gap_factor.csv, gap_factor.png, per_run_*.npz",
 )

@@ -7,12 +7,12 @@ every axis value (common random numbers). Then, per axis value, statistics
 over its finite simulations, and a verdict on the paper's claim from trend
 tests (``ris_jax.core.stats.trend``).
 
-- ``Experiment``: one such experiment (its axis, defaults, per-algorithm analysis, figures, set-up text);
-  ``analyse`` and ``summary_markdown`` run its analysis over every algorithm and write ``summary.md``.
+- ``Experiment``: one such experiment (its axis, defaults, per-algorithm analysis, figures, returns);
+  ``analyse``, ``setup_text`` and ``summary_markdown`` run its analysis over every algorithm and write ``summary.md``.
 - ``simulation_grids``, ``run_grids``: the grids, run in one output folder (locked, saved, resumable).
 - ``per_run_scores``, ``save_per_run``: per-run scalars, and the raw per-run data behind every statistic.
-- ``group_row``, ``group_stats``: the columns of one grid point.
-- ``claim_verdict``, ``ends_text``, ``trend_text``, ``spread_text``, ``nonfinite_lines``, ``timing_text``,
+- ``group_rows``, ``group_stats``: the rows of the grid points, the statistics of one column.
+- ``claim_verdict``, ``ends_text``, ``trend_text``, ``measure_line``, ``spread_text``, ``nonfinite_lines``, ``timing_text``,
   ``summary_table``: the verdict, the phrases, the lines and the table of the summaries.
 - ``env_text``, ``config_record``: the environment as the summaries name it; what ``config.json`` records.
 """
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ris_jax.core.stats import spread_test
+from ris_jax.core.stats import TREND_ALPHA, spread_test, trend
 from ris_jax.learners.config import TrainConfig, config_to_dict
 from ris_jax.run import grid as grid_lib
 from ris_jax.run import store
@@ -62,8 +62,8 @@ class Experiment:
 
     ``name`` is the script (``experiments/<name>.py``), the CSV (``<name>.csv``) and the
     experiment in ``config.json``; ``axis`` the traced field on the grid, ``values`` its
-    default values; ``base`` the learner; ``setup(config, seeds, key_seed)`` the paragraph
-    of ``summary.md`` before its wall time; ``table_means`` / ``table_others`` its table
+    default values; ``base`` the learner; ``returns`` what the environment's returns are
+    (a sentence of ``setup_text``, the set-up paragraph of ``summary.md``); ``table_means`` / ``table_others`` its table
     (``summary_table``); ``figure`` the markdown after the findings; ``plot(analysis, out)``
     writes the figures; ``files`` names what it writes besides the common files.
     """
@@ -79,7 +79,7 @@ class Experiment:
     paper_seeds: int
     analyse_algo: AlgorithmAnalysis
     plot: Callable[[Analysis, Path], None]
-    setup: Callable[[TrainConfig, int, int], str]
+    returns: str
     table_means: tuple[tuple[str, str], ...]
     table_others: tuple[tuple[str, str], ...]
     figure: str
@@ -104,7 +104,7 @@ def summary_markdown(
     table = summary_table(analysis.rows, experiment.axis, experiment.table_means, experiment.table_others)
     return (
         f"# {experiment.title} ({env_text(config)})\n\n"
-        + experiment.setup(config, seeds, key_seed)
+        + setup_text(experiment, config, seeds, key_seed)
         + f"Wall time {elapsed:.0f} s ({timing_text(timings)}).\n\n"
         + "## What the numbers say\n\n"
         + "\n".join(analysis.texts)
@@ -112,6 +112,23 @@ def summary_markdown(
         + experiment.figure
         + f"## Table (95% CI over simulations; more columns in {experiment.name}.csv)\n\n"
         + table
+    )
+
+
+def setup_text(experiment: Experiment, config: TrainConfig, seeds: int, key_seed: int) -> str:
+    """The set-up paragraph of ``summary.md`` (its wall time follows): the behaviour and the weight at their
+    fixed values, the runs, the learner, the evaluation, ``experiment.returns``, the statistics."""
+    fixed_gap = "" if experiment.axis == "gap" else f" with g = {config.gap}"
+    fixed_beta = "" if experiment.axis == "beta" else f", beta = {config.beta}"
+    fisher = f", RIS-off-PNAC inverse Fisher `{config.fisher_structure}`" if "ris-off-pnac" in experiment.algos else ""
+    return (
+        f"Behaviour b = (1 - g) pi + g uniform{fixed_gap}; RIS weight form `{config.form}`{fixed_beta}; "
+        f"{seeds} simulations per {experiment.axis}, {config.env_steps:,} environment steps per run "
+        f"({config.num_envs} parallel envs), gamma {config.gamma}, actor lr {config.actor_lr:g}, "
+        f"critic lr {config.critic_lr:g}{fisher}; pi evaluated on {config.eval_episodes} episodes at the end of "
+        f"each of {config.num_logs} chunks; key seed {key_seed}. {experiment.returns} Variances are sample "
+        f"variances (ddof = 1); trends are Mann-Kendall tests (Kendall's tau against {experiment.axis}), "
+        f"significant at p < {TREND_ALPHA}. "
     )
 
 
@@ -200,9 +217,21 @@ def save_per_run(path: Path, axis: str, values, sims: int, metrics: dict[str, An
     return Path(path)
 
 
-def group_row(algo: str, axis: str, value: float, finite) -> dict[str, Any]:
-    """The first columns of a row of one grid point: algorithm, axis value, finite and non-finite simulations."""
-    return {"algo": algo, axis: float(value), "sims": int(finite.sum()), "nonfinite_sims": int((~finite).sum())}
+def group_rows(
+    algo: str, axis: str, values, scores: Mapping[str, np.ndarray], columns: Sequence[str | tuple[str, str]]
+) -> list[dict[str, Any]]:
+    """One row per axis value: algorithm, axis value, finite and non-finite simulations, then ``group_stats``
+    of each of ``columns`` over the value's finite simulations (``scores``: ``[values, sims]`` arrays,
+    ``"finite"`` among them); a column is a score's name or a ``(score, column name)`` pair."""
+    rows = []
+    for i, value in enumerate(values):
+        finite = scores["finite"][i]
+        row = {"algo": algo, axis: float(value), "sims": int(finite.sum()), "nonfinite_sims": int((~finite).sum())}
+        for column in columns:
+            score, name = (column, column) if isinstance(column, str) else column
+            row.update(group_stats(scores[score][i][finite], name))
+        rows.append(row)
+    return rows
 
 
 def group_stats(values, name: str) -> dict[str, float]:
@@ -247,6 +276,21 @@ def ends_text(values: Sequence[float], xs: Sequence[float], axis: str, spec: str
 def trend_text(t: Mapping[str, Any], against: str) -> str:
     """``<word> with <against> (Kendall tau <tau>, p <p>)`` of a ``ris_jax.core.stats.trend`` result."""
     return f"{t['word']} with {against} (Kendall tau {t['tau']:.2f}, p {t['p']:.2g})"
+
+
+def measure_line(
+    label: str, values: Sequence[float], xs: Sequence[float], axis: str, spec: str, extreme: str = "", against: str = ""
+) -> tuple[str, dict[str, Any]]:
+    """``(line, trend)`` of one measure against the axis: ``- <label>: <ends_text>[, <extreme> <value> at <axis> <x>];
+    <trend_text>``, without its final period. ``extreme``: "largest", "smallest" (NaN ignored) or "" (none);
+    ``against``: the axis as the trend names it (``axis`` by default)."""
+    t = trend(xs, values)
+    line = f"- {label}: {ends_text(values, xs, axis, spec)}"
+    if extreme:
+        finite = np.where(np.isfinite(values), values, np.nan)
+        pick = 0 if np.isnan(finite).all() else int((np.nanargmax if extreme == "largest" else np.nanargmin)(finite))
+        line += f", {extreme} {values[pick]:{spec}} at {axis} {xs[pick]:g}"
+    return f"{line}; {trend_text(t, against or axis)}", t
 
 
 def spread_text(low, high, xs: Sequence[float], axis: str) -> str:

@@ -30,7 +30,7 @@ recursion on one 221 x 221 matrix and costs about 10 times as much on a CPU
 
 ``EXPERIMENT`` is this experiment as a ``ris_jax.studies.paper.simulations.Experiment``:
 ``analyse_algo`` turns one algorithm's finished runs into rows, findings and a
-verdict, ``plot_all`` draws the figures, ``setup`` opens ``summary.md``
+verdict, ``plot_all`` draws the figures, ``returns`` says what a total reward is in ``summary.md``
 (``experiments/stable_learning.py`` runs it and writes the files).
 """
 
@@ -46,12 +46,6 @@ from ris_jax.core.stats import TREND_ALPHA, kruskal, trend
 from ris_jax.learners.config import ALGORITHMS, TrainConfig
 from ris_jax.studies import figures
 from ris_jax.studies.paper import simulations
-
-PAPER_SIMS = 500
-DEFAULT_SIMS = 20
-# The paper singles out beta = 0.1 and 0.8; both ends included.
-DEFAULT_BETAS = (0.0, 0.1, 0.3, 0.5, 0.8, 1.0)
-
 
 # The learner of this experiment: discrete-torque Pendulum, mixture behaviour with gap 0.3, eq. 4.
 BASE = TrainConfig(
@@ -85,26 +79,38 @@ def across_sims_var_curve(curves, finite):
 
 def summarise(algo: str, betas, g) -> list[dict[str, Any]]:
     """CSV rows, one per beta; statistics over that beta's finite simulations."""
-    rows = []
-    for b, beta in enumerate(betas):
+    rows = simulations.group_rows(
+        algo, "beta", betas, g, (("return_last100", "behaviour_return"), "eval_return", "training_return")
+    )
+    for b, row in enumerate(rows):
         ok = g["finite"][b]
-        row = simulations.group_row(algo, "beta", beta, ok)
-        row.update(simulations.group_stats(g["return_last100"][b][ok], "behaviour_return"))
-        row.update(simulations.group_stats(g["eval_return"][b][ok], "eval_return"))
-        row.update(simulations.group_stats(g["training_return"][b][ok], "training_return"))
         curve_var = across_sims_var_curve(g["episode_return_curve"][b], ok)
         row["training_var_mean"] = float(np.nanmean(curve_var)) if np.isfinite(curve_var).any() else float("nan")
         row.update(simulations.group_stats(g["within_run_var"][b][ok], "within_run_var"))
         row.update(simulations.group_stats(g["weight_var"][b][ok], "weight_var"))
-        rows.append(row)
     return rows
 
 
-# (row key, per-run score for the spread test or None, label)
+# (row key, per-run score for the spread test or None, table header, label)
 VARIANCES = (
-    ("behaviour_return_var", "return_last100", "variance across simulations of the behaviour last-100 return"),
-    ("eval_return_var", "eval_return", "variance across simulations of pi's final evaluation return"),
-    ("training_var_mean", None, "variance across simulations of the chunk behaviour return, mean over training"),
+    (
+        "behaviour_return_var",
+        "return_last100",
+        "Var last-100 (across)",
+        "variance across simulations of the behaviour last-100 return",
+    ),
+    (
+        "eval_return_var",
+        "eval_return",
+        "Var pi eval (across)",
+        "variance across simulations of pi's final evaluation return",
+    ),
+    (
+        "training_var_mean",
+        None,
+        "Var over training",
+        "variance across simulations of the chunk behaviour return, mean over training",
+    ),
 )
 
 
@@ -131,14 +137,9 @@ def findings(algo: str, rows, g) -> tuple[str, str]:
             f"{simulations.trend_text(t, 'beta')}."
         )
     words = []
-    for key, score, label in VARIANCES:
-        values = [r[key] for r in rows]
-        t = trend(betas, values)
+    for key, score, _, label in VARIANCES:
+        line, t = simulations.measure_line(label, [r[key] for r in rows], betas, "beta", ".4g", "smallest")
         words.append(t["word"])
-        line = (
-            f"- {label}: {simulations.ends_text(values, betas, 'beta', '.4g')}, "
-            f"smallest {np.nanmin(values):.4g} at beta {betas[int(np.nanargmin(values))]:g}; {simulations.trend_text(t, 'beta')}"
-        )
         if score is not None:
             line += simulations.spread_text(*(g[score][b][g["finite"][b]] for b in (0, -1)), betas, "beta")
         lines.append(line + ".")
@@ -146,11 +147,10 @@ def findings(algo: str, rows, g) -> tuple[str, str]:
         ("within_run_var_mean", "variance of behaviour episode returns within a run (last 100)"),
         ("weight_var_mean", "variance of the RIS weights"),
     ):
-        values = [r[key] for r in rows]
-        t = trend(betas, values)
-        lines.append(
-            f"- {label} (not part of the verdict): {simulations.ends_text(values, betas, 'beta', '.4g')}; {simulations.trend_text(t, 'beta')}."
+        line, _ = simulations.measure_line(
+            f"{label} (not part of the verdict)", [r[key] for r in rows], betas, "beta", ".4g"
         )
+        lines.append(line + ".")
     verdict, falling, why = simulations.claim_verdict(words, "decrease", all(stable), rows, "beta")
     lines.append(
         f'- **verdict: the claim "total reward is stable while the variance decreases as beta increases" '
@@ -213,44 +213,28 @@ def plot_all(analysis: simulations.Analysis, out: Path) -> None:
         plot(algo, rows, g, steps, out / f"stable_learning_{algo}.png")
 
 
-def setup(config: TrainConfig, seeds: int, key_seed: int) -> str:
-    """The set-up paragraph of ``summary.md`` (the wall time follows it)."""
-    return (
-        f"Behaviour b = (1 - g) pi + g uniform with g = {config.gap}; RIS weight form `{config.form}`; "
-        f"{seeds} simulations per beta, {config.env_steps:,} environment steps per run "
-        f"({config.num_envs} parallel envs), gamma {config.gamma}, actor lr {config.actor_lr:g}, "
-        f"critic lr {config.critic_lr:g}, RIS-off-PNAC inverse Fisher `{config.fisher_structure}`; pi evaluated on "
-        f"{config.eval_episodes} episodes at the end of each of {config.num_logs} chunks; key seed {key_seed}. "
-        "Total reward = return of a 200-step episode (uniformly random torques get about -1230, measured on "
-        "Gymnasium's Pendulum-v1; a good swing-up policy about -150 to -200). Variances are sample variances "
-        f"(ddof = 1); trends are Mann-Kendall tests (Kendall's tau against beta), significant at p < {TREND_ALPHA}. "
-    )
-
-
 EXPERIMENT = simulations.Experiment(
     name="stable_learning",
     title="Stable learning versus variance",
     axis="beta",
     axis_help="beta values in [0, 1]",
-    values=DEFAULT_BETAS,
+    values=(0.0, 0.1, 0.3, 0.5, 0.8, 1.0),  # the paper singles out beta = 0.1 and 0.8; both ends included
     algos=ALGORITHMS,
     base=BASE,
-    seeds=DEFAULT_SIMS,
-    paper_seeds=PAPER_SIMS,
+    seeds=20,
+    paper_seeds=500,  # the paper's simulations per beta
     analyse_algo=analyse_algo,
     plot=plot_all,
-    setup=setup,
+    returns=(
+        "Total reward = return of a 200-step episode (uniformly random torques get about -1230, measured on "
+        "Gymnasium's Pendulum-v1; a good swing-up policy about -150 to -200)."
+    ),
     table_means=(
         ("behaviour last-100", "behaviour_return"),
         ("pi eval", "eval_return"),
         ("over training", "training_return"),
     ),
-    table_others=(
-        ("Var last-100 (across)", "behaviour_return_var"),
-        ("Var pi eval (across)", "eval_return_var"),
-        ("Var over training", "training_var_mean"),
-        ("Var weight", "weight_var_mean"),
-    ),
+    table_others=(*((header, key) for key, _, header, _ in VARIANCES), ("Var weight", "weight_var_mean")),
     figure="",
     files="stable_learning.csv, stable_learning_*.png, per_run_*.npz",
 )
