@@ -48,9 +48,9 @@ import jax.numpy as jnp
 import optax
 import pac_profile
 import throughput
-from ris_jax.envs import prng
 
 from ris_jax.core import losses
+from ris_jax.envs import prng
 from ris_jax.learners import behaviour, train
 from ris_jax.learners.config import TrainConfig
 

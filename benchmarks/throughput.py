@@ -37,10 +37,10 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from ris_jax.envs import prng
 
 from ris_jax import envs
 from ris_jax.core import policies
+from ris_jax.envs import prng
 from ris_jax.learners.config import TrainConfig
 from ris_jax.learners.train import make_train
 from ris_jax.run import provenance

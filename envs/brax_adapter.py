@@ -32,6 +32,7 @@ import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
+
 from ris_jax.envs import core, registry, spaces
 
 

@@ -29,6 +29,7 @@ import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
+
 from ris_jax.envs import prng, spaces
 from ris_jax.envs.core import Environment
 

@@ -30,6 +30,7 @@ import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
+
 from ris_jax.envs import prng, spaces
 
 EnvState = TypeVar("EnvState")

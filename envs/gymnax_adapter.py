@@ -35,6 +35,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+
 from ris_jax.envs import registry, spaces
 from ris_jax.envs.core import Environment
 

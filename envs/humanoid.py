@@ -42,6 +42,7 @@ import math
 import jax
 import jax.numpy as jnp
 from flax import struct
+
 from ris_jax.envs.brax_adapter import BraxEnv, BraxState
 
 
@@ -73,16 +74,11 @@ class Humanoid(BraxEnv):
     distance_from_origin, x_velocity, y_velocity.
     """
 
+    name = "Humanoid"
+    default_params = HumanoidParams()
+
     def __init__(self):
         super().__init__("humanoid")
-
-    @property
-    def name(self) -> str:
-        return "Humanoid"
-
-    @property
-    def default_params(self) -> HumanoidParams:
-        return HumanoidParams()
 
     def check_params(self, params: HumanoidParams) -> None:
         super().check_params(params)

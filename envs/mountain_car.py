@@ -23,6 +23,7 @@ import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
+
 from ris_jax.envs import prng, spaces
 from ris_jax.envs.core import Environment
 
@@ -60,13 +61,8 @@ class MountainCar(Environment[MountainCarState, MountainCarParams]):
 
     reward_threshold = REWARD_THRESHOLD
 
-    @property
-    def name(self) -> str:
-        return "MountainCar-v0"
-
-    @property
-    def default_params(self) -> MountainCarParams:
-        return MountainCarParams()
+    name = "MountainCar-v0"
+    default_params = MountainCarParams()
 
     def check_params(self, params: MountainCarParams) -> None:
         super().check_params(params)

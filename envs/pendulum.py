@@ -36,6 +36,7 @@ import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
+
 from ris_jax.envs import prng, spaces
 from ris_jax.envs.core import Environment
 
@@ -73,13 +74,8 @@ class PendulumState:
 class Pendulum(Environment[PendulumState, PendulumParams]):
     """Swing up an under-actuated pendulum; actions are torques, float32 (1,)."""
 
-    @property
-    def name(self) -> str:
-        return "Pendulum-v1"
-
-    @property
-    def default_params(self) -> PendulumParams:
-        return PendulumParams()
+    name = "Pendulum-v1"
+    default_params = PendulumParams()
 
     def reset_env(self, key: jax.Array, params: PendulumParams) -> tuple[jax.Array, PendulumState]:
         high = jnp.array([params.reset_theta_bound, params.reset_theta_dot_bound], jnp.float32)

@@ -123,9 +123,9 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
     import jax
 
     from ris_jax.run import grid as grid_lib
-    from ris_jax.run import live, provenance
+    from ris_jax.run import live
     from ris_jax.studies import report
-    from ris_jax.studies.sweep import config_to_dict, run_sweep, save_json
+    from ris_jax.studies.sweep import config_to_dict, run_sweep
 
     # Sinks are made before anything compiles, so that a missing extra fails at once.
     curves = live.CurvesCSV(out / "curves.csv")
@@ -167,29 +167,14 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
         for sink in sinks:
             sink.close()
 
-    rows = report.summary_rows(spec.config.env, results, spec.config.env_steps, wall)
-    report.write_csv(out / "summary.csv", rows, report.SUMMARY_COLUMNS)
-    bad = report.nonfinite_runs(results)
-    report.write_csv(out / "nonfinite.csv", bad, report.NONFINITE_COLUMNS)
-    save_json(out / "config.json", {**provenance.provenance(), **spec.record()})
-    (out / "summary.md").write_text(report.summary_markdown(spec, rows, results))
-    figures = report.plot_sweep(out, spec.config.env, results)
+    rows, bad, figures = report.write_report(out, spec, results, wall)
     for row in rows:
         print(
             f"{row['algo']:>13} beta={row['beta']:.2f}  eval {row['eval_return_mean']:8.1f} +- {row['eval_return_ci95']:6.1f}   "
             f"last100 {row['return_last100_mean']:8.1f} +- {row['return_last100_ci95']:6.1f}"
         )
     for run in bad:
-        where = (
-            f"first after update {run['first_nonfinite_update']}"
-            if run["first_nonfinite_update"] >= 0
-            else "in its evaluation returns"
-        )
-        print(
-            f"sweep_beta.py: non-finite values in {run['algo']} beta={run['beta']:g} seed={run['seed']} ({where}, "
-            f"{run['nonfinite_values']} in all); left out of the statistics",
-            file=sys.stderr,
-        )
+        print(f"sweep_beta.py: {report.nonfinite_text(run)}; left out of the statistics", file=sys.stderr)
     if bad:
         print(
             f"sweep_beta.py: {len(bad)} run(s) produced non-finite values; see {out / 'nonfinite.csv'}", file=sys.stderr

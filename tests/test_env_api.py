@@ -19,10 +19,10 @@ import pytest
 from flax import struct
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from ris_jax.envs import spaces
 from scipy import stats
 
 from ris_jax import envs
+from ris_jax.envs import spaces
 
 CLASSIC = ("CartPole-v0", "CartPole-v1", "MountainCar-v0", "Pendulum-v1", "PendulumDiscrete-v1")
 

@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs.wrappers.training import EpisodeWrapper
-from ris_jax.envs import brax_adapter
-from ris_jax.envs.brax_adapter import BraxEnv, BraxParams
 
 from ris_jax import envs
+from ris_jax.envs import brax_adapter
+from ris_jax.envs.brax_adapter import BraxEnv, BraxParams
 
 NAME = "inverted_pendulum"
 EPISODE_LENGTH = 2

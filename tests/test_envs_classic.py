@@ -33,12 +33,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from ris_jax.envs.cartpole import CartPoleState
-from ris_jax.envs.mountain_car import MountainCarState
-from ris_jax.envs.pendulum import PendulumState
 from scipy import stats
 
 from ris_jax import envs
+from ris_jax.envs.cartpole import CartPoleState
+from ris_jax.envs.mountain_car import MountainCarState
+from ris_jax.envs.pendulum import PendulumState
 
 NUM_EPISODES = 20
 STEP_KEY = jax.random.key(0)  # classic-control dynamics are deterministic

@@ -17,10 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax import struct
-from ris_jax.envs import registry, spaces
-from ris_jax.envs.gymnax_adapter import GymnaxEnv
 
 from ris_jax import envs
+from ris_jax.envs import registry, spaces
+from ris_jax.envs.gymnax_adapter import GymnaxEnv
 
 # ------------------------------------------------------------ register
 

@@ -30,9 +30,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from ris_jax.envs.humanoid import Humanoid, HumanoidParams, HumanoidState
 
 from ris_jax import envs
+from ris_jax.envs.humanoid import Humanoid, HumanoidParams, HumanoidState
 
 BATCH = (2, 2)
 FALLEN = (0, 1)

@@ -7,9 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from ris_jax.envs.random_mdp import Episode, exact_q, generate_mdp, sample_episode
 
 from ris_jax.core import q_estimators as qe
+from ris_jax.envs.random_mdp import Episode, exact_q, generate_mdp, sample_episode
 
 S, MAX_LEN, GAMMA = 3, 40, 0.95
 PI = np.array([[0.8, 0.2], [0.6, 0.4], [0.3, 0.7]], np.float32)

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
 from ris_jax.envs.random_mdp import (
     RandomMDP,
     RandomMDPParams,

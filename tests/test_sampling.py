@@ -10,11 +10,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from ris_jax.envs import prng
 from scipy import stats
 
 from ris_jax import envs
 from ris_jax.core.policies import Categorical, DiagGaussian
+from ris_jax.envs import prng
 from ris_jax.learners import behaviour
 from ris_jax.learners.train import _step_randomness
 

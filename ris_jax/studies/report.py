@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ris_jax.run import provenance, store
 from ris_jax.studies import analysis
 
 # A table, kept by hand: the run's keys, then one row per return measure (mean, half-width, interval), then the rest.
@@ -117,6 +118,17 @@ def nonfinite_runs(results: dict[str, dict[str, np.ndarray]]) -> list[dict[str, 
     return out
 
 
+def nonfinite_text(run: dict[str, Any]) -> str:
+    """``non-finite values in <algo> beta=<beta> seed=<seed> (<where first>, <count> in all)`` of a
+    ``nonfinite_runs`` row."""
+    first = run["first_nonfinite_update"]
+    where = f"first after update {first}" if first >= 0 else "in its evaluation returns"
+    return (
+        f"non-finite values in {run['algo']} beta={run['beta']:g} seed={run['seed']} ({where}, "
+        f"{run['nonfinite_values']} in all)"
+    )
+
+
 def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> None:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
@@ -124,6 +136,20 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]
     for row in rows:
         writer.writerow({c: row.get(c, "") for c in columns})
     path.write_text(buf.getvalue())
+
+
+def write_report(
+    out: Path, spec: Any, results: dict[str, dict[str, np.ndarray]], wall: dict[str, float]
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[Path]]:
+    """A finished sweep's files in ``out``: ``summary.csv``, ``nonfinite.csv``, ``config.json`` (the provenance
+    and ``spec.record()``), ``summary.md`` and the figures. Returns ``(rows, non-finite runs, figure paths)``."""
+    rows = summary_rows(spec.config.env, results, spec.config.env_steps, wall)
+    write_csv(out / "summary.csv", rows, SUMMARY_COLUMNS)
+    bad = nonfinite_runs(results)
+    write_csv(out / "nonfinite.csv", bad, NONFINITE_COLUMNS)
+    store.save_json(out / "config.json", {**provenance.provenance(), **spec.record()})
+    (out / "summary.md").write_text(summary_markdown(spec, rows, results))
+    return rows, bad, plot_sweep(out, spec.config.env, results)
 
 
 markdown_table = analysis.markdown_rows
