@@ -623,6 +623,8 @@ def pack(wheels: Path, dest: Path = PACK) -> dict[str, float]:
     archive = subprocess.run(["git", "archive", "HEAD", *TREE_PATHS], cwd=ROOT, check=True, capture_output=True)
     with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
         tar.extractall(tree, filter="data")
+    # The device imports the tree from PYTHONPATH, uninstalled: envs/ goes where it is installed, ris_jax/envs.
+    (tree / "envs").rename(tree / "ris_jax" / "envs")
     source = _source()
     source.update(commit=_git("rev-parse", "HEAD").strip(), packed=utc_now())
     (tree / "SOURCE.json").write_text(json.dumps(source, indent=1) + "\n")

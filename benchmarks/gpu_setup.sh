@@ -30,6 +30,9 @@ fi
 
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
   --target /tmp/site "${wheels[@]}"
+# The checkout is imported from PYTHONPATH, not installed: ris_jax.envs (the envs/ folder, installed there by
+# pyproject's package-dir) is found through a link. A packed tree (gpu_queue.py) has it in place already.
+if [ -d envs ] && [ ! -e ris_jax/envs ]; then ln -s ../envs ris_jax/envs; fi
 
 PYTHONPATH="/tmp/site:$PWD${PYTHONPATH:+:$PYTHONPATH}" python3 - "$lock" <<'EOF'
 import importlib.metadata as metadata
@@ -51,6 +54,7 @@ for line in differ:
 if any(line.startswith(("jax:", "jaxlib:")) for line in differ):
     sys.exit("error: the image's jax/jaxlib differ from uv.lock's Python 3.12 versions")
 import brax.envs, chex, flax, gymnasium, mujoco.mjx, optax, orbax.checkpoint, tqdm  # noqa: E401,F401
+import ris_jax.envs  # noqa: F401
 import jax
 print("imports ok; jax devices:", jax.devices())
 EOF

@@ -293,6 +293,8 @@ def test_the_packed_tree_holds_the_head_commit_and_its_code_version(tmp_path):
         "locked-gpu.txt",
     ]  # numpy comes from the image (LEAVE_OUT)
     assert (tmp_path / "pack" / "tree" / "experiments" / "compare.py").exists()
+    assert (tmp_path / "pack" / "tree" / "ris_jax" / "envs" / "core.py").exists()  # ris_jax.envs, uninstalled
+    assert not (tmp_path / "pack" / "tree" / "envs").exists()
     assert not (tmp_path / "pack" / "tree" / "docs").exists()
 
 
