@@ -38,8 +38,9 @@ sweep: $(STAMP)
 
 # XLA compiles CPU code per instruction set, and float results differ in the last bits between them: the
 # tests that compare floats with stored values or float64 references (marker `isa`) run again with XLA
-# capped at lower instruction sets than this machine's (docs/RELIABILITY.md, section 3).
-PORTABLE_ISAS := AVX SSE4_2
+# capped at lower instruction sets than this machine's (docs/RELIABILITY.md, section 3): AVX (no FMA, 128-bit
+# integer vectors), and AVX2 where the machine has AVX-512. SSE4.2 was measured too and agrees as closely.
+PORTABLE_ISAS := $(if $(shell grep -s -m1 -o -w avx512f /proc/cpuinfo),AVX2) AVX
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile tests
