@@ -101,7 +101,7 @@ if __name__ == "__main__" and sys.argv[1:2] == ["--regenerate"]:
     import tempfile
 
     sys.path.insert(0, str(ROOT))
-    from ris_jax.provenance import provenance
+    from ris_jax.run.provenance import provenance
 
     with tempfile.TemporaryDirectory() as tmp:
         returns = _rerun(Path(tmp) / "sweep")
