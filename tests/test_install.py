@@ -3,7 +3,8 @@
 The wheel is built from a copy of the sources (``uv build``, so the checkout gets no ``build/``), installed
 into a clean venv at the versions of ``uv.lock`` (from uv's cache, so it links rather than downloads), and
 run in a user project that has its own ``envs/__init__.py``: the user's ``envs`` and ``ris_jax.envs`` import
-side by side, a built-in environment steps, and ``examples/custom_env.py`` trains the user's environment.
+side by side, a built-in environment steps, the code version is the checkout's, and ``examples/custom_env.py``
+trains the user's environment.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import zipfile
 from pathlib import Path
 
 import pytest
+
+from ris_jax.run import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE_FOLDERS = {"ris_jax": ROOT / "ris_jax", "ris_jax.envs": ROOT / "envs"}
@@ -35,7 +38,8 @@ env, params = ris_envs.make("CartPole-v1")
 obs, state = env.reset(jax.random.PRNGKey(0), params)
 obs, state, reward, terminated, truncated, info = env.step(jax.random.PRNGKey(1), state, 1, params)
 assert obs.shape == (4,) and float(reward) == 1.0
-print("side by side")
+from ris_jax.run.provenance import code_version
+print("side by side", code_version())
 """
 
 
@@ -101,6 +105,7 @@ def test_wheel_installs_ris_jax_envs_beside_a_users_own_envs_package(tmp_path):
     (project / "envs").mkdir(parents=True)
     (project / "envs" / "__init__.py").write_text('NAME = "the user\'s envs"\n')
     shutil.copy(ROOT / "examples" / "custom_env.py", project)
-    assert _run([python, "-c", USER_CHECK], project, env).strip() == "side by side"
+    # the installed sources have the checkout's code version: saved results are reused across the two
+    assert _run([python, "-c", USER_CHECK], project, env).split() == ["side", "by", "side", provenance.code_version()]
     trained = _run([python, "custom_env.py", "--total-steps", "800", "--num-logs", "2"], project, env)
     assert trained.count("final evaluation return per seed") == 2
