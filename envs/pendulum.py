@@ -131,13 +131,11 @@ class PendulumDiscrete(Pendulum):
     Actions outside [0, num_torques) are clipped to the nearest level.
     """
 
+    name = "PendulumDiscrete-v1"
+
     def __init__(self, num_torques: int = 5):
         self._check_num_torques(num_torques)
         self._num_torques = num_torques
-
-    @property
-    def name(self) -> str:
-        return "PendulumDiscrete-v1"
 
     @property
     def default_params(self) -> PendulumDiscreteParams:

@@ -282,14 +282,12 @@ class RandomMDP(Environment):
     static params field (`max_steps_in_episode`), as `envs.make` requires.
     """
 
+    name = "RandomMDP"
+
     def __init__(self, max_steps_in_episode: int = 1000):
         _check_positive_int("max_steps_in_episode", max_steps_in_episode)
         self._max_steps = max_steps_in_episode
         self._default_params = None
-
-    @property
-    def name(self) -> str:
-        return "RandomMDP"
 
     @property
     def default_params(self) -> RandomMDPParams:
