@@ -185,9 +185,11 @@ def test_tolerance_separates_runs(name):
     for key, value in _stored_arrays(name).items():
         if value.dtype.kind != "f" or value.ndim < 2 or not key.endswith(("grad_norm", "loss", "td_var", "entropy")):
             continue
-        # Runs are the leading axis; in every command the last two runs differ only in their seed.
-        if np.all(np.isfinite(value[-2:])):
-            assert not within_tolerance(value[-1], value[-2]).all(), key
+        # Runs are the leading axis; in every command the last two runs differ only in their seed. A log
+        # point before a learner's first update holds NaN (SAC's learning starts late), so compare the rest.
+        finite = np.isfinite(value[-2:]).all(axis=0)
+        if finite.any():
+            assert not within_tolerance(value[-1][finite], value[-2][finite]).all(), key
             separated += 1
     assert separated >= 1
 
