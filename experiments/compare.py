@@ -1,8 +1,12 @@
 """The paper's comparison: RIS-off-PAC / RIS-off-PNAC against A3C (as A2C), PPO, PG and SAC.
 
-Writes into ``--out``: Table 1 (mean return of the last 100 episodes with 95%
-CIs over seeds and over episodes; ``table1.csv/md``, and pi's final evaluation
-return, ``table1b_eval.md``), Table 2 (Kruskal-Wallis p-values;
+Writes into ``--out``: Table 1 (pi's final evaluation return, and the mean
+return of the last 100 behaviour episodes, with 95% CIs over seeds, every row's
+weight form, behaviour and weight variance; ``table1.csv/md``,
+``table1b_eval.md``), the test families that decide (per task each RIS learner
+against each baseline on the per-seed scores, Holm within the task, with the
+smallest attainable adjusted p and the detectable shift; ``families.csv/md``),
+Table 2 as the paper tests (Kruskal-Wallis p-values on pooled episodes;
 ``table2.csv/md``, and after Holm ``table2_holm.csv/md``), the interquartile
 mean and the probability of improvement (``iqm``,
 ``probability_of_improvement``), ``settings.csv/md``, ``report.md`` (all of
@@ -17,8 +21,11 @@ Every option is a field (``ris_jax.compare.ComparisonSpec``, its ``Tuning`` as
 ``--tune-*``) or a field of one learner's config: ``--<algo>-<field>`` for one
 algorithm (``--ppo-clip-eps 0.1``, ``--ris-off-pnac-fisher-lr 0.02``),
 ``--ris-<field>`` for every RIS learner (``--ris-beta 0.3``); an option that
-cannot apply to this comparison is an error. ``--preset paper`` turns the
-tuning grid on unless ``--no-tune`` is given.
+cannot apply to this comparison is an error, and so is a test family that cannot
+reach Holm-adjusted p < 0.05 at the seeds given (``--no-check-power`` for smoke
+runs). ``--preset paper`` turns the tuning grid on unless ``--no-tune`` is
+given: every learner gets the step-size multipliers x the values of its second
+hyperparameter (``compare.SECOND_AXES``), picked on the tuning seeds.
 
     python experiments/compare.py                                  # fast CPU preset (3 classic tasks)
     python experiments/compare.py --preset paper                   # the paper's budgets (300/100/1000), tuned
@@ -94,6 +101,11 @@ def _run(args: argparse.Namespace, spec, runs, out: Path, started: float, should
     say(f"compare: {len(runs)} programs ({len(spec.seeds)} seeds each) on {platform}; results in {out}")
     for task, algo, why in spec.skipped():
         say(f"  skipped {algo} on {task}: {why}")
+    for family in spec.families():
+        say(
+            f"  test family {family.task}: {len(family.pairs)} tests of {family.n} vs {family.n} seeds, smallest "
+            f"Holm-adjusted p {family.min_holm_p:.3g}, shift detected with 80% power {family.detectable_shift():.2f} SD"
+        )
     with _common.saving_in(out):
         results, tuning_rows, reused = compare.run_comparison(spec, runs, out, args.fresh, say, should_stop)
 
@@ -114,9 +126,9 @@ def _run(args: argparse.Namespace, spec, runs, out: Path, started: float, should
     record = compare.comparison_record(spec, results, betas, wall_s=round(wall, 1), programs_reused=reused)
     _common.write_config(out / "config.json", record)
     if not args.quiet:
-        print(sections["table1"] + "\n" + sections["table1b_eval"] + "\n" + sections["table2"])
+        print(sections["table1"] + "\n" + sections["families"])
     say(
-        f"done in {wall:.0f} s: {out.resolve()} (report.md, table1/2, iqm, probability_of_improvement (.csv/.md), "
+        f"done in {wall:.0f} s: {out.resolve()} (report.md, table1, families, table2, iqm, probability_of_improvement (.csv/.md), "
         f"{', '.join(p.name for p in figures)}, runs_*.npz, config.json)"
     )
     return 0

@@ -11,10 +11,24 @@ The parts, one job each:
 - ``plan``: every (task, algorithm) resolved into a ``Run`` with its config;
 - ``run``: the programs as ``ris_jax.grid.Grid`` s, saved as the grid's result files;
 - ``stored``: ``config.json`` and reading a stored folder back (older folders too);
+- ``design``: the test families, fixed before the runs: their smallest attainable Holm-adjusted p, their power;
 - ``tables``: the statistics (Table 1, 2, IQM, probability of improvement, settings, tuning);
 - ``markdown``: the tables with their captions, the report, the learning curves.
 """
 
+from ris_jax.compare.design import (
+    ALPHA,
+    FAMILY_COLUMNS,
+    PRIMARY_SCORE,
+    Family,
+    check_families,
+    families,
+    family_rows,
+    min_holm_p,
+    seeds_needed,
+    separation_p_value,
+    shift_as_probability,
+)
 from ris_jax.compare.markdown import (
     budget_caption,
     eval_markdown,
@@ -75,7 +89,6 @@ from ris_jax.compare.tables import (
     probability_of_improvement_ci,
     probability_of_improvement_rows,
     seed_scores,
-    separation_p_value,
     settings_rows,
     table1_rows,
     table2_rows,
@@ -90,18 +103,36 @@ from ris_jax.compare.tasks import (
     HUMANOID_SETTINGS,
     PAPER_BASELINES,
     PRESETS,
+    RETURN_RANGES,
     RIS_ALGOS,
+    SECOND_AXES,
     TASKS,
     TESTED_ALGOS,
     Algorithm,
+    SecondAxis,
     Task,
+    action_dim,
     config_class,
     env_info,
     is_ris,
 )
 
 __all__ = [
+    "ALPHA",
     "ALGORITHMS",
+    "FAMILY_COLUMNS",
+    "PRIMARY_SCORE",
+    "RETURN_RANGES",
+    "SECOND_AXES",
+    "Family",
+    "SecondAxis",
+    "action_dim",
+    "check_families",
+    "families",
+    "family_rows",
+    "min_holm_p",
+    "seeds_needed",
+    "shift_as_probability",
     "FAST_SETTINGS",
     "FAST_TASKS",
     "HUMANOID_COMMON",

@@ -10,11 +10,12 @@ from typing import Any
 import numpy as np
 
 from ris_jax import analysis
+from ris_jax.compare.design import ALPHA, PRIMARY_SCORE, separation_p_value, shift_as_probability
 from ris_jax.compare.plan import Run
-from ris_jax.compare.run import TUNING_SCORE
+from ris_jax.compare.run import TUNING_SCORE, program_count
 from ris_jax.compare.spec import ComparisonSpec, Tuning
-from ris_jax.compare.tables import SCORES, SETTINGS_COLUMNS, Result, Results, separation_p_value
-from ris_jax.compare.tasks import ALGORITHMS, TASKS, is_ris
+from ris_jax.compare.tables import SCORES, SETTINGS_COLUMNS, Result, Results, evaluation_protocol
+from ris_jax.compare.tasks import ALGORITHMS, SECOND_AXES, TASKS
 
 _fmt = analysis.cell
 
@@ -93,49 +94,61 @@ def settings_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
 
 
 def table1_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
-    """Table 1 shaped like the paper's (algorithms x environments), with its caption."""
+    """Table 1 (algorithms x environments): pi's final evaluation return first (the primary score), the
+    behaviour episodes' last-100 return second; below it every row's weight form, behaviour and weight variance."""
     tasks = list(results)
     by = {(r["task"], r["algo"]): r for r in rows}
     headers = ["Algorithm"]
     for task in tasks:
-        headers += [f"{task}: last-100 return ± 95% CI over seeds", f"{task}: ± 95% CI over episodes"]
-    body = []
+        headers += [f"{task}: pi's final return ± 95% CI", f"{task}: behaviour last-100 ± 95% CI (secondary)"]
+    body, weights = [], []
     for algo in _algo_order(results):
         row = [ALGORITHMS[algo].label]
         for task in tasks:
             r = by.get((task, algo))
             if r is None:
                 row += ["--", "--"]
-            else:
-                row += [
-                    _pm(r["last100_mean"], r["last100_ci95_seeds"]),
-                    _pm(r["pooled_mean"], r["pooled_ci95_episodes"]),
-                ]
+                continue
+            row += [
+                _pm(r["final_eval_mean"], r["final_eval_ci95_seeds"]),
+                _pm(r["last100_mean"], r["last100_ci95_seeds"]),
+            ]
+            weights.append([task, ALGORITHMS[algo].label, r["weight_form"], r["behaviour"], _fmt(r["weight_var"], 3)])
         body.append(row)
     n_seeds = max(r["n_seeds"] for r in rows)
-    behaviours = sorted(
-        {
-            (r.run.config.behaviour, r.run.config.gap)
-            for by in results.values()
-            for r in by.values()
-            if is_ris(r.run.algo)
-        }
-    )
-    ris_text = "".join(
-        f" For the RIS learners these are episodes of the behaviour policy b (`{mode}`"
-        + (f": b = (1 - g) pi + g uniform, g = {gap:g}" if mode == "mixture" else "")
-        + "), not of pi (Table 1b)."
-        for mode, gap in behaviours
-    )
+    eval_episodes = next(iter(next(iter(results.values())).values())).run.config.eval_episodes
     caption = (
-        "**Table 1.** Mean return of the most recent 100 behaviour episodes (the episodes each learner collected its "
-        f"data with), {n_seeds} seeds per algorithm.{ris_text} First column per environment: mean over seeds of each seed's "
-        "last-100 mean, with a Student-t 95% CI over the seeds; second: mean of the pooled last-100 episodes of all "
-        "seeds with a Student-t 95% CI over those episodes (episodes of one run are not independent, so this interval "
-        "is narrower than the data support). Returns are undiscounted sums of the environment's reward per episode. A "
-        "diverged seed (any non-finite value) is left out and listed in table1.csv.\n"
+        f"**Table 1.** {n_seeds} reported seeds per algorithm. First column per environment (the primary score): the "
+        f"final evaluation return of pi, the mean of {eval_episodes} evaluation episodes of the learned policy at the "
+        "end of training, mean over seeds with a Student-t 95% CI over the seeds; "
+        + _protocol_text(results)
+        + " Second column (secondary): the mean return of the most recent 100 behaviour episodes, the episodes each "
+        "learner collected its data with (for the RIS learners episodes of b, not of pi), with a Student-t 95% CI over "
+        "seeds; table1.csv also has the pooled-episode CI. Returns are undiscounted sums of the environment's reward per "
+        "episode. A diverged seed (any non-finite value) is left out and listed in table1.csv. Below: each row's weight "
+        "form, behaviour policy and measured weight variance (mean over seeds and logging chunks of each chunk's "
+        "variance of the weights of its updates).\n"
     )
-    return caption + "\n" + budget_caption(results) + "\n\n" + _markdown(headers, body)
+    return (
+        caption
+        + "\n"
+        + budget_caption(results)
+        + "\n\n"
+        + _markdown(headers, body)
+        + "\n"
+        + _markdown(["Task", "Algorithm", "weight form", "behaviour", "weight variance"], weights)
+    )
+
+
+def _protocol_text(results: Results) -> str:
+    """What Table 1's evaluation episodes are, naming any learner that does not sample from pi."""
+    apart = sorted(
+        {ALGORITHMS[a].label for by in results.values() for a in by if evaluation_protocol(a).startswith("determ")}
+    )
+    text = "every learner samples its actions from pi"
+    if apart:
+        text += f" except {', '.join(apart)}, which acts with its mean action (its implementation's protocol)"
+    return text + "."
 
 
 def eval_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
@@ -233,13 +246,52 @@ def table2_holm_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     return caption + "\n" + _markdown(headers, body)
 
 
+def families_markdown(rows: Sequence[Mapping[str, Any]], tuning_text: str = "") -> str:
+    """The test families (``design.family_rows``): per task, each RIS learner against each baseline, Holm within
+    the task; what each family could reach and detect."""
+    body = [
+        [
+            r["task"],
+            f"{ALGORITHMS[r['ris_algo']].label} vs. {ALGORITHMS[r['baseline']].label}",
+            f"{r['n_ris_seeds']} / {r['n_baseline_seeds']}",
+            f"{r['ris_mean']:.4g} / {r['baseline_mean']:.4g}",
+            _fmt(r["p"], 3),
+            _fmt(r["p_holm"], 3),
+            f"{r['min_holm_p']:.3g}",
+            f"{r['detectable_shift_sd']:.2f} SD = {_fmt(r['detectable_shift_return'], 3)} "
+            f"(P(X > Y) = {shift_as_probability(r['detectable_shift_sd']):.2f})",
+            r["verdict"],
+        ]
+        for r in rows
+    ]
+    sizes = sorted({(r["task"], r["tests_in_family"]) for r in rows}, key=lambda item: item[0])
+    caption = (
+        "**Table 2 (the tests that decide).** Fixed before the runs: per task one family, each RIS learner against "
+        "each baseline, "
+        + ", ".join(f"{task} {m} tests" for task, m in sizes)
+        + f". Each test is Kruskal-Wallis on the per-seed primary score ({SCORES[PRIMARY_SCORE]}), the seeds the "
+        f"independent units; Holm's step-down correction within the family keeps its family-wise error below {ALPHA:g}. "
+        "`smallest Holm p`: the smallest adjusted p the family can give at these seeds (every sample apart), checked "
+        f"below {ALPHA:g} before the runs started. `detectable shift`: the difference of means that one test of the "
+        "family detects with 80% power at Holm's first step (level alpha / tests; simulated under normal noise, "
+        "`ris_jax.power`), in standard deviations of the per-seed scores, in returns (times the pair's pooled "
+        "standard deviation) and as the probability of improvement it means. A verdict is 'RIS higher' or 'RIS "
+        f"lower' only where the adjusted p is below {ALPHA:g}." + tuning_text + "\n"
+    )
+    headers = ["task", "pair", "seeds", "means", "p", "Holm p", "smallest Holm p", "detectable shift", "verdict"]
+    return caption + "\n" + _markdown(headers, body)
+
+
 def iqm_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
-    tasks = list(results)
+    tasks = [*results, *(["all"] if any(r["task"] == "all" for r in rows) else [])]
     by = {(r["task"], r["algo"], r["score"]): r for r in rows}
+    n_seeds = max((r["n_seeds"] for r in rows if r["task"] != "all"), default=0)
     out = [
         "**IQM (not in the paper).** Interquartile mean of the per-seed scores with a stratified bootstrap 95% CI "
-        "(2000 replicates, rliable's method); with 5 seeds the IQM is the mean of the middle 3 (the best and worst seed "
-        "dropped). Not aggregated over environments: their returns have different scales.\n"
+        "(rliable's method: runs resampled within each task), per task in returns; 'all': over the tasks an "
+        "algorithm ran on, each task's scores normalised by the bounds of its return under the time limit "
+        "(`compare.RETURN_RANGES`: 0 the worst return, 1 the best), the IQM of all normalised runs pooled. With "
+        f"{n_seeds} seeds per task the IQM is the mean of the middle {n_seeds - 2 * (n_seeds // 4)}.\n"
     ]
     for score, label in SCORES.items():
         body = []
@@ -280,32 +332,55 @@ def probability_of_improvement_markdown(rows: Sequence[Mapping[str, Any]], resul
 
 
 def tuning_markdown(rows: Sequence[Mapping[str, Any]], tuning: Tuning) -> str:
-    """The tuning grid's scores per (task, algorithm, multiplier), the picked one in bold."""
+    """The tuning grid's scores per (task, algorithm, setting), the picked one in bold, its edges named."""
     body = [
         [
             r["task"],
             r["label"],
+            "--" if r["second_field"] == "" else f"{r['second_field']}={float(r['second_value']):g}",
             f"{r['step_scale']:g}",
             r["step_sizes"],
             ("**" if r["picked"] else "") + _fmt(r["score_mean"], 4) + ("**" if r["picked"] else ""),
             _fmt(r["score_min"], 4),
+            r["edge"],
         ]
         for r in rows
     ]
+    sizes = sorted({(r["task"], r["algo"]) for r in rows})
+    counts = {sum(1 for r in rows if (r["task"], r["algo"]) == key) for key in sizes}
+    second = (
+        " x the values of each learner's second hyperparameter ("
+        + "; ".join(
+            f"{ALGORITHMS[a].label}: {SECOND_AXES[a].field}, {SECOND_AXES[a].why}"
+            for a in dict.fromkeys(r["algo"] for r in rows)
+        )
+        + ")"
+        if tuning.second_axis
+        else ""
+    )
+    edges = [f"{r['task']} {r['label']} ({r['edge']})" for r in rows if r["edge"]]
     caption = (
         f"**Tuning.** Every learner ran the same step-size multipliers {list(tuning.step_scales)} of its default "
-        f"actor and critic step sizes on tuning seeds {list(tuning.seeds)} (disjoint from the reported seeds), all "
-        f"multipliers x seeds as one compiled program per learner and task. Score: {TUNING_SCORE}. The picked "
-        "multiplier (bold) is the one every reported run of that learner uses."
+        f"actor and critic step sizes{second}: "
+        + (f"{counts.pop()} settings per learner" if len(counts) == 1 else f"settings per learner {sorted(counts)}")
+        + f", on tuning seeds {list(tuning.seeds)} (disjoint from the reported seeds); a traced hyperparameter "
+        "(beta) is an axis of the learner's one program, a static one compiles a program per value. Score: "
+        f"{TUNING_SCORE}. The picked setting (bold) is the one every reported run of that learner uses. "
         + (
-            " Joint tuning: the reported seeds ran in the same program, at every multiplier; the scores and the pick "
+            "Picks on the edge of their grid (widen these grids): " + "; ".join(edges) + "."
+            if edges
+            else "No pick lies on the edge of its grid."
+        )
+        + (
+            " Joint tuning: the reported seeds ran in the same programs, at every setting; the scores and the pick "
             "read the tuning seeds' runs only."
             if tuning.joint
             else ""
         )
         + "\n"
     )
-    return caption + "\n" + _markdown(["Task", "Algorithm", "multiplier", "step sizes", "score", "worst seed"], body)
+    headers = ["Task", "Algorithm", "second", "multiplier", "step sizes", "score", "worst seed", "edge"]
+    return caption + "\n" + _markdown(headers, body)
 
 
 # --------------------------------------------------------------------------- figures
@@ -316,6 +391,9 @@ def report_sections(tables: Mapping[str, Sequence[Mapping[str, Any]]], results: 
     out = {
         "table1": table1_markdown(tables["table1"], results),
         "table1b_eval": eval_markdown(tables["table1"], results),
+        "families": families_markdown(tables["families"])
+        if tables["families"]
+        else "**Table 2 (the tests that decide).** No RIS learner with a baseline on a task.\n",
         "table2": table2_markdown(tables["table2"], results)
         if tables["table2"]
         else "**Table 2.** No RIS learner with another algorithm on a task.\n",
@@ -344,7 +422,7 @@ def report_header(
 ) -> str:
     """The head of ``report.md``: seeds, wall time, the betas and where each came from, what was changed and why."""
     tuning = spec.active_tuning
-    programs = len(runs) * (1 if tuning is None or tuning.joint else 2)
+    programs = program_count(runs, tuning, spec.seeds)
     beta_lines = "".join(
         f"- {ALGORITHMS[a].label}: beta = {beta:g} ({source})\n" for a, (beta, source) in betas.items()
     )

@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 
 from ris_jax.compare.plan import Run
-from ris_jax.compare.spec import ComparisonSpec
-from ris_jax.compare.tables import Result, diverged_seeds, tuning_rows
+from ris_jax.compare.spec import ComparisonSpec, Tuning
+from ris_jax.compare.tables import Result, diverged_seeds, edge_of, tuning_rows
+from ris_jax.compare.tasks import SECOND_AXES
 
 TUNING_SCORE = (
     "mean over the tuning seeds of each seed's mean evaluation return of pi over the last quarter of its logging chunks"
@@ -53,6 +54,53 @@ def program_grid(run: Run, seeds: Sequence[int], step_scales: Sequence[float] | 
     scales = (run.step_scale,) if step_scales is None and run.step_scale is not None else step_scales
     axes = {} if scales is None else {grid.STEP_SCALE: tuple(float(x) for x in scales)}
     return grid.Grid(run.config, axes, tuple(int(s) for s in seeds), segments=run.segments)
+
+
+Setting = tuple[float | None, float]
+"""One point of a tuning grid: ``(value of the second hyperparameter, or None without one; step-size multiplier)``."""
+
+
+def tuning_settings(run: Run, tuning: Tuning) -> list[Setting]:
+    """Every setting of ``run``'s tuning grid, the second hyperparameter's value slowest (``Tuning.second_axis``:
+    its ``SECOND_AXES`` values on ``run.env``; else None), the multiplier fastest."""
+    scales = [float(x) for x in tuning.step_scales]
+    if not tuning.second_axis:
+        return [(None, s) for s in scales]
+    return [(v, s) for v in SECOND_AXES[run.algo].values_for(run.env) for s in scales]
+
+
+def tuning_programs(run: Run, tuning: Tuning, reported_seeds: Sequence[int]) -> list[tuple[str, Any]]:
+    """``[(name, grid)]`` of ``run``'s tuning grid, whose runs, concatenated in this order, are every setting of
+    ``tuning_settings`` x every program seed (``Tuning.program_seeds``), setting slowest.
+
+    A second hyperparameter that is traced (a RIS learner's beta) is an axis of the one program
+    (``tune_<task>_<algo>``); a static one (a baseline's) is compiled in, one program per value
+    (``tune_<task>_<algo>_<field>=<value>``). Either way the config's own value of the field is replaced, so
+    the programs follow from the tuned run's config as well as from the untuned one.
+    """
+    from ris_jax import grid, registry
+
+    seeds = tuning.program_seeds(reported_seeds)
+    base = dataclasses.replace(run, step_scale=None)
+    name = program_name(run, tuning=True)
+    if not tuning.second_axis:
+        return [(name, program_grid(base, seeds, tuning.step_scales))]
+    axis = SECOND_AXES[run.algo]
+    values = axis.values_for(run.env)
+    scales = tuple(float(x) for x in tuning.step_scales)
+    if axis.field in registry.traced_fields(run.config):
+        config = dataclasses.replace(run.config, **{axis.field: values[0]})
+        axes = ((axis.field, values), (grid.STEP_SCALE, scales))
+        return [(name, grid.Grid(config, axes, tuple(int(s) for s in seeds), segments=run.segments))]
+    return [
+        (
+            f"{name}_{axis.field}={value:g}",
+            program_grid(
+                dataclasses.replace(base, config=dataclasses.replace(run.config, **{axis.field: value})), seeds, scales
+            ),
+        )
+        for value in values
+    ]
 
 
 def split_result(program: Any, result: Mapping[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, float]]:
@@ -89,9 +137,15 @@ def run_entry(
       axis, as NumPy arrays; ``timing`` with ``compile_s`` (with the
       initialisation or restore) and ``run_s`` (this process's part).
     """
+    return run_program(program_grid(run, seeds, step_scales), checkpoints, should_stop)
+
+
+def run_program(
+    program: Any, checkpoints: tuple[Path, str] | None = None, should_stop=None
+) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """``run_entry`` of a ``grid.Grid`` built already (a tuning grid's program, ``tuning_programs``)."""
     from ris_jax import grid
 
-    program = program_grid(run, seeds, step_scales)
     marks: dict[str, float] = {}
 
     def clock(progress: Any) -> None:
@@ -118,16 +172,22 @@ def run_or_load(
     """``(metrics, timing, reused)``: the program's result file ``out/runs_<name>.npz`` (``grid.finished_result``:
     reused when whole and of this grid and code), else the program run (``run_entry``, checkpointed as ``name``)
     and saved there (``grid.save_finished``). ``fresh``: the saved result and checkpoints are removed first."""
+    return load_or_run_program(out, name, program_grid(run, seeds, step_scales), fresh, should_stop)
+
+
+def load_or_run_program(
+    out: Path, name: str, program: Any, fresh: bool = False, should_stop=None
+) -> tuple[dict[str, np.ndarray], dict[str, float], bool]:
+    """``run_or_load`` of a ``grid.Grid`` built already."""
     from ris_jax import grid, store
 
-    program = program_grid(run, seeds, step_scales)
     if fresh:
         (out / f"runs_{name}.npz").unlink(missing_ok=True)
         store.Checkpoints(out, name, "").clear()
     saved = grid.finished_result(program, out, name)
     if saved is not None:
         return *split_result(program, saved), True
-    metrics, timing = run_entry(run, seeds, step_scales, (out, name), should_stop)
+    metrics, timing = run_program(program, (out, name), should_stop)
     columns = {f"{TIMING_PREFIX}{k}": np.full(program.num_runs, v, np.float64) for k, v in timing.items()}
     grid.save_finished(program, out, name, {**metrics, **grid.run_columns(program), **columns})
     return metrics, timing, False
@@ -153,19 +213,51 @@ def pick_step_scale(scores: np.ndarray, step_scales: Sequence[float]) -> float:
     return float(step_scales[int(np.argmax(scores.mean(axis=1)))])
 
 
-def tuned_run(run: Run, scores: np.ndarray, step_scales: Sequence[float], joint: bool) -> Run:
-    """``run`` at the multiplier its tuning scores pick, with a note saying so."""
-    picked = pick_step_scale(scores, step_scales)
-    notes = (*run.notes, f"step-size multiplier {picked:g} (tuned)")
+def pick_setting(scores: np.ndarray, settings: Sequence[Setting]) -> Setting:
+    """The setting whose mean tuning score is highest (the first on a tie); ``scores [settings, seeds]``."""
+    if scores.shape[0] != len(settings):
+        raise ValueError(f"scores of {scores.shape[0]} settings for {len(settings)} settings")
+    return settings[int(np.argmax(scores.mean(axis=1)))]
+
+
+def tuned_run(run: Run, scores: np.ndarray, settings: Sequence[Setting], joint: bool) -> Run:
+    """``run`` at the setting its tuning scores pick (its second hyperparameter set in its config), with a note."""
+    value, scale = pick_setting(scores, settings)
+    notes = [*run.notes, f"step-size multiplier {scale:g} (tuned)"]
+    config = run.config
+    if value is not None:
+        field = SECOND_AXES[run.algo].field
+        config = dataclasses.replace(config, **{field: value})
+        notes.append(f"{field}={value:g} (tuned)")
     if joint:
-        notes += ("reported seeds run in the tuning program (joint tuning), at every multiplier",)
-    return dataclasses.replace(run, step_scale=picked, notes=notes)
+        notes.append("reported seeds run in the tuning program (joint tuning), at every setting")
+    return dataclasses.replace(run, config=config, step_scale=scale, notes=tuple(notes))
 
 
-def reported_row(reported_runs: Mapping[str, np.ndarray], step_scales: Sequence[float], picked: float) -> dict:
-    """A joint tuning program's reported seeds at the multiplier ``picked`` (``Tuning.split_program``'s second part)."""
-    row = [float(x) for x in step_scales].index(picked)
+def reported_row(reported_runs: Mapping[str, np.ndarray], settings: Sequence[Setting], picked: Setting) -> dict:
+    """A joint tuning grid's reported seeds at the setting ``picked`` (``Tuning.split_program``'s second part)."""
+    row = list(settings).index(picked)
     return {k: v[row] for k, v in reported_runs.items()}
+
+
+def tuning_grid(
+    run: Run, tuning: Tuning, reported_seeds: Sequence[int], program
+) -> tuple[list[Setting], np.ndarray, dict[str, np.ndarray], dict[str, float]]:
+    """Runs (or reuses, through ``program(name, grid)``) ``run``'s tuning programs; returns ``(settings, scores
+    [settings, tuning seeds], reported runs [settings, reported seeds, ...], timing summed over the programs)``."""
+    parts = [program(name, grid) for name, grid in tuning_programs(run, tuning, reported_seeds)]
+    metrics = {k: np.concatenate([m[k] for m, _ in parts]) for k in parts[0][0]}
+    timing = {k: float(sum(t[k] for _, t in parts)) for k in parts[0][1]}
+    settings = tuning_settings(run, tuning)
+    tuning_runs, reported_runs = tuning.split_program(metrics, reported_seeds, len(settings))
+    return settings, tuning_scores(tuning_runs, len(settings)), reported_runs, timing
+
+
+def program_count(runs: Sequence[Run], tuning: Tuning | None, reported_seeds: Sequence[int]) -> int:
+    """The programs a comparison of ``runs`` compiles: each run's tuning programs, and its reported-seed program
+    unless the tuning is joint."""
+    tuned = 0 if tuning is None else sum(len(tuning_programs(r, tuning, reported_seeds)) for r in runs)
+    return tuned + (0 if tuning is not None and tuning.joint else len(runs))
 
 
 def run_comparison(
@@ -195,16 +287,15 @@ def run_comparison(
     rows: list[dict[str, Any]] = []
     reused = 0
     tuning = spec.active_tuning
-    programs = len(runs) * (1 if tuning is None or tuning.joint else 2)
+    programs = program_count(runs, tuning, spec.seeds)
     finished = 0  # programs run or reused so far
 
-    def program(run: Run, seeds: Sequence[int], scales: Sequence[float] | None, what: str):
+    def program(name: str, grid_: Any, what: str, runs_text: str):
         nonlocal reused, finished
         if should_stop is not None and should_stop():
             raise grid.Stopped("the comparison", finished, programs, unit="program")
-        say(f"{head}: {what}, {run.planned_env_steps:,} steps x {len(seeds) * len(scales or (1,))} runs ...")
-        name = program_name(run, tuning=scales is not None)
-        metrics, timing, was_reused = run_or_load(out, name, run, seeds, scales, fresh, should_stop)
+        say(f"{head}: {what}, {run.planned_env_steps:,} steps x {runs_text} ...")
+        metrics, timing, was_reused = load_or_run_program(out, name, grid_, fresh, should_stop)
         reused, finished = reused + was_reused, finished + 1
         say(
             "        reusing the saved results"
@@ -216,15 +307,24 @@ def run_comparison(
     for i, run in enumerate(runs, 1):
         head = f"[{i}/{len(runs)}] {run.task} {run.algo} on {run.env}"
         if tuning is not None:
-            metrics, timing = program(run, tuning.program_seeds(spec.seeds), tuning.step_scales, "tuning")
-            tuning_runs, reported_runs = tuning.split_program(metrics, spec.seeds)
-            scores = tuning_scores(tuning_runs, len(tuning.step_scales))
-            run = tuned_run(run, scores, tuning.step_scales, tuning.joint)
-            rows += tuning_rows(run, scores, tuning.step_scales, run.step_scale)
+            settings, scores, reported_runs, timing = tuning_grid(
+                run, tuning, spec.seeds, lambda name, g: program(name, g, f"tuning {name}", f"{g.num_runs} runs")
+            )
+            run = tuned_run(run, scores, settings, tuning.joint)
+            picked = (
+                None if not tuning.second_axis else getattr(run.config, SECOND_AXES[run.algo].field),
+                run.step_scale,
+            )
+            rows += tuning_rows(run, scores, settings, picked)
+            edges = edge_of(picked, settings)
+            if edges:
+                say(f"        the pick lies on the edge of its grid ({', '.join(edges)}): widen that grid")
             if tuning.joint:
-                reported = reported_row(reported_runs, tuning.step_scales, run.step_scale)
+                reported = reported_row(reported_runs, settings, picked)
                 results.setdefault(run.task, {})[run.algo] = Result(run, reported, timing)
                 continue
-        metrics, timing = program(run, spec.seeds, None, "reported seeds")
+        metrics, timing = program(
+            program_name(run), program_grid(run, spec.seeds), "reported seeds", f"{len(spec.seeds)} runs"
+        )
         results.setdefault(run.task, {})[run.algo] = Result(run, metrics, timing)
     return results, rows, reused

@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from ris_jax.compare.tasks import ALGORITHMS, FAST_TASKS, PRESETS, TASKS, config_class, is_ris
+from ris_jax.compare import design
+from ris_jax.compare.tasks import ALGORITHMS, FAST_TASKS, PRESETS, SECOND_AXES, TASKS, config_class, is_ris
 from ris_jax.errors import ConfigError
 from ris_jax.fields import (
     check_fields,
@@ -118,6 +119,13 @@ class Tuning:
     seeds: tuple[int, ...] = static(
         (100, 101, 102, 103, 104), "tuning seeds, disjoint from the reported ones", check=check_seeds
     )
+    second_axis: bool = static(
+        True,
+        "each learner's grid is the multipliers x the values of its second hyperparameter (compare.SECOND_AXES: "
+        "beta for RIS, the entropy cost for A3C and PG, the clip range for PPO, the entropy target for SAC), the "
+        "same number for every learner; off: the multipliers alone",
+        check=check_flag,
+    )
     joint: bool = static(
         False,
         "run the reported seeds inside the tuning program too (every multiplier), reported at the multiplier picked "
@@ -129,17 +137,22 @@ class Tuning:
     def __post_init__(self):
         check_fields(self)
 
+    def settings_per_learner(self, algo: str) -> int:
+        """The size of ``algo``'s grid: multipliers x (``second_axis``) the values of its second hyperparameter."""
+        return len(self.step_scales) * (len(SECOND_AXES[algo].values) if self.second_axis else 1)
+
     def program_seeds(self, reported_seeds: Sequence[int]) -> tuple[int, ...]:
         """The seeds of the tuning program: the tuning seeds, then (``joint``) the reported ones."""
         return tuple(self.seeds) + (tuple(int(s) for s in reported_seeds) if self.joint else ())
 
     def split_program(
-        self, metrics: Mapping[str, np.ndarray], reported_seeds: Sequence[int]
+        self, metrics: Mapping[str, np.ndarray], reported_seeds: Sequence[int], settings: int | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """A tuning program's metrics, ``[multipliers x program seeds, ...]`` (multiplier slowest), split into
-        ``(tuning_runs, reported_runs)``: ``tuning_runs [multipliers x tuning seeds, ...]``, what the pick reads, and
-        ``reported_runs [multipliers, reported seeds, ...]`` (``joint``; without it the reported-seed axis is empty)."""
-        shape = (len(self.step_scales), len(self.program_seeds(reported_seeds)))
+        """A tuning grid's metrics, ``[settings x program seeds, ...]`` (setting slowest; ``settings``, default
+        the multipliers, each a (second value, multiplier) pair, multiplier fastest), split into
+        ``(tuning_runs, reported_runs)``: ``tuning_runs [settings x tuning seeds, ...]``, what the pick reads, and
+        ``reported_runs [settings, reported seeds, ...]`` (``joint``; without it the reported-seed axis is empty)."""
+        shape = (len(self.step_scales) if settings is None else settings, len(self.program_seeds(reported_seeds)))
         by_scale = {k: np.asarray(v).reshape(*shape, *np.shape(v)[1:]) for k, v in metrics.items()}
         tuning = {k: v[:, : len(self.seeds)].reshape(-1, *v.shape[2:]) for k, v in by_scale.items()}
         return tuning, {k: v[:, len(self.seeds) :] for k, v in by_scale.items()}
@@ -173,7 +186,7 @@ class ComparisonSpec:
         (), "TASK=EPISODES: the budget of a task of tasks, in episodes, instead of the preset's", check=check_pairs
     )
     seeds: tuple[int, ...] = static(
-        (0, 1, 2, 3, 4),
+        tuple(range(20)),
         "the reported seeds (jax.random.PRNGKey(seed)), the same for every algorithm",
         check=_check_reported_seeds,
     )
@@ -206,6 +219,12 @@ class ComparisonSpec:
         (), "(target, field, value): a config field of one algorithm or of every RIS learner", check=_check_overrides
     )
     bootstrap_reps: int = static(2000, "bootstrap replicates of the CIs", check=check_positive_int)
+    check_power: bool = static(
+        True,
+        f"refuse, before compiling, a comparison in which a test family (per task, each RIS learner against each "
+        f"baseline, Holm within it) cannot reach adjusted p < {design.ALPHA:g}; off only for smoke runs",
+        check=check_flag,
+    )
 
     def __post_init__(self):
         check_fields(self)
@@ -243,10 +262,40 @@ class ComparisonSpec:
                     else f"{target} does not run in this comparison"
                 )
                 raise ConfigError(f"override {target}.{name}={value!r} cannot apply: {why}")
+        if self.tune and self.tuning.second_axis:
+            self._check_second_axes()
+        if self.check_power:
+            design.check_families(self.families())
         if self.beta_from is not None:
             if any(name == "beta" for _, name, _ in self.overrides):
                 raise ConfigError(f"beta_from={self.beta_from!r} and an override of beta: give one of the two")
             self.sweep_betas()  # a missing file, or no row for a learner, fails here
+
+    def _check_second_axes(self) -> None:
+        """Every tuned learner has a second hyperparameter, every grid the same size, and no override or
+        ``beta_from`` sets a field the grid varies."""
+        algos = sorted({a for t in self.tasks for a in self.algos_for(t)}, key=list(ALGORITHMS).index)
+        for algo in algos:
+            if algo not in SECOND_AXES:
+                raise ConfigError(
+                    f"{algo} has no second hyperparameter for the tuning grid (compare.SECOND_AXES): leave it out "
+                    "or give --no-tune-second-axis"
+                )
+        sizes = {a: self.tuning.settings_per_learner(a) for a in algos}
+        if len(set(sizes.values())) > 1:
+            raise ConfigError(f"tuning grids of unequal size {sizes}: every learner must get as many settings")
+        for target, name, value in self.overrides:
+            tuned = [a for t, a in self._reach(target, name) if SECOND_AXES[a].field == name]
+            if tuned:
+                raise ConfigError(
+                    f"override {target}.{name}={value!r} cannot apply: the tuning grid varies {name} of {tuned[0]}"
+                )
+        if self.beta_from is not None:
+            raise ConfigError(f"beta_from={self.beta_from!r} cannot apply: the tuning grid varies beta")
+
+    def families(self) -> list[design.Family]:
+        """The test families of this comparison (``design.families``), fixed before any run."""
+        return design.families({t: self.algos_for(t) for t in self.tasks}, len(self.seeds))
 
     def _sets(self, target: str, name: str, algo: str) -> bool:
         """The override ``target.name`` sets ``algo``'s field (an algorithm's own override of a field shadows the one

@@ -21,16 +21,18 @@ import numpy as np
 from ris_jax.compare.plan import Run
 from ris_jax.compare.run import (
     TUNING_SCORE,
-    pick_step_scale,
+    pick_setting,
     program_grid,
     program_name,
     reported_row,
     split_result,
+    tuning_programs,
     tuning_scores,
+    tuning_settings,
 )
 from ris_jax.compare.spec import ComparisonSpec, Tuning
 from ris_jax.compare.tables import Result
-from ris_jax.compare.tasks import config_class
+from ris_jax.compare.tasks import SECOND_AXES, config_class
 from ris_jax.config import config_to_dict
 
 RESULT_FILES = "grid"
@@ -143,11 +145,12 @@ def stored_run(record: Mapping[str, Any], time_limited: bool) -> Run:
 
 def stored_tuning(cfg: Mapping[str, Any]) -> Tuning | None:
     """The ``Tuning`` a comparison's ``config.json`` records (None: untuned); files written before joint tuning
-    existed lack ``joint``: False."""
+    or the second hyperparameter existed lack ``joint`` and ``second_axis``: False."""
     if cfg["tuning"] is None:
         return None
     names = {f.name for f in dataclasses.fields(Tuning)}
-    return Tuning(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg["tuning"].items() if k in names})
+    fields = {"joint": False, "second_axis": False, **cfg["tuning"]}
+    return Tuning(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items() if k in names})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,7 +161,8 @@ class StoredComparison:
       folder: the folder (``config.json`` and the programs' files).
       cfg: its ``config.json``.
       results: ``{task: {algo: Result}}`` of the reported seeds.
-      tuning: ``{(task, algo): scores [multipliers, tuning seeds]}`` (``tuning_scores``); empty without tuning.
+      tuning: ``{(task, algo): scores [settings, tuning seeds]}`` (``tuning_scores``; a setting per multiplier, or
+        per (second value, multiplier)); empty without tuning.
     """
 
     folder: Path
@@ -220,8 +224,8 @@ def _legacy_program(folder: Path, run: Run, seeds, scales=None, in_tuning_progra
 def load_comparison(folder: Path) -> StoredComparison:
     """The comparison stored in ``folder``, each program checked against the ``config.json`` record of its run.
 
-    The multiplier each reported run used must be the one its tuning program's
-    stored scores on the tuning seeds pick (``pick_step_scale``), and in an older
+    The setting each reported run used must be the one its tuning programs'
+    stored scores on the tuning seeds pick (``pick_setting``), and in an older
     folder a joint-tuned run's file must hold its tuning program's runs of the
     reported seeds at that multiplier, bit for bit; otherwise ``ValueError`` names the file.
     """
@@ -236,24 +240,28 @@ def load_comparison(folder: Path) -> StoredComparison:
         run = stored_run(record, cfg["time_limit"])
         if tuning is not None:
             untuned = dataclasses.replace(run, step_scale=None)
-            scales, program_seeds = tuning.step_scales, tuning.program_seeds(cfg["seeds"])
             if grid_files:
-                program = program_grid(untuned, program_seeds, scales)
-                tuned, timing = _grid_program(folder, program_name(run, tuning=True), program)
+                parts = [_grid_program(folder, n, g) for n, g in tuning_programs(untuned, tuning, cfg["seeds"])]
+                tuned = {k: np.concatenate([m[k] for m, _ in parts]) for k in parts[0][0]}
+                timing = {k: float(sum(t[k] for _, t in parts)) for k in parts[0][1]}
             else:
+                scales, program_seeds = tuning.step_scales, tuning.program_seeds(cfg["seeds"])
                 tune_path, (tuned, _) = _legacy_program(folder, untuned, program_seeds, scales)
-            tuning_runs, reported_runs = tuning.split_program(tuned, cfg["seeds"])
-            scores = tuning_scores(tuning_runs, len(scales))
-            if pick_step_scale(scores, scales) != run.step_scale:
-                raise ValueError(f"{folder} {run.task} {run.algo}: the tuning scores do not pick {run.step_scale}")
+            settings = tuning_settings(run, tuning)
+            tuning_runs, reported_runs = tuning.split_program(tuned, cfg["seeds"], len(settings))
+            scores = tuning_scores(tuning_runs, len(settings))
+            second = getattr(run.config, SECOND_AXES[run.algo].field) if tuning.second_axis else None
+            picked = (second, run.step_scale)
+            if pick_setting(scores, settings) != picked:
+                raise ValueError(f"{folder} {run.task} {run.algo}: the tuning scores do not pick {picked}")
             scores_by_run[(run.task, run.algo)] = scores
         if grid_files and joint:
-            metrics = reported_row(reported_runs, tuning.step_scales, run.step_scale)
+            metrics = reported_row(reported_runs, settings, picked)
         elif grid_files:
             metrics, timing = _grid_program(folder, program_name(run), program_grid(run, record["seeds"]))
         else:
             path, (metrics, timing) = _legacy_program(folder, run, record["seeds"], in_tuning_program=joint)
-            if joint and not same_arrays(metrics, reported_row(reported_runs, tuning.step_scales, run.step_scale)):
+            if joint and not same_arrays(metrics, reported_row(reported_runs, settings, picked)):
                 raise ValueError(f"{path} is not the reported seeds' row of {tune_path}")
         results.setdefault(run.task, {})[run.algo] = Result(run, metrics, timing)
     return StoredComparison(folder, cfg, results, scores_by_run)

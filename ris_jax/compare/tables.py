@@ -10,11 +10,11 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-import scipy.stats
 
 from ris_jax import analysis, stats
+from ris_jax.compare import design
 from ris_jax.compare.plan import Run
-from ris_jax.compare.tasks import ALGORITHMS, TESTED_ALGOS
+from ris_jax.compare.tasks import ALGORITHMS, RETURN_RANGES, SECOND_AXES, TESTED_ALGOS, is_ris
 
 diverged_seeds = analysis.diverged
 last_episode_returns = analysis.last_episode_returns
@@ -55,11 +55,42 @@ class Result:
 Results = Mapping[str, Mapping[str, Result]]  # task -> algo -> Result
 
 
+def weight_and_behaviour(run: Run) -> tuple[str, str]:
+    """How ``run``'s learner corrects for its data and what collects that data (Table 1's caption columns)."""
+    config = run.config
+    if not is_ris(run.algo):
+        if run.algo == "sac":
+            return "none (off-policy replay, uncorrected)", "pi, replayed"
+        return "none (on-policy)", "pi"
+    weight = {
+        "ris": "RIS exact, pi / (beta pi + (1 - beta) b)" if config.form == "exact" else "RIS eq. 4 as written",
+        "is": "IS, pi / b",
+        "truncated-is": f"truncated IS, min(pi / b, {config.max_weight:g})",
+        "none": "none",
+    }[config.weight]
+    behaviour = (
+        f"mixture (1 - g) pi + g uniform, g = {config.gap:g}" if config.behaviour == "mixture" else config.behaviour
+    )
+    return weight, behaviour
+
+
+def weight_variance(metrics: Mapping[str, np.ndarray]) -> float:
+    """The measured variance of the importance weights: per seed the mean over logging chunks of each chunk's
+    ``weight_var``, averaged over the seeds that stayed finite; NaN for a learner without weights."""
+    if "weight_var" not in metrics:
+        return math.nan
+    values = np.asarray(metrics["weight_var"], np.float64)[~diverged_seeds(metrics)]
+    return float(np.mean(values)) if values.size else math.nan
+
+
 TABLE1_COLUMNS = (
     "task",
     "env",
     "algo",
     "label",
+    "weight_form",
+    "behaviour",
+    "weight_var",
     "budget_episodes",
     "time_limit",
     "step_budget",
@@ -99,12 +130,16 @@ def table1_rows(results: Results) -> list[dict[str, Any]]:
             last_mean, last_ci = _ci(res.scores("last100"))
             pooled_mean, pooled_ci = _ci(pooled)
             eval_mean, eval_ci = _ci(res.scores("final_eval"))
+            weight, behaviour = weight_and_behaviour(run)
             rows.append(
                 {
                     "task": task,
                     "env": run.env,
                     "algo": algo,
                     "label": ALGORITHMS[algo].label,
+                    "weight_form": weight,
+                    "behaviour": behaviour,
+                    "weight_var": weight_variance(m),
                     "budget_episodes": run.episodes,
                     "time_limit": run.time_limit,
                     "step_budget": run.step_budget,
@@ -133,16 +168,6 @@ def _kruskal(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     if x.size == 0 or y.size == 0 or np.all(np.concatenate([x, y]) == x[0]):
         return math.nan, math.nan
     return stats.kruskal(x, y)
-
-
-def separation_p_value(n: int, m: int | None = None) -> float:
-    """Kruskal-Wallis p-value of two samples of ``n`` and ``m`` values (default ``n``) that do not overlap.
-
-    The smallest p-value two samples of these sizes can give (no ties). For
-    ``n = m = 100`` it is 2.5e-34, the value the paper's Table 2 repeats.
-    """
-    m = n if m is None else m
-    return float(scipy.stats.kruskal(np.arange(n), np.arange(n, n + m)).pvalue)
 
 
 TABLE2_COLUMNS = (
@@ -207,31 +232,52 @@ def table2_rows(results: Results) -> list[dict[str, Any]]:
     return rows
 
 
-IQM_COLUMNS = ("task", "algo", "label", "score", "n_seeds", "iqm", "ci_low", "ci_high")
+IQM_COLUMNS = ("task", "algo", "label", "score", "n_seeds", "n_tasks", "normalised", "iqm", "ci_low", "ci_high")
+
+
+def normalised_scores(task: str, values: np.ndarray) -> np.ndarray:
+    """``values`` of ``task`` on the scale ``RETURN_RANGES`` gives it: 0 the worst return, 1 the best."""
+    low, high = RETURN_RANGES[task]
+    return (np.asarray(values, np.float64) - low) / (high - low)
 
 
 def iqm_rows(results: Results, reps: int = 2000, seed: int = 0) -> list[dict[str, Any]]:
-    """Interquartile mean of the per-seed scores with a stratified bootstrap 95% CI (rliable), per task and algorithm."""
+    """Interquartile mean of the per-seed scores with a stratified bootstrap 95% CI (rliable), per task and algorithm,
+    and (``task="all"``) over the tasks an algorithm ran on, each task's scores normalised by its ``RETURN_RANGES``
+    (only time-limited tasks that have one; at least two)."""
     rows = []
+
+    def row(task, algo, score, per_task, normalised):
+        sizes = [v.size for v in per_task]
+        value, low, high = stats.iqm_bootstrap_ci(per_task, reps=reps, seed=seed) if all(sizes) else (math.nan,) * 3
+        return {
+            "task": task,
+            "algo": algo,
+            "label": ALGORITHMS[algo].label,
+            "score": score,
+            "n_seeds": int(sum(sizes)),
+            "n_tasks": len(per_task),
+            "normalised": normalised,
+            "iqm": value,
+            "ci_low": low,
+            "ci_high": high,
+        }
+
     for task, by_algo in results.items():
         for algo, res in by_algo.items():
             for score in SCORES:
-                values = res.scores(score)
-                value, low, high = (
-                    stats.iqm_bootstrap_ci(values[:, None], reps=reps, seed=seed) if values.size else (math.nan,) * 3
-                )
-                rows.append(
-                    {
-                        "task": task,
-                        "algo": algo,
-                        "label": ALGORITHMS[algo].label,
-                        "score": score,
-                        "n_seeds": int(values.size),
-                        "iqm": value,
-                        "ci_low": low,
-                        "ci_high": high,
-                    }
-                )
+                rows.append(row(task, algo, score, [res.scores(score)], False))
+    algos = [a for a in ALGORITHMS if any(a in by_algo for by_algo in results.values())]
+    for algo in algos:
+        ran = [
+            (task, by_algo[algo])
+            for task, by_algo in results.items()
+            if algo in by_algo and task in RETURN_RANGES and by_algo[algo].run.time_limited
+        ]
+        if len(ran) < 2:
+            continue
+        for score in SCORES:
+            rows.append(row("all", algo, score, [normalised_scores(t, r.scores(score)) for t, r in ran], True))
     return rows
 
 
@@ -316,25 +362,55 @@ def probability_of_improvement_rows(results: Results, reps: int = 2000, seed: in
     return rows
 
 
-TUNING_COLUMNS = ("task", "algo", "label", "step_scale", "step_sizes", "score_mean", "score_min", "n_seeds", "picked")
+TUNING_COLUMNS = (
+    "task",
+    "algo",
+    "label",
+    "second_field",
+    "second_value",
+    "step_scale",
+    "step_sizes",
+    "score_mean",
+    "score_min",
+    "n_seeds",
+    "picked",
+    "edge",
+)
 
 
-def tuning_rows(run: Run, scores: np.ndarray, step_scales: Sequence[float], picked: float) -> list[dict[str, Any]]:
-    """One row per multiplier of ``run``'s tuning program (columns ``TUNING_COLUMNS``)."""
+def edge_of(picked: tuple[float | None, float], settings: Sequence[tuple[float | None, float]]) -> list[str]:
+    """What of ``picked`` lies on an edge of its grid: ``"step_scale"`` and/or ``"second"`` (empty: inside)."""
+    out = []
+    for i, what in ((0, "second"), (1, "step_scale")):
+        values = sorted({s[i] for s in settings if s[i] is not None})
+        if len(values) > 1 and picked[i] in (values[0], values[-1]):
+            out.append(what)
+    return out
+
+
+def tuning_rows(
+    run: Run, scores: np.ndarray, settings: Sequence[tuple[float | None, float]], picked: tuple[float | None, float]
+) -> list[dict[str, Any]]:
+    """One row per setting ``(second value, multiplier)`` of ``run``'s tuning grid (columns ``TUNING_COLUMNS``);
+    ``edge`` on the picked row says what of it lies on the grid's edge (``edge_of``: widen that grid)."""
     rows = []
-    for scale, row in zip(step_scales, scores):
+    for (value, scale), row in zip(settings, scores):
         sizes = dataclasses.replace(run, step_scale=float(scale)).step_sizes()
+        chosen = (value, float(scale)) == picked
         rows.append(
             {
                 "task": run.task,
                 "algo": run.algo,
                 "label": ALGORITHMS[run.algo].label,
+                "second_field": "" if value is None else SECOND_AXES[run.algo].field,
+                "second_value": "" if value is None else value,
                 "step_scale": float(scale),
                 "step_sizes": " ".join(f"{k}={v:.3g}" for k, v in sizes.items()),
                 "score_mean": float(row.mean()),
                 "score_min": float(row.min()),
                 "n_seeds": int(row.size),
-                "picked": float(scale) == picked,
+                "picked": chosen,
+                "edge": ", ".join(edge_of(picked, settings)) if chosen else "",
             }
         )
     return rows
@@ -394,12 +470,14 @@ def settings_rows(results: Results) -> list[dict[str, Any]]:
 
 
 def table_rows(results: Results, tuning: Sequence[Mapping[str, Any]], reps: int) -> dict[str, list[dict[str, Any]]]:
-    """Every table of a comparison as rows, by name (``<name>.csv``): Table 1 and 2, Table 2 after Holm with the
+    """Every table of a comparison as rows, by name (``<name>.csv``): Table 1, the test families (``design``),
+    Table 2, Table 2 after Holm with the
     probability of improvement, IQM, probability of improvement, settings, and the tuning rows given."""
     table2 = table2_rows(results)
     poi = probability_of_improvement_rows(results, reps=reps)
     return {
         "table1": table1_rows(results),
+        "families": design.family_rows(results),
         "table2": table2,
         "table2_holm": analysis.corrected_pair_rows(table2, poi, list(SCORES)),
         "iqm": iqm_rows(results, reps=reps),

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 from ris_jax import config
 from ris_jax.config import TrainConfig
@@ -104,11 +105,21 @@ class Algorithm:
         return self.weight == "ris"
 
 
+_EXACT = (("form", "exact"),)
+_EQ4 = (("form", "paper"),)
 ALGORITHMS: dict[str, Algorithm] = {
     a.name: a
     for a in (
-        Algorithm("ris-off-pac", "RIS-off-PAC", "ris", "ris-off-pac", weight="ris"),
-        Algorithm("ris-off-pnac", "RIS-off-PNAC", "ris", "ris-off-pnac", weight="ris"),
+        # The RIS rows use the exact relative density ratio: eq. 4 as printed keeps every weight within [1/e, e]
+        # and so cannot correct (docs/DESIGN.md, "Weight forms"); it keeps rows of its own, "as written".
+        Algorithm("ris-off-pac", "RIS-off-PAC", "ris", "ris-off-pac", weight="ris", settings=_EXACT),
+        Algorithm("ris-off-pnac", "RIS-off-PNAC", "ris", "ris-off-pnac", weight="ris", settings=_EXACT),
+        Algorithm(
+            "ris-off-pac-eq4", "RIS-off-PAC (eq. 4 as written)", "ris", "ris-off-pac", weight="ris", settings=_EQ4
+        ),
+        Algorithm(
+            "ris-off-pnac-eq4", "RIS-off-PNAC (eq. 4 as written)", "ris", "ris-off-pnac", weight="ris", settings=_EQ4
+        ),
         # The matched-capacity row: RIS-off-PAC with the baselines' actor and critic networks.
         Algorithm(
             "ris-off-pac-64x64",
@@ -116,7 +127,7 @@ ALGORITHMS: dict[str, Algorithm] = {
             "ris",
             "ris-off-pac",
             weight="ris",
-            settings=(("hidden_sizes", (64, 64)), ("activation", "tanh")),
+            settings=(*_EXACT, ("hidden_sizes", (64, 64)), ("activation", "tanh")),
         ),
         Algorithm("off-pac-is", "Off-PAC (IS)", "ris", "ris-off-pac", weight="is"),
         Algorithm("off-pac-truncated-is", "Off-PAC (truncated IS)", "ris", "ris-off-pac", weight="truncated-is"),
@@ -143,7 +154,16 @@ def is_ris(algo: str) -> bool:
     return config_class(algo) is TrainConfig
 
 
-_SOFTMAX_SET = ("ris-off-pac", "ris-off-pnac", "ris-off-pac-64x64", "a3c", "ppo", "pg")
+_SOFTMAX_SET = (
+    "ris-off-pac",
+    "ris-off-pnac",
+    "ris-off-pac-eq4",
+    "ris-off-pnac-eq4",
+    "ris-off-pac-64x64",
+    "a3c",
+    "ppo",
+    "pg",
+)
 # Without a time limit the step cap allows 1,000 steps per budgeted episode: five
 # times Gymnasium's limit of 200, and room for the paper's CartPole mean of 1386.66
 # (episodes may be longer than 1,000; the cap bounds their total).
@@ -197,3 +217,62 @@ FAST_SETTINGS = {"sac": {"hidden_sizes": (64, 64), "batch_size": 64}}
 PRESETS = ("fast", "paper")
 """Budgets and settings: ``fast`` (CPU: ``Task.fast_episodes``, ``FAST_SETTINGS``) or ``paper`` (``Task.paper_episodes``,
 every learner's defaults)."""
+
+
+@functools.cache
+def action_dim(name: str) -> int:
+    """The number of action dimensions of the continuous-action ``envs`` environment ``name``."""
+    import envs
+
+    env, params = envs.make(name)
+    return int(env.action_space(params).shape[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class SecondAxis:
+    """The hyperparameter a learner's tuning grid varies beside the step-size multiplier.
+
+    Attributes:
+      field: the config field.
+      values: its values; with ``per_action_dim`` they are multiplied by the environment's action dimensions.
+      why: why this field (the tuning caption).
+      per_action_dim: the values are per action dimension (SAC's target entropy).
+    """
+
+    field: str
+    values: tuple[float, ...]
+    why: str
+    per_action_dim: bool = False
+
+    def values_for(self, env: str) -> tuple[float, ...]:
+        """The values on ``env``."""
+        scale = action_dim(env) if self.per_action_dim else 1
+        return tuple(float(v) * scale for v in self.values)
+
+
+_BETA_AXIS = SecondAxis("beta", (0.2, 0.5, 0.8), "the RIS smoothing parameter, the paper's own hyperparameter")
+SECOND_AXES: dict[str, SecondAxis] = {
+    **{a: _BETA_AXIS for a in ALGORITHMS if ALGORITHMS[a].uses_beta},
+    "off-pac-truncated-is": SecondAxis("max_weight", (0.5, 1.0, 2.0), "the truncation level of the weight"),
+    "a3c": SecondAxis("entropy_coef", (0.0, 0.01, 0.05), "the entropy cost, A3C's most sensitive setting"),
+    "ppo": SecondAxis("clip_eps", (0.1, 0.2, 0.3), "the clip range of the policy ratio"),
+    # REINFORCE has no clip range, epochs or temperature; what else decides its result is how early its softmax
+    # collapses, which the entropy bonus controls (its default is 0, plain REINFORCE).
+    "pg": SecondAxis("entropy_coef", (0.0, 0.01, 0.05), "the entropy bonus: when its softmax collapses"),
+    # The temperature is learned (autotune_alpha); where it goes is set by its entropy target, per action dimension.
+    "sac": SecondAxis(
+        "target_entropy",
+        (-0.5, -1.0, -2.0),
+        "the temperature's entropy target (x action dimensions; -1 is the default)",
+        per_action_dim=True,
+    ),
+}
+"""Every learner's second tuning hyperparameter (``Tuning.second_axis``); a learner without one cannot be tuned so."""
+
+RETURN_RANGES: dict[str, tuple[float, float]] = {
+    "CartPole-v0": (0.0, 200.0),  # reward 1 per step, 200 steps
+    "MountainCar-v0": (-200.0, 0.0),  # reward -1 per step, 200 steps
+    "Pendulum-v1": (-200 * (math.pi**2 + 0.1 * 8.0**2 + 0.001 * 2.0**2), 0.0),  # the worst reward every step
+}
+"""The bounds of an episode's return under each task's time limit: the scale that puts tasks together in the
+aggregate IQM (``(return - low) / (high - low)``). Humanoid's return has no upper bound and is not aggregated."""
