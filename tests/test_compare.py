@@ -145,9 +145,21 @@ def test_table1_rows_and_values(saved):
 def test_markdown_tables_have_the_papers_shape(saved):
     results = saved["results"]
     table1 = compare.table1_markdown(compare.table1_rows(results), results)
-    lines = [line for line in table1.splitlines() if line.startswith("|")]
-    assert lines[0].count("|") - 1 == 1 + 2 * 2  # algorithm, then 2 columns per task
-    assert [line.split("|")[1].strip() for line in lines[2:]] == ["RIS-off-PAC", "RIS-off-PNAC", "A3C (as A2C)", "PPO"]
+    returns, weights = (
+        [line for line in block.splitlines() if line.startswith("|")] for block in table1.split("\n\n")[-2:]
+    )
+    assert returns[0].count("|") - 1 == 1 + 2 * 2  # algorithm, then 2 columns per task
+    assert "pi's final return" in returns[0].split("|")[2] and "behaviour last-100" in returns[0].split("|")[3]
+    assert [line.split("|")[1].strip() for line in returns[2:]] == [
+        "RIS-off-PAC",
+        "RIS-off-PNAC",
+        "A3C (as A2C)",
+        "PPO",
+    ]
+    # Below: every (task, row) with its weight form, behaviour and weight variance.
+    assert [line.split("|")[3].strip() for line in weights[2:6]] == ["RIS exact, pi / (beta pi + (1 - beta) b)"] * 2 + [
+        "none (on-policy)"
+    ] * 2
     assert "time limit 200" in table1 and "30 episodes = 6,000 environment steps" in table1
     table2 = compare.table2_markdown(compare.table2_rows(results), results)
     pairs = [line.split("|")[1].strip() for line in table2.splitlines() if line.startswith("| RIS")]
@@ -162,8 +174,9 @@ def test_markdown_tables_have_the_papers_shape(saved):
 def test_iqm_and_probability_of_improvement_against_scipy(saved):
     results = saved["results"]
     iqm = compare.iqm_rows(results, reps=200)
-    assert len(iqm) == 2 * 4 * len(compare.SCORES) and all(tuple(r) == compare.IQM_COLUMNS for r in iqm)
-    for row in iqm:
+    # per task and algorithm, then per algorithm over the 2 tasks on normalised returns
+    assert len(iqm) == (2 + 1) * 4 * len(compare.SCORES) and all(tuple(r) == compare.IQM_COLUMNS for r in iqm)
+    for row in (r for r in iqm if r["task"] != "all"):
         scores = compare.seed_scores(saved["raw"][(row["task"], row["algo"])])[row["score"]]
         np.testing.assert_allclose(row["iqm"], scipy.stats.trim_mean(scores, 0.25), rtol=1e-12)
         assert row["ci_low"] <= row["iqm"] <= row["ci_high"]
@@ -340,7 +353,8 @@ def test_a_ris_learners_beta_lives_in_its_config_and_its_source_is_the_override_
         "ris-off-pac": (0.25, "override ris.beta"),
         "ris-off-pnac": (0.75, "override ris-off-pnac.beta"),
     }
-    assert runs[1].notes == ("beta=0.75 (override ris-off-pnac.beta)",)  # its own override shadows ris.beta
+    # its own override shadows ris.beta
+    assert runs[1].notes == ("form='exact' (this row)", "beta=0.75 (override ris-off-pnac.beta)")
     spec, runs = planned(["--tasks", "CartPole-v0", "--algos", "ris-off-pac", "ppo", "--ppo-clip-eps", "0.1"])
     assert compare.beta_sources(spec, runs, "the default") == {"ris-off-pac": (0.5, "0.5, the default")}
     assert (

@@ -104,6 +104,7 @@ def _spec(**changes):
         episodes=tuple((task, 20) for task in tasks),
         seeds=(0, 1),
         num_logs=2,
+        check_power=False,
     )
     return compare.ComparisonSpec(**{**values, **changes})
 
@@ -182,7 +183,9 @@ def test_ris_hyperparameters_scale_the_actor_and_critic_steps_only():
 
 TUNED_ARGS = ["--tasks", "CartPole-v0", "--algos", "ris-off-pac", "a3c", "--episodes", "CartPole-v0=8"]
 TUNED_ARGS += ["--seeds", "0", "1", "--num-logs", "4", "--eval-episodes", "2", "--bootstrap-reps", "50", "--quiet"]
-TUNED_ARGS += ["--tune", "--tune-step-scales", "0.5", "2", "--tune-seeds", "100", "101"]
+TUNED_ARGS += ["--no-check-power"]  # 2 seeds: a smoke run
+# The multiplier's machinery alone (the last 8: the tuning's).
+TUNED_ARGS += ["--tune", "--tune-step-scales", "0.5", "2", "--tune-seeds", "100", "101", "--no-tune-second-axis"]
 
 
 @pytest.fixture(scope="module")
@@ -219,7 +222,7 @@ def test_tuned_reported_run_equals_a_run_with_the_step_sizes_set_directly(tuned)
         tuned_returns = data["eval_return"]
     script = _load_script()
     spec = script.build_spec(
-        script.parse_args([*TUNED_ARGS[:-7], "--a3c-learning-rate", repr(entry["config"]["learning_rate"] * scale)])
+        script.parse_args([*TUNED_ARGS[:-8], "--a3c-learning-rate", repr(entry["config"]["learning_rate"] * scale)])
     )
     (direct,) = [r for r in compare.plan_runs(spec) if r.algo == "a3c"]
     metrics, _ = compare.run_entry(direct, spec.seeds)

@@ -101,20 +101,26 @@ def table1_markdown(rows: Sequence[Mapping[str, Any]], results: Results) -> str:
     headers = ["Algorithm"]
     for task in tasks:
         headers += [f"{task}: pi's final return ± 95% CI", f"{task}: behaviour last-100 ± 95% CI (secondary)"]
-    body, weights = [], []
+    body = []
     for algo in _algo_order(results):
         row = [ALGORITHMS[algo].label]
         for task in tasks:
             r = by.get((task, algo))
-            if r is None:
-                row += ["--", "--"]
-                continue
-            row += [
-                _pm(r["final_eval_mean"], r["final_eval_ci95_seeds"]),
-                _pm(r["last100_mean"], r["last100_ci95_seeds"]),
-            ]
-            weights.append([task, ALGORITHMS[algo].label, r["weight_form"], r["behaviour"], _fmt(r["weight_var"], 3)])
+            row += (
+                ["--", "--"]
+                if r is None
+                else [
+                    _pm(r["final_eval_mean"], r["final_eval_ci95_seeds"]),
+                    _pm(r["last100_mean"], r["last100_ci95_seeds"]),
+                ]
+            )
         body.append(row)
+    weights = [
+        [task, ALGORITHMS[algo].label, r["weight_form"], r["behaviour"], _fmt(r["weight_var"], 3)]
+        for task in tasks
+        for algo in _algo_order(results)
+        if (r := by.get((task, algo))) is not None
+    ]
     n_seeds = max(r["n_seeds"] for r in rows)
     eval_episodes = next(iter(next(iter(results.values())).values())).run.config.eval_episodes
     caption = (
