@@ -98,7 +98,11 @@ def _run(args: argparse.Namespace, spec, runs, out: Path, started: float, should
 
     platform = jax.devices()[0].platform
     say = lambda message: _common.progress(message, args.quiet)  # noqa: E731
-    say(f"compare: {len(runs)} programs ({len(spec.seeds)} seeds each) on {platform}; results in {out}")
+    programs = compare.program_count(runs, spec.active_tuning, spec.seeds)
+    say(
+        f"compare: {len(runs)} learners x tasks, {programs} programs ({len(spec.seeds)} reported seeds) on {platform}; "
+        f"results in {out}"
+    )
     for task, algo, why in spec.skipped():
         say(f"  skipped {algo} on {task}: {why}")
     for family in spec.families():

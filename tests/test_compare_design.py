@@ -83,18 +83,35 @@ def test_the_detectable_shift_grows_with_the_family():
 @pytest.mark.parametrize(
     "fields, words",
     [
-        (dict(seeds=(0, 1, 2, 3, 4)), "cannot reach Holm-adjusted p < 0.05"),
-        (dict(seeds=(0, 1, 2, 3, 4)), "give at least 7 seeds"),
-        (dict(tasks=("CartPole-v0",), algos=("ris-off-pac", "a3c"), seeds=(0, 1)), "smallest attainable p is 0.121"),
-        (dict(tasks=("CartPole-v0",), algos=("off-pac-is", "a3c"), tune=True), "off-pac-is has no second"),
-        (dict(tune=True, overrides=(("ris", "beta", 0.3),)), "ris.beta=0.3 cannot apply: the tuning grid varies"),
-        (dict(tune=True, overrides=(("ppo", "clip_eps", 0.1),)), "ppo.clip_eps=0.1 cannot apply"),
-        (dict(tune=True, tuning=compare.Tuning(seeds=(100, 3))), "also reported seeds"),
+        (lambda: dict(seeds=(0, 1, 2, 3, 4)), "cannot reach Holm-adjusted p < 0.05"),
+        (lambda: dict(seeds=(0, 1, 2, 3, 4)), "give at least 7 seeds"),
+        (
+            lambda: dict(tasks=("CartPole-v0",), algos=("ris-off-pac", "a3c"), seeds=(0, 1)),
+            "smallest attainable p is 0.121",
+        ),
+        (lambda: dict(tasks=("CartPole-v0",), algos=("off-pac-is", "a3c"), tune=True), "off-pac-is has no second"),
+        (
+            lambda: dict(tune=True, overrides=(("ris", "beta", 0.3),)),
+            "ris.beta=0.3 cannot apply: the tuning grid varies",
+        ),
+        (lambda: dict(tune=True, overrides=(("ppo", "clip_eps", 0.1),)), "ppo.clip_eps=0.1 cannot apply"),
+        (lambda: dict(tune=True, tuning=compare.Tuning(seeds=(100, 3))), "also reported seeds"),
+        (
+            lambda: dict(tune=True, tuning=compare.Tuning(second_values=(("ppo", (0.2, 0.3)),))),
+            "tuning grids of unequal size",
+        ),
+        (lambda: dict(tune=True, tuning=compare.Tuning(second_values=(("ppo", (0.2, -1.0, 0.3)),))), "ppo"),
+        (
+            lambda: dict(
+                tasks=("CartPole-v0",), tune=True, tuning=compare.Tuning(second_values=(("sac", (-1.0, -2.0, -3.0)),))
+            ),
+            "sac does not run here",
+        ),
     ],
 )
 def test_a_design_that_cannot_apply_or_cannot_pass_is_refused_in_one_line(fields, words):
     with pytest.raises(ConfigError) as info:
-        compare.ComparisonSpec(**fields)
+        compare.ComparisonSpec(**fields())
     message = str(info.value)
     assert words in message and "\n" not in message
 
@@ -131,6 +148,17 @@ def test_every_learner_gets_a_grid_of_the_same_size_on_seeds_disjoint_from_the_r
         assert len(programs) == (1 if run.algo in compare.TESTED_ALGOS else len(axis.values))
         sizes.add(len(settings))
     assert sizes == {9}
+
+
+def test_a_grid_whose_pick_lies_on_its_edge_moves_by_its_own_values():
+    tuning = compare.Tuning(step_scales=(1.0, 3.0), second_values=(("ppo", (0.3, 0.4, 0.5)),))
+    spec = compare.ComparisonSpec(tasks=("CartPole-v0",), tune=True, tuning=tuning)
+    ppo = next(r for r in compare.plan_runs(spec) if r.algo == "ppo")
+    assert compare.tuning_settings(ppo, tuning) == [(v, s) for v in (0.3, 0.4, 0.5) for s in (1.0, 3.0)]
+    names = [name for name, _ in compare.tuning_programs(ppo, tuning, spec.seeds)]
+    assert names == [f"tune_CartPole-v0_ppo_clip_eps={v:g}" for v in (0.3, 0.4, 0.5)]
+    configs = [g.config.clip_eps for _, g in compare.tuning_programs(ppo, tuning, spec.seeds)]
+    assert configs == [0.3, 0.4, 0.5]
 
 
 def test_ris_rows_use_the_exact_weight_and_eq4_keeps_its_own_row():
@@ -235,23 +263,30 @@ def _stratified_bootstrap(x: np.ndarray, statistic, reps: int, seed: int) -> tup
     return float(low), float(high)
 
 
-def test_iqm_and_probability_of_improvement_against_rliable_and_an_independent_bootstrap():
-    """The point estimates against rliable's ``metrics`` (its ``library``, the bootstrap, does not import with this
-    lock's pandas: arch 7.2 fails), the stratified bootstrap CIs against the loop above (other random draws, so
-    within a tenth of the interval's width at 4000 replicates)."""
+def test_iqm_and_probability_of_improvement_against_rliable():
+    """The point estimates against rliable's ``metrics``, where rliable is installed beside the lock (it is not in
+    it; its ``library``, the bootstrap, does not import with the lock's pandas: arch 7.2 fails)."""
     rliable_metrics = pytest.importorskip("rliable.metrics")
     rng = np.random.default_rng(4)
     x, y = rng.normal(0.6, 0.2, (20, 3)), rng.normal(0.5, 0.2, (20, 3))
     assert stats.iqm(x) == pytest.approx(rliable_metrics.aggregate_iqm(x), rel=1e-12)
-    assert stats.iqm(x) == pytest.approx(scipy.stats.trim_mean(x.ravel(), 0.25), rel=1e-12)
     assert stats.probability_of_improvement(x, y) == pytest.approx(
         rliable_metrics.probability_of_improvement(x, y), rel=1e-12
     )
+
+
+def test_stratified_bootstrap_intervals_against_an_independent_implementation():
+    """Our IQM and probability-of-improvement CIs against the loop above (other random draws, so within a tenth of
+    the interval's width at 4000 replicates); the points against SciPy."""
+    rng = np.random.default_rng(4)
+    x, y = rng.normal(0.6, 0.2, (20, 3)), rng.normal(0.5, 0.2, (20, 3))
+    assert stats.iqm(x) == pytest.approx(scipy.stats.trim_mean(x.ravel(), 0.25), rel=1e-12)
     reps = 4000
     _, low, high = stats.iqm_bootstrap_ci(x, reps=reps, seed=0)
     assert _stratified_bootstrap(x, stats.iqm, reps, seed=1) == pytest.approx((low, high), abs=0.1 * (high - low))
     prob, plow, phigh = compare.probability_of_improvement_ci(list(x.T), list(y.T), reps=reps)
-    assert prob == pytest.approx(stats.probability_of_improvement(x, y), rel=1e-12)
+    per_task = [scipy.stats.mannwhitneyu(x[:, j], y[:, j]).statistic / 400 for j in range(3)]
+    assert prob == pytest.approx(np.mean(per_task), rel=1e-12)
     both = np.concatenate([x, y], axis=1)  # resampling x's and y's columns apart is resampling each algorithm per task
     independent = _stratified_bootstrap(both, lambda s: stats.probability_of_improvement(s[:, :3], s[:, 3:]), reps, 2)
     assert independent == pytest.approx((plow, phigh), abs=0.1 * (phigh - plow))

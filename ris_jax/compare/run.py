@@ -66,7 +66,7 @@ def tuning_settings(run: Run, tuning: Tuning) -> list[Setting]:
     scales = [float(x) for x in tuning.step_scales]
     if not tuning.second_axis:
         return [(None, s) for s in scales]
-    return [(v, s) for v in SECOND_AXES[run.algo].values_for(run.env) for s in scales]
+    return [(v, s) for v in tuning.second_axis_of(run.algo).values_for(run.env) for s in scales]
 
 
 def tuning_programs(run: Run, tuning: Tuning, reported_seeds: Sequence[int]) -> list[tuple[str, Any]]:
@@ -85,7 +85,7 @@ def tuning_programs(run: Run, tuning: Tuning, reported_seeds: Sequence[int]) -> 
     name = program_name(run, tuning=True)
     if not tuning.second_axis:
         return [(name, program_grid(base, seeds, tuning.step_scales))]
-    axis = SECOND_AXES[run.algo]
+    axis = tuning.second_axis_of(run.algo)
     values = axis.values_for(run.env)
     scales = tuple(float(x) for x in tuning.step_scales)
     if axis.field in registry.traced_fields(run.config):

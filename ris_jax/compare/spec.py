@@ -18,7 +18,16 @@ from typing import Any
 import numpy as np
 
 from ris_jax.compare import design
-from ris_jax.compare.tasks import ALGORITHMS, FAST_TASKS, PRESETS, SECOND_AXES, TASKS, config_class, is_ris
+from ris_jax.compare.tasks import (
+    ALGORITHMS,
+    FAST_TASKS,
+    PRESETS,
+    SECOND_AXES,
+    TASKS,
+    SecondAxis,
+    config_class,
+    is_ris,
+)
 from ris_jax.errors import ConfigError
 from ris_jax.fields import (
     check_fields,
@@ -106,6 +115,24 @@ def _check_overrides(field: str, value: Any) -> None:
         raise ConfigError(f"{field}={value!r} is not allowed; set each field of each target once")
 
 
+def _check_second_values(field: str, value: Any) -> None:
+    check_pairs(field, value)
+    for algo, values in value:
+        if algo not in SECOND_AXES:
+            raise ConfigError(
+                f"{field} {algo}={values!r} is not allowed; learners with a second hyperparameter: "
+                f"{sorted(SECOND_AXES)}"
+            )
+        if not (isinstance(values, tuple) and len(values) > 1 and all(is_finite_number(v) for v in values)):
+            raise ConfigError(f"{field} {algo}={values!r} is not allowed; give a tuple of at least 2 numbers")
+        if len(set(values)) != len(values):
+            raise ConfigError(f"{field} {algo}={values!r} is not allowed; give each value once")
+        for v in values:
+            check_value(config_class(algo), SECOND_AXES[algo].field, float(v), f"{field} {algo}")
+    if len({a for a, _ in value}) != len(value):
+        raise ConfigError(f"{field}={value!r} is not allowed; give each learner's values once")
+
+
 @dataclasses.dataclass(frozen=True)
 class Tuning:
     """The tuning grid every learner gets: step-size multipliers x tuning seeds, one program per learner and task."""
@@ -126,6 +153,12 @@ class Tuning:
         "same number for every learner; off: the multipliers alone",
         check=check_flag,
     )
+    second_values: tuple[tuple[str, Any], ...] = static(
+        (),
+        "ALGO=(V1, V2, ...): a learner's values of its second hyperparameter instead of compare.SECOND_AXES's, to "
+        "move a grid whose pick lies on its edge (as many values as every other learner's grid has)",
+        check=_check_second_values,
+    )
     joint: bool = static(
         False,
         "run the reported seeds inside the tuning program too (every multiplier), reported at the multiplier picked "
@@ -137,9 +170,15 @@ class Tuning:
     def __post_init__(self):
         check_fields(self)
 
+    def second_axis_of(self, algo: str) -> SecondAxis:
+        """``algo``'s second hyperparameter with its values (``SECOND_AXES``'s, or those of ``second_values``)."""
+        axis = SECOND_AXES[algo]
+        values = dict(self.second_values).get(algo)
+        return axis if values is None else dataclasses.replace(axis, values=tuple(float(v) for v in values))
+
     def settings_per_learner(self, algo: str) -> int:
         """The size of ``algo``'s grid: multipliers x (``second_axis``) the values of its second hyperparameter."""
-        return len(self.step_scales) * (len(SECOND_AXES[algo].values) if self.second_axis else 1)
+        return len(self.step_scales) * (len(self.second_axis_of(algo).values) if self.second_axis else 1)
 
     def program_seeds(self, reported_seeds: Sequence[int]) -> tuple[int, ...]:
         """The seeds of the tuning program: the tuning seeds, then (``joint``) the reported ones."""
@@ -245,6 +284,8 @@ class ComparisonSpec:
         for task in self.tasks:
             if not self.algos_for(task):
                 raise ConfigError(f"none of the algorithms {list(self.algos)} can run on {task}")
+        if self.tune and self.tuning.second_values and not self.tuning.second_axis:
+            raise ConfigError(f"tuning second_values={self.tuning.second_values!r} cannot apply: second_axis is off")
         if self.tune:
             shared = sorted(set(self.tuning.seeds) & set(self.seeds))
             if shared:
@@ -281,6 +322,9 @@ class ComparisonSpec:
                     f"{algo} has no second hyperparameter for the tuning grid (compare.SECOND_AXES): leave it out "
                     "or give --no-tune-second-axis"
                 )
+        for algo, values in self.tuning.second_values:
+            if algo not in algos:
+                raise ConfigError(f"tuning second_values {algo}={values!r} cannot apply: {algo} does not run here")
         sizes = {a: self.tuning.settings_per_learner(a) for a in algos}
         if len(set(sizes.values())) > 1:
             raise ConfigError(f"tuning grids of unequal size {sizes}: every learner must get as many settings")
