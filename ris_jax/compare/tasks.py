@@ -1,4 +1,6 @@
-"""The comparison's data: its tasks, algorithms, budgets and per-task settings, and which config each learner has.
+"""The comparison's data: its tasks, algorithms, budgets and per-task settings, which config each learner has, the
+second hyperparameter of each learner's tuning grid (``SECOND_AXES``) and the return bounds that put tasks on one
+scale (``RETURN_RANGES``).
 
 Everything the comparison (``ris_jax.compare``, ``experiments/compare.py``)
 runs is named here, as values; the code that plans, runs and reports reads
