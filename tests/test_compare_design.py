@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import itertools
+import json
 from pathlib import Path
 
 import numpy as np
@@ -290,3 +291,10 @@ def test_stratified_bootstrap_intervals_against_an_independent_implementation():
     both = np.concatenate([x, y], axis=1)  # resampling x's and y's columns apart is resampling each algorithm per task
     independent = _stratified_bootstrap(both, lambda s: stats.probability_of_improvement(s[:, :3], s[:, 3:]), reps, 2)
     assert independent == pytest.approx((plow, phigh), abs=0.1 * (phigh - plow))
+
+
+def test_a_stored_tuning_reads_back_and_an_older_one_has_no_second_axis():
+    tuning = compare.Tuning(seeds=(100, 101), second_values=(("ppo", (0.3, 0.4, 0.5)),))
+    assert compare.stored_tuning({"tuning": json.loads(json.dumps(dataclasses.asdict(tuning)))}) == tuning
+    older = compare.stored_tuning({"tuning": {"step_scales": [0.3, 1.0, 3.0], "seeds": [100, 101]}})
+    assert not older.second_axis and not older.joint

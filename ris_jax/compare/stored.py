@@ -150,7 +150,7 @@ def stored_tuning(cfg: Mapping[str, Any]) -> Tuning | None:
         return None
     names = {f.name for f in dataclasses.fields(Tuning)}
     fields = {"joint": False, "second_axis": False, **cfg["tuning"]}
-    return Tuning(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items() if k in names})
+    return Tuning(**{k: _as_tuples(v) for k, v in fields.items() if k in names})
 
 
 @dataclasses.dataclass(frozen=True)
