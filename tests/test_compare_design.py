@@ -148,6 +148,14 @@ def test_every_learner_gets_a_grid_of_the_same_size_on_seeds_disjoint_from_the_r
         # A traced second hyperparameter (beta) is an axis of one program; a static one a program per value.
         assert len(programs) == (1 if run.algo in compare.TESTED_ALGOS else len(axis.values))
         sizes.add(len(settings))
+        if run.algo in compare.TESTED_ALGOS:  # the runs' traced beta and multiplier are the settings, in order
+            ((_, program),) = programs
+            hyper = program.hyper()
+            per_run = [s for s in settings for _ in spec.tuning.seeds]
+            np.testing.assert_array_equal(np.asarray(hyper.beta), np.float32([v for v, _ in per_run]))
+            np.testing.assert_allclose(
+                np.asarray(hyper.actor_lr), np.float32([s * run.config.actor_lr for _, s in per_run]), rtol=1e-6
+            )
     assert sizes == {9}
 
 
