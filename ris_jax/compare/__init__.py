@@ -11,13 +11,28 @@ The parts, one job each:
 - ``plan``: every (task, algorithm) resolved into a ``Run`` with its config;
 - ``run``: the programs as ``ris_jax.grid.Grid`` s, saved as the grid's result files;
 - ``stored``: ``config.json`` and reading a stored folder back (older folders too);
+- ``design``: the test families, fixed before the runs: their smallest attainable Holm-adjusted p, their power;
 - ``tables``: the statistics (Table 1, 2, IQM, probability of improvement, settings, tuning);
 - ``markdown``: the tables with their captions, the report, the learning curves.
 """
 
+from ris_jax.compare.design import (
+    ALPHA,
+    FAMILY_COLUMNS,
+    PRIMARY_SCORE,
+    Family,
+    check_families,
+    families,
+    family_rows,
+    min_holm_p,
+    seeds_needed,
+    separation_p_value,
+    shift_as_probability,
+)
 from ris_jax.compare.markdown import (
     budget_caption,
     eval_markdown,
+    families_markdown,
     iqm_markdown,
     plot_learning_curves,
     probability_of_improvement_markdown,
@@ -32,13 +47,19 @@ from ris_jax.compare.markdown import (
 from ris_jax.compare.plan import Run, beta_sources, logging_chunks, plan_run, plan_runs
 from ris_jax.compare.run import (
     TUNING_SCORE,
+    load_or_run_program,
+    pick_setting,
     pick_step_scale,
+    program_count,
     program_grid,
     program_name,
     run_comparison,
     run_entry,
     run_or_load,
+    run_program,
+    tuning_programs,
     tuning_scores,
+    tuning_settings,
 )
 from ris_jax.compare.spec import (
     OVERRIDE_TARGETS,
@@ -69,18 +90,21 @@ from ris_jax.compare.tables import (
     Result,
     Results,
     diverged_seeds,
+    edge_of,
     evaluation_protocol,
     iqm_rows,
     last_episode_returns,
+    normalised_scores,
     probability_of_improvement_ci,
     probability_of_improvement_rows,
     seed_scores,
-    separation_p_value,
     settings_rows,
     table1_rows,
     table2_rows,
     table_rows,
     tuning_rows,
+    weight_and_behaviour,
+    weight_variance,
 )
 from ris_jax.compare.tasks import (
     ALGORITHMS,
@@ -90,18 +114,47 @@ from ris_jax.compare.tasks import (
     HUMANOID_SETTINGS,
     PAPER_BASELINES,
     PRESETS,
+    RETURN_RANGES,
     RIS_ALGOS,
+    SECOND_AXES,
     TASKS,
     TESTED_ALGOS,
     Algorithm,
+    SecondAxis,
     Task,
+    action_dim,
     config_class,
     env_info,
     is_ris,
 )
 
 __all__ = [
+    "ALPHA",
     "ALGORITHMS",
+    "FAMILY_COLUMNS",
+    "PRIMARY_SCORE",
+    "RETURN_RANGES",
+    "SECOND_AXES",
+    "Family",
+    "SecondAxis",
+    "action_dim",
+    "check_families",
+    "families",
+    "family_rows",
+    "min_holm_p",
+    "seeds_needed",
+    "shift_as_probability",
+    "edge_of",
+    "families_markdown",
+    "load_or_run_program",
+    "normalised_scores",
+    "pick_setting",
+    "program_count",
+    "run_program",
+    "tuning_programs",
+    "tuning_settings",
+    "weight_and_behaviour",
+    "weight_variance",
     "FAST_SETTINGS",
     "FAST_TASKS",
     "HUMANOID_COMMON",
