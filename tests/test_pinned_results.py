@@ -41,7 +41,7 @@ RTOL = 1e-3
 ATOL = 1e-5
 """Absolute tolerance, for values near zero (a TD-error mean, a weight variance of weights near 1)."""
 SMALL = "--total-steps 1600 --num-envs 8 --num-logs 2 --segments 2 --eval-episodes 2".split()
-COMPARE = "--seeds 0 1 --num-logs 2 --eval-episodes 2 --bootstrap-reps 50 --quiet".split()
+COMPARE = "--seeds 0 1 --num-logs 2 --eval-episodes 2 --bootstrap-reps 50 --no-check-power --quiet".split()
 COMMANDS = {
     "sweep": (
         "sweep_beta.py",
