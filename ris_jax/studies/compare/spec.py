@@ -28,7 +28,17 @@ from ris_jax.learners.fields import (
     names_from,
     static,
 )
-from ris_jax.studies.compare.tasks import ALGORITHMS, FAST_TASKS, PRESETS, TASKS, config_class, is_ris
+from ris_jax.studies.compare import design
+from ris_jax.studies.compare.tasks import (
+    ALGORITHMS,
+    FAST_TASKS,
+    PRESETS,
+    SECOND_AXES,
+    TASKS,
+    SecondAxis,
+    config_class,
+    is_ris,
+)
 
 RESERVED_FIELDS = (
     "env",
@@ -105,6 +115,24 @@ def _check_overrides(field: str, value: Any) -> None:
         raise ConfigError(f"{field}={value!r} is not allowed; set each field of each target once")
 
 
+def _check_second_values(field: str, value: Any) -> None:
+    check_pairs(field, value)
+    for algo, values in value:
+        if algo not in SECOND_AXES:
+            raise ConfigError(
+                f"{field} {algo}={values!r} is not allowed; learners with a second hyperparameter: "
+                f"{sorted(SECOND_AXES)}"
+            )
+        if not (isinstance(values, tuple) and len(values) > 1 and all(is_finite_number(v) for v in values)):
+            raise ConfigError(f"{field} {algo}={values!r} is not allowed; give a tuple of at least 2 numbers")
+        if len(set(values)) != len(values):
+            raise ConfigError(f"{field} {algo}={values!r} is not allowed; give each value once")
+        for v in values:
+            check_value(config_class(algo), SECOND_AXES[algo].field, float(v), f"{field} {algo}")
+    if len({a for a, _ in value}) != len(value):
+        raise ConfigError(f"{field}={value!r} is not allowed; give each learner's values once")
+
+
 @dataclasses.dataclass(frozen=True)
 class Tuning:
     """The tuning grid every learner gets: step-size multipliers x tuning seeds, one program per learner and task."""
@@ -118,6 +146,19 @@ class Tuning:
     seeds: tuple[int, ...] = static(
         (100, 101, 102, 103, 104), "tuning seeds, disjoint from the reported ones", check=check_seeds
     )
+    second_axis: bool = static(
+        True,
+        "each learner's grid is the multipliers x the values of its second hyperparameter (compare.SECOND_AXES: "
+        "beta for RIS, the entropy cost for A3C and PG, the clip range for PPO, the entropy target for SAC), the "
+        "same number for every learner; off: the multipliers alone",
+        check=check_flag,
+    )
+    second_values: tuple[tuple[str, Any], ...] = static(
+        (),
+        "ALGO=(V1, V2, ...): a learner's values of its second hyperparameter instead of compare.SECOND_AXES's, to "
+        "move a grid whose pick lies on its edge (as many values as every other learner's grid has)",
+        check=_check_second_values,
+    )
     joint: bool = static(
         False,
         "run the reported seeds inside the tuning program too (every multiplier), reported at the multiplier picked "
@@ -129,17 +170,28 @@ class Tuning:
     def __post_init__(self):
         check_fields(self)
 
+    def second_axis_of(self, algo: str) -> SecondAxis:
+        """``algo``'s second hyperparameter with its values (``SECOND_AXES``'s, or those of ``second_values``)."""
+        axis = SECOND_AXES[algo]
+        values = dict(self.second_values).get(algo)
+        return axis if values is None else dataclasses.replace(axis, values=tuple(float(v) for v in values))
+
+    def settings_per_learner(self, algo: str) -> int:
+        """The size of ``algo``'s grid: multipliers x (``second_axis``) the values of its second hyperparameter."""
+        return len(self.step_scales) * (len(self.second_axis_of(algo).values) if self.second_axis else 1)
+
     def program_seeds(self, reported_seeds: Sequence[int]) -> tuple[int, ...]:
         """The seeds of the tuning program: the tuning seeds, then (``joint``) the reported ones."""
         return tuple(self.seeds) + (tuple(int(s) for s in reported_seeds) if self.joint else ())
 
     def split_program(
-        self, metrics: Mapping[str, np.ndarray], reported_seeds: Sequence[int]
+        self, metrics: Mapping[str, np.ndarray], reported_seeds: Sequence[int], settings: int | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """A tuning program's metrics, ``[multipliers x program seeds, ...]`` (multiplier slowest), split into
-        ``(tuning_runs, reported_runs)``: ``tuning_runs [multipliers x tuning seeds, ...]``, what the pick reads, and
-        ``reported_runs [multipliers, reported seeds, ...]`` (``joint``; without it the reported-seed axis is empty)."""
-        shape = (len(self.step_scales), len(self.program_seeds(reported_seeds)))
+        """A tuning grid's metrics, ``[settings x program seeds, ...]`` (setting slowest; ``settings``, default
+        the multipliers, each a (second value, multiplier) pair, multiplier fastest), split into
+        ``(tuning_runs, reported_runs)``: ``tuning_runs [settings x tuning seeds, ...]``, what the pick reads, and
+        ``reported_runs [settings, reported seeds, ...]`` (``joint``; without it the reported-seed axis is empty)."""
+        shape = (len(self.step_scales) if settings is None else settings, len(self.program_seeds(reported_seeds)))
         by_scale = {k: np.asarray(v).reshape(*shape, *np.shape(v)[1:]) for k, v in metrics.items()}
         tuning = {k: v[:, : len(self.seeds)].reshape(-1, *v.shape[2:]) for k, v in by_scale.items()}
         return tuning, {k: v[:, len(self.seeds) :] for k, v in by_scale.items()}
@@ -173,7 +225,7 @@ class ComparisonSpec:
         (), "TASK=EPISODES: the budget of a task of tasks, in episodes, instead of the preset's", check=check_pairs
     )
     seeds: tuple[int, ...] = static(
-        (0, 1, 2, 3, 4),
+        tuple(range(20)),
         "the reported seeds (jax.random.PRNGKey(seed)), the same for every algorithm",
         check=_check_reported_seeds,
     )
@@ -206,6 +258,12 @@ class ComparisonSpec:
         (), "(target, field, value): a config field of one algorithm or of every RIS learner", check=_check_overrides
     )
     bootstrap_reps: int = static(2000, "bootstrap replicates of the CIs", check=check_positive_int)
+    check_power: bool = static(
+        True,
+        f"refuse, before compiling, a comparison in which a test family (per task, each RIS learner against each "
+        f"baseline, Holm within it) cannot reach adjusted p < {design.ALPHA:g}; off only for smoke runs",
+        check=check_flag,
+    )
 
     def __post_init__(self):
         check_fields(self)
@@ -226,6 +284,8 @@ class ComparisonSpec:
         for task in self.tasks:
             if not self.algos_for(task):
                 raise ConfigError(f"none of the algorithms {list(self.algos)} can run on {task}")
+        if self.tune and self.tuning.second_values and not self.tuning.second_axis:
+            raise ConfigError(f"tuning second_values={self.tuning.second_values!r} cannot apply: second_axis is off")
         if self.tune:
             shared = sorted(set(self.tuning.seeds) & set(self.seeds))
             if shared:
@@ -243,10 +303,43 @@ class ComparisonSpec:
                     else f"{target} does not run in this comparison"
                 )
                 raise ConfigError(f"override {target}.{name}={value!r} cannot apply: {why}")
+        if self.tune and self.tuning.second_axis:
+            self._check_second_axes()
+        if self.check_power:
+            design.check_families(self.families())
         if self.beta_from is not None:
             if any(name == "beta" for _, name, _ in self.overrides):
                 raise ConfigError(f"beta_from={self.beta_from!r} and an override of beta: give one of the two")
             self.sweep_betas()  # a missing file, or no row for a learner, fails here
+
+    def _check_second_axes(self) -> None:
+        """Every tuned learner has a second hyperparameter, every grid the same size, and no override or
+        ``beta_from`` sets a field the grid varies."""
+        algos = sorted({a for t in self.tasks for a in self.algos_for(t)}, key=list(ALGORITHMS).index)
+        for algo in algos:
+            if algo not in SECOND_AXES:
+                raise ConfigError(
+                    f"{algo} has no second hyperparameter for the tuning grid (compare.SECOND_AXES): leave it out "
+                    "or give --no-tune-second-axis"
+                )
+        for algo, values in self.tuning.second_values:
+            if algo not in algos:
+                raise ConfigError(f"tuning second_values {algo}={values!r} cannot apply: {algo} does not run here")
+        sizes = {a: self.tuning.settings_per_learner(a) for a in algos}
+        if len(set(sizes.values())) > 1:
+            raise ConfigError(f"tuning grids of unequal size {sizes}: every learner must get as many settings")
+        for target, name, value in self.overrides:
+            tuned = [a for t, a in self._reach(target, name) if SECOND_AXES[a].field == name]
+            if tuned:
+                raise ConfigError(
+                    f"override {target}.{name}={value!r} cannot apply: the tuning grid varies {name} of {tuned[0]}"
+                )
+        if self.beta_from is not None:
+            raise ConfigError(f"beta_from={self.beta_from!r} cannot apply: the tuning grid varies beta")
+
+    def families(self) -> list[design.Family]:
+        """The test families of this comparison (``design.families``), fixed before any run."""
+        return design.families({t: self.algos_for(t) for t in self.tasks}, len(self.seeds))
 
     def _sets(self, target: str, name: str, algo: str) -> bool:
         """The override ``target.name`` sets ``algo``'s field (an algorithm's own override of a field shadows the one
