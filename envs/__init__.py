@@ -4,12 +4,13 @@
     obs, state = env.reset(key, params)
     obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
 
-See `envs.core` for the contract, `envs.registered()` for the names,
-`envs.register` to add one, and `gymnax:NAME` / `brax:NAME` for the gymnax
+See `envs.core` for the contract (`envs.check_env` checks it), `envs.registered()`
+for the names, `envs.register` to add one, and `gymnax:NAME` / `brax:NAME` for the gymnax
 and brax environments (`envs.gymnax_adapter`, `envs.brax_adapter`).
 """
 
 from envs import spaces
+from envs.check import check_env
 from envs.core import AutoReset, AutoResetState, Environment
 from envs.gymnax_adapter import from_gymnax
 from envs.registry import from_constructor, make, register, registered
@@ -17,6 +18,7 @@ from envs.registry import from_constructor, make, register, registered
 __all__ = [
     "AutoReset",
     "AutoResetState",
+    "check_env",
     "Environment",
     "from_constructor",
     "from_gymnax",

@@ -8,7 +8,8 @@ without registering each name, importing their package only when used:
     envs.make("gymnax:Acrobot-v1")   # any gymnax environment (envs.gymnax_adapter)
     envs.make("brax:hopper")         # any brax environment on MJX (envs.brax_adapter)
 
-The contract of a `make_fn` (checked by `make`):
+The contract of a `make_fn` (checked by `make`; the first `make` of a name
+that `register` added also runs `envs.check.check_env` on what it returns):
   - it returns `(env, params)`, `env` an `envs.Environment` (see `envs.core`
     for its API: `reset`/`step`, separate `terminated`/`truncated`, a `time`
     field in the state, `observation_space`/`action_space`), `params` a
@@ -25,6 +26,7 @@ import importlib
 from collections.abc import Callable
 from typing import Any
 
+from envs.check import check_env
 from envs.core import Environment
 
 MakeFn = Callable[..., tuple[Environment, Any]]
@@ -83,6 +85,10 @@ _REGISTRY: dict[str, MakeFn] = {
     "Humanoid": _builtin("envs.humanoid:Humanoid"),
 }
 
+# name -> the make_fn whose environment `check_env` passed. The built-in names are tested
+# (tests/test_env_api.py runs check_env on each), so only registered ones are checked, once.
+_CHECKED: dict[str, MakeFn] = dict(_REGISTRY)
+
 
 def register(name: str, make_fn: MakeFn, *, overwrite: bool = False) -> None:
     """Adds `name` to the names `make` accepts.
@@ -140,7 +146,9 @@ def make(name: str, **overrides: Any) -> tuple[Environment, Any]:
     Returns:
       `(env, params)`.
     Raises:
-      ValueError: unknown name, unknown params field, or invalid value.
+      ValueError: unknown name, unknown params field, invalid value, or (the
+        first time a registered name is made) an environment that breaks the
+        contract of `envs.core` (`envs.check.check_env`: one sentence per problem).
       TypeError: a registered `make_fn` broke the contract.
     """
     prefix, colon, rest = name.partition(":")
@@ -157,4 +165,8 @@ def make(name: str, **overrides: Any) -> tuple[Environment, Any]:
     if not hasattr(params, "max_steps_in_episode"):
         raise TypeError(f"{name!r}: params {type(params).__name__} has no max_steps_in_episode field (envs.core)")
     env.check_params(params)
+    make_fn = _REGISTRY.get(name)
+    if make_fn is not None and _CHECKED.get(name) is not make_fn:
+        check_env(env, params, name)
+        _CHECKED[name] = make_fn
     return env, params
