@@ -7,14 +7,16 @@ the tests name the folder in pytest's ``pythonpath``). ``ris_jax`` and
 What the scripts compute lives in the library (``ris_jax.paper`` and the
 modules it uses); this module only parses, reports and writes.
 
+- `start`: the first call of every script (before JAX is imported): signals handled, a cached `--help`.
 - `fail`, `check`, `positive_int`, `unit_interval`, `ArgumentParser`: validate
   options; a bad one exits with status 2 and ONE readable line.
 - `prepare_out`: create the output folder.
 - `write_csv`, `write_markdown`, `write_config`: results.
 - `progress`, `add_quiet_option`: a flushed progress line on stderr, and ``--quiet``.
 - `saving_in`: the output folder's lock and the library's messages on stderr.
-- `run_stoppable`, `StopRequested`, `exit_with`: SIGINT/SIGTERM during a long run (the first stops at the next
-  save point, the second at once; status 128 + signal), for every script that saves as it goes.
+- `stop_on_signals`, `run_stoppable`, `StopRequested`, `exit_with`: SIGINT/SIGTERM from the script's first
+  line (before JAX is imported) through a long run (the first stops at the next save point, the second at
+  once; status 128 + signal), for every script that saves as it goes; `say`: a line through tqdm's writer.
 - `config_from`: a config dataclass from the flags ``ris_jax.cli`` generated for it.
 - `simulation_script`, `parse_simulation_args`, `run_simulation_experiment`: the options and the
   run of a simulation experiment (gap factor, stable learning: a
@@ -79,7 +81,11 @@ def unit_interval(text: str) -> float:
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """argparse with defaults shown in --help and errors as one `error:` line, status 2."""
+    """argparse with defaults shown in --help and errors as one `error:` line, status 2.
+
+    In a script started with ``start``, the help text it prints is also kept in
+    the help cache (``_help_cache``), which serves the next ``--help``.
+    """
 
     def __init__(self, *args: Any, **kwargs: Any):
         kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
@@ -87,6 +93,63 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         fail(f"{self.prog}: {message} (see --help)")
+
+    def print_help(self, file: Any = None) -> None:
+        text = self.format_help()
+        if _HELP_CACHE is not None:
+            with contextlib.suppress(OSError):
+                _HELP_CACHE.parent.mkdir(parents=True, exist_ok=True)
+                tmp = _HELP_CACHE.with_name(f".{_HELP_CACHE.name}.{os.getpid()}.tmp")
+                tmp.write_text(text)
+                tmp.replace(_HELP_CACHE)
+        self._print_message(text, file)
+
+
+_HELP_CACHE: Path | None = None
+
+
+def _help_cache(script: Path) -> Path:
+    """Where the ``--help`` text of ``script`` is cached: keyed by every source it is built from and the width.
+
+    The options are generated from the config dataclasses (``ris_jax.cli``), and
+    building them imports JAX (seconds); the text changes only with the sources
+    of the script, this module, ``ris_jax`` and ``envs``, and with the terminal
+    width argparse wraps to. Their SHA-256 is read without importing anything.
+    """
+    import hashlib
+    import importlib.util
+    import shutil
+
+    digest = hashlib.sha256(f"{sys.version}\n{shutil.get_terminal_size().columns}\n".encode())
+    files = [script, Path(__file__)]
+    for package in ("ris_jax", "envs"):
+        spec = importlib.util.find_spec(package)
+        for folder in spec.submodule_search_locations if spec and spec.submodule_search_locations else ():
+            files += sorted(Path(folder).rglob("*.py"))
+    for path in files:
+        digest.update(str(path).encode() + b"\0" + path.read_bytes())
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ris-jax" / "help"
+    return cache / f"{script.stem}-{digest.hexdigest()[:16]}.txt"
+
+
+def start(module: str) -> None:
+    """What every script does first, before it imports ``ris_jax`` (and so JAX, seconds): ``module`` its ``__name__``.
+
+    Run as ``__main__``: SIGINT and SIGTERM are handled from here on
+    (``stop_on_signals``), and ``--help`` prints the cached text of an earlier
+    ``--help`` of the same sources (``_help_cache``) without importing JAX.
+    Imported (tests), it does nothing.
+    """
+    global _HELP_CACHE
+    if module != "__main__":
+        return
+    stop_on_signals()
+    if "-h" in sys.argv[1:] or "--help" in sys.argv[1:]:
+        with contextlib.suppress(OSError):
+            _HELP_CACHE = _help_cache(Path(sys.argv[0]).resolve())
+            if _HELP_CACHE.exists():
+                sys.stdout.write(_HELP_CACHE.read_text())
+                raise SystemExit(0)
 
 
 def prepare_out(path: str | Path) -> Path:
@@ -167,14 +230,71 @@ class StopRequested(KeyboardInterrupt):
         self.signum = signum
 
 
-class _SignalFlag:
-    """``should_stop`` of the library: true once a first SIGINT/SIGTERM came (``signum``, else None)."""
+def say(message: str) -> None:
+    """One line on stderr through tqdm's writer, so that it does not break a progress bar."""
+    from tqdm import tqdm
 
-    def __init__(self) -> None:
+    tqdm.write(message, file=sys.stderr)
+    sys.stderr.flush()
+
+
+class _Stop:
+    """The SIGINT/SIGTERM handler of a script and what it knows: ``should_stop`` of the library.
+
+    Before ``running`` (JAX imported, options parsed) a signal ends the process at
+    once: nothing was computed. While running, the first turns ``should_stop()``
+    true (the library stops at its next save point) and the second stops now:
+    ``os._exit`` when the handler was installed for the whole process
+    (``stop_on_signals``), as an exception raised from a signal handler can be
+    swallowed (JAX's garbage-collection callback reports and drops it); else
+    ``StopRequested`` in the caller, which returns.
+    """
+
+    def __init__(self, script: str, exit_at_once: bool) -> None:
+        self.script, self.exit_at_once = script, exit_at_once
         self.signum: int | None = None
+        self.started = self.running = False
+        self.out: Path | None = None
+        self.unit = "chunk"
 
     def __call__(self) -> bool:
         return self.signum is not None
+
+    def stopped_now_text(self, name: str) -> str:
+        if not self.started:
+            return f"{self.script}: stopped by {name} before it started; nothing was computed"
+        if not self.running:
+            return f"{self.script}: stopped by {name} after its run; what it saved is in {self.out}"
+        return f"{self.script}: stopped by {name}; what was saved before is kept in {self.out}; run the same command to resume"
+
+    def on_signal(self, signum: int, frame: Any) -> None:
+        name = signal.Signals(signum).name
+        if not self.running or (self() and self.exit_at_once):
+            say(self.stopped_now_text(name))
+            os._exit(128 + signum)
+        if self():
+            raise StopRequested(signum)
+        self.signum = signum
+        say(f"{self.script}: {name}: stopping once the current {self.unit} is saved (send it again to stop now)")
+
+
+_PROCESS_STOP: _Stop | None = None
+
+
+def stop_on_signals() -> None:
+    """SIGINT and SIGTERM handled from now on, for the whole process (``_Stop``); from the main thread only.
+
+    ``start`` calls it first thing in every script, before ``ris_jax`` imports
+    JAX: a Ctrl-C during the seconds of that import is otherwise raised inside
+    JAX's callbacks, which drop it, and the run goes on. Without it (a script's
+    ``main`` called in-process, as the tests do) ``run_stoppable`` handles
+    signals for its own call.
+    """
+    global _PROCESS_STOP
+    if threading.current_thread() is threading.main_thread():
+        _PROCESS_STOP = _Stop(Path(sys.argv[0]).name, exit_at_once=True)
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, _PROCESS_STOP.on_signal)
 
 
 def run_stoppable(script: str, out: Path, body: Callable[[Callable[[], bool]], int], unit: str = "chunk") -> int:
@@ -182,48 +302,35 @@ def run_stoppable(script: str, out: Path, body: Callable[[Callable[[], bool]], i
 
     The first signal prints one line and turns ``should_stop()`` true: the library
     stops at its next save point (the current ``unit``, "chunk" or "program", once
-    saved) by raising ``ris_jax.grid.Stopped``. A second raises ``StopRequested`` in
-    the main thread, which stops at once: the library waits for results in short
-    sleeps, during which Python runs the handler. Either way one line says what is
-    kept in ``out`` and that the same command resumes. Handlers are set only from
-    the main thread (Python allows no other); elsewhere the defaults stay. The
+    saved; at once while compiling) by raising ``ris_jax.grid.Stopped``. A second
+    stops now (``_Stop``). Either way one line says what is kept in ``out`` and
+    that the same command resumes. In a script, the handler ``stop_on_signals``
+    installed is used; otherwise one is installed for this call, from the main
+    thread only (Python allows no other; elsewhere the defaults stay), and the
     previous handlers are restored on return.
     """
     from ris_jax import grid
 
-    flag = _SignalFlag()
-
-    def on_signal(signum: int, frame: Any) -> None:
-        if flag():
-            raise StopRequested(signum)
-        flag.signum = signum
-        name = signal.Signals(signum).name
-        print(
-            f"{script}: {name}: stopping once the current {unit} is saved (send it again to stop now)",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    handled = (signal.SIGINT, signal.SIGTERM) if threading.current_thread() is threading.main_thread() else ()
-    previous = {s: signal.signal(s, on_signal) for s in handled}
+    stop = _PROCESS_STOP or _Stop(script, exit_at_once=False)
+    stop.script, stop.out, stop.unit = script, out, unit
+    handled = (signal.SIGINT, signal.SIGTERM)
+    if _PROCESS_STOP is not None or threading.current_thread() is not threading.main_thread():
+        handled = ()
+    previous = {s: signal.signal(s, stop.on_signal) for s in handled}
+    stop.started = stop.running = True
     try:
-        return body(flag)
+        return body(stop)
     except StopRequested as err:
-        print(
-            f"{script}: stopped by {err}; what was saved before is kept in {out}; run the same command to resume",
-            file=sys.stderr,
-            flush=True,
-        )
+        say(stop.stopped_now_text(str(err)))
         return 128 + err.signum
     except grid.Stopped as err:
-        print(
-            f"{script}: stopped by {signal.Signals(flag.signum).name} after {err.unit} {err.done} of {err.total} of "
-            f"{err.name}; the finished {err.unit}s are saved in {out}; run the same command to resume",
-            file=sys.stderr,
-            flush=True,
+        say(
+            f"{script}: stopped by {signal.Signals(stop.signum).name} after {err.unit} {err.done} of {err.total} of "
+            f"{err.name}; the finished {err.unit}s are saved in {out}; run the same command to resume"
         )
-        return 128 + flag.signum
+        return 128 + stop.signum
     finally:
+        stop.running = False
         for s, handler in previous.items():
             signal.signal(s, handler)
 

@@ -37,8 +37,10 @@ from pathlib import Path
 
 import _common
 
-from ris_jax import cli, compare
-from ris_jax.errors import ConfigError
+_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+
+from ris_jax import cli, compare  # noqa: E402
+from ris_jax.errors import ConfigError  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

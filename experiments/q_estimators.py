@@ -24,9 +24,11 @@ import time
 
 import _common
 
-from ris_jax import cli
-from ris_jax.config import config_to_dict
-from ris_jax.paper import q_estimators as experiment
+_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+
+from ris_jax import cli  # noqa: E402
+from ris_jax.config import config_to_dict  # noqa: E402
+from ris_jax.paper import q_estimators as experiment  # noqa: E402
 
 DEFAULTS = experiment.QEstimatorConfig()
 

@@ -19,8 +19,10 @@ from pathlib import Path
 
 import _common
 
-from ris_jax import cli
-from ris_jax.paper.regime_map import RegimeMapConfig
+_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+
+from ris_jax import cli  # noqa: E402
+from ris_jax.paper.regime_map import RegimeMapConfig  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -15,7 +15,9 @@ into ``--out``; run again, it resumes from what it saved.
 
 import _common
 
-from ris_jax.paper.stable_learning import EXPERIMENT
+_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+
+from ris_jax.paper.stable_learning import EXPERIMENT  # noqa: E402
 
 parse_args, main = _common.simulation_script(EXPERIMENT, __doc__)
 

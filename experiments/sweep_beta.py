@@ -21,10 +21,12 @@ from pathlib import Path
 
 import _common
 
-from ris_jax import cli
-from ris_jax.config import ConfigError, TrainConfig
-from ris_jax.progress import ChunkProgress, messages_to_stderr
-from ris_jax.sweep import DEFAULT_SWEEP, SweepSpec
+_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+
+from ris_jax import cli  # noqa: E402
+from ris_jax.config import ConfigError, TrainConfig  # noqa: E402
+from ris_jax.progress import ChunkProgress, messages_to_stderr  # noqa: E402
+from ris_jax.sweep import DEFAULT_SWEEP, SweepSpec  # noqa: E402
 
 # What this script writes into --out besides the sweep's own files (ris_jax.sweep); --fresh removes them too.
 REPORT_FILES = (
@@ -121,7 +123,7 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
     import jax
 
     from ris_jax import grid as grid_lib
-    from ris_jax import live, provenance, report
+    from ris_jax import live, provenance
     from ris_jax.sweep import config_to_dict, run_sweep, save_json
 
     # Sinks are made before anything compiles, so that a missing extra fails at once.
@@ -163,6 +165,8 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
         bar.close()
         for sink in sinks:
             sink.close()
+
+    from ris_jax import report  # after the run: it imports SciPy (seconds), during which a stop would wait
 
     rows = report.summary_rows(spec.config.env, results, spec.config.env_steps, wall)
     report.write_csv(out / "summary.csv", rows, report.SUMMARY_COLUMNS)

@@ -40,6 +40,7 @@ import functools
 import itertools
 import math
 import numbers
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -359,6 +360,36 @@ def wait_interruptibly(tree: Any) -> None:
             time.sleep(_POLL_S)
 
 
+def compute_interruptibly(work: Callable[[], Any], should_stop: Callable[[], bool] | None, stopped: Stopped) -> Any:
+    """``work()`` (a compilation: tracing and XLA) in a worker thread, the main thread waiting in short joins.
+
+    XLA compiles in one C++ call, during which the calling thread runs no signal
+    handler; a compilation can take minutes. Waiting for it here instead, the
+    caller's handler runs at once, and when ``should_stop()`` turns true the
+    wait ends by raising ``stopped`` (the compilation is abandoned to its daemon
+    thread; it computes nothing that needs saving). The worker thread does not
+    see thread-local JAX contexts of the caller (``with jax.enable_x64()``);
+    global configuration (``jax.config.update``) it does.
+    """
+    outcome: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            outcome["value"] = work()
+        except BaseException as err:  # noqa: BLE001  (re-raised in the caller's thread)
+            outcome["error"] = err
+
+    thread = threading.Thread(target=target, name=f"compile {stopped.name}", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(_POLL_S)
+        if should_stop is not None and should_stop():
+            raise stopped
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
 class GridRun:
     """The runs of one grid, driven chunk by chunk from the host.
 
@@ -368,8 +399,10 @@ class GridRun:
     states are saved (``store.Checkpoints``) at the end of every segment and
     by ``save()``.
 
-    ``GridRun(grid, out_dir, name, on_chunk=...)`` restores the last saved
-    states (or initialises them) and compiles; ``advance(until, should_stop)``
+    ``GridRun(grid, out_dir, name, on_chunk=..., should_stop=...)`` restores
+    the last saved states (or initialises them) and compiles, raising
+    ``Stopped`` as soon as ``should_stop()`` turns true meanwhile
+    (``compute_interruptibly``); ``advance(until, should_stop)``
     runs chunks; ``result()`` is the per-run metrics once every chunk is done.
     """
 
@@ -380,6 +413,7 @@ class GridRun:
         name: str = "grid",
         *,
         on_chunk: Callable[[Progress], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
         devices: Sequence[Any] | None = None,
     ):
         if grid.segments is None:
@@ -388,34 +422,40 @@ class GridRun:
         self.grid, self.name, self.total = grid, name, grid.config.num_logs
         self.on_chunk = on_chunk or (lambda progress: None)
         self.devices = tuple(jax.devices() if devices is None else devices)
-        self.program, inputs = grid_program(grid, self.devices)
-        self.padded_runs = int(inputs[0].shape[0])
         self.out_dir = None if out_dir is None else Path(out_dir)
         self.fingerprint = store.fingerprint_text({**grid.fingerprint(), "name": name})
         self.checkpoints = None if out_dir is None else store.Checkpoints(self.out_dir, name, self.fingerprint)
-        restored = None
-        if self.checkpoints is not None:
-            restored = self.checkpoints.load(
-                jax.eval_shape(self.program.init, *inputs),
-                padded_runs=self.padded_runs,
-                num_chunks=self.total,
-                updates_per_chunk=self.program.updates_per_chunk,
-            )
-        if restored is None:
-            self.done, self.state, history = 0, self.program.init(*inputs), {}
-        else:
-            self.done, state, history = restored
-            self.state = jax.device_put(state, self.program.sharding)
+        # Tracing, the small programs of the inputs, the restore and the init compile take seconds: interruptible.
+        prepared = compute_interruptibly(self._prepare, should_stop, Stopped(name, 0, self.total))
+        self.program, self.padded_runs, self.done, self.state, history = prepared
         self.saved = self.done
         # Per-chunk metrics [padded_runs, chunks, ...] read so far (the restored ones first).
         self._history: list[dict[str, np.ndarray]] = [history] if history else []
         self._pending: list[tuple[int, Any]] = []  # chunks dispatched, their metrics not read yet
         self.columns = run_columns(grid)
         self._report("ready", history=self._known())
-        self._executable = _chunk_executable(grid.config, self.devices, self.padded_runs)
-        jax.block_until_ready(self.state)
+        compile_chunk = functools.partial(_chunk_executable, grid.config, self.devices, self.padded_runs)
+        self._executable = compute_interruptibly(compile_chunk, should_stop, Stopped(name, self.done, self.total))
+        wait_interruptibly(self.state)
         self._clock = time.perf_counter()
         self._report("compiled", seconds=self._clock - started)
+
+    def _prepare(self) -> tuple[GridProgram, int, int, Any, dict[str, np.ndarray]]:
+        """``(program, padded runs, chunks done, states, metrics so far)``: the saved ones, or initialised."""
+        program, inputs = grid_program(self.grid, self.devices)
+        padded_runs = int(inputs[0].shape[0])
+        restored = None
+        if self.checkpoints is not None:
+            restored = self.checkpoints.load(
+                jax.eval_shape(program.init, *inputs),
+                padded_runs=padded_runs,
+                num_chunks=self.total,
+                updates_per_chunk=program.updates_per_chunk,
+            )
+        if restored is None:
+            return program, padded_runs, 0, program.init(*inputs), {}
+        done, state, history = restored
+        return program, padded_runs, done, jax.device_put(state, program.sharding), history
 
     def _report(self, event: str, **fields: Any) -> None:
         self.on_chunk(Progress(self.name, event, self.done, self.total, self.columns, **fields))
@@ -522,13 +562,13 @@ def run_segments(
     ``devices`` unused: the default device).
     ``on_chunk(Progress)`` is
     called once the states are ready, once compiled, after every chunk (with
-    its metrics) and when finished. ``should_stop()``, asked after every
-    chunk, stops the run by raising ``Stopped`` once the chunks finished so far
+    its metrics) and when finished. ``should_stop()``, asked while it compiles
+    and after every chunk, stops the run by raising ``Stopped`` once the chunks finished so far
     are saved.
     """
     if grid.segments is None:
         return _run_whole(grid, name, on_chunk or (lambda progress: None))
-    run = GridRun(grid, out_dir, name, on_chunk=on_chunk, devices=devices)
+    run = GridRun(grid, out_dir, name, on_chunk=on_chunk, should_stop=should_stop, devices=devices)
     run.advance(should_stop=should_stop)
     return run.result()
 

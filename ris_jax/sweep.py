@@ -231,7 +231,9 @@ def run_sweep(
     them all), at the price of holding every algorithm's run states at once.
     ``on_chunk`` gets each algorithm's ``grid.Progress`` (its ``name`` is the
     algorithm). When ``should_stop()`` turns true after a chunk, every
-    unfinished algorithm's states are saved and ``grid.Stopped`` is raised.
+    unfinished algorithm's states are saved and ``grid.Stopped`` is raised;
+    while an algorithm compiles, ``grid.Stopped`` is raised at once (nothing
+    has run since the last save).
     """
     if out_dir is None:
         return _run_algorithms(spec, None, on_chunk, should_stop, devices)
@@ -252,7 +254,7 @@ def _run_algorithms(spec, out, on_chunk, should_stop, devices) -> dict[str, dict
         grid = spec.grid(algo)
         result = None if out is None else grid_lib.finished_result(grid, out, algo)
         if result is None:
-            runs[algo] = grid_lib.GridRun(grid, out, algo, on_chunk=on_chunk, devices=devices)
+            runs[algo] = grid_lib.GridRun(grid, out, algo, on_chunk=on_chunk, should_stop=should_stop, devices=devices)
         else:
             results[algo] = result
             if on_chunk:

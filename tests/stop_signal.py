@@ -1,9 +1,9 @@
-"""Runs an experiment script in a subprocess and sends it a real signal once a file it writes appears; a
-``should_stop`` that asks for a stop after a given number of units.
+"""Runs an experiment script in a subprocess and sends it a real signal once it is ready (a file it writes
+appears, a time has passed); a ``should_stop`` that asks for a stop after a given number of units.
 
 Shared by the tests of the scripts' signal handling (``experiments/_common.run_stoppable``) and of resuming:
-``tests/test_compare.py``, ``tests/test_paper_experiments.py``, ``tests/test_q_estimators_resume.py`` and
-``tests/test_variance_vs_beta_resume.py``.
+``tests/test_compare.py``, ``tests/test_paper_experiments.py``, ``tests/test_sweep.py``,
+``tests/test_q_estimators_resume.py`` and ``tests/test_variance_vs_beta_resume.py``.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import signal
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -36,29 +37,39 @@ def subprocess_env(cache: Path | None = None) -> dict[str, str]:
     return env
 
 
-def signal_once_written(
-    command: list[str], ready: Path, sig: signal.Signals, env: dict[str, str], timeout_s: float = 300.0
-) -> tuple[int, str]:
-    """``(exit status, stderr)`` of ``command``, sent ``sig`` as soon as the file ``ready`` exists.
+def signal_when(
+    command: list[str], ready: Callable[[], bool], sig: signal.Signals, env: dict[str, str], timeout_s: float = 300.0
+) -> tuple[int, str, float]:
+    """``(exit status, stderr, seconds from the signal to the exit)`` of ``command``, sent ``sig`` once ``ready()``.
 
     Fails (AssertionError with the script's stderr) if the script ends before
-    ``ready`` appears, or ``ready`` does not appear within ``timeout_s``.
+    ``ready()``, or ``ready()`` is not true within ``timeout_s``.
     """
     with tempfile.TemporaryFile("w+") as err:  # a file, not a pipe: a full pipe would block the script
         proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=err, text=True)
         try:
             deadline = time.monotonic() + timeout_s
-            while not ready.exists() and proc.poll() is None and time.monotonic() < deadline:
+            while not ready() and proc.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.005)
-            running = proc.poll() is None
-            if running and ready.exists():
+            running = proc.poll() is None and ready()
+            sent = time.monotonic()
+            if running:
                 proc.send_signal(sig)
             proc.wait(timeout=timeout_s)
+            seconds = time.monotonic() - sent
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
         err.seek(0)
         stderr = err.read()
-    assert running and ready.exists(), f"{ready.name} did not appear while the script ran:\n{stderr}"
-    return proc.returncode, stderr
+    assert running, f"the script ended, or was not ready within {timeout_s} s:\n{stderr}"
+    return proc.returncode, stderr, seconds
+
+
+def signal_once_written(
+    command: list[str], ready: Path, sig: signal.Signals, env: dict[str, str], timeout_s: float = 300.0
+) -> tuple[int, str]:
+    """``(exit status, stderr)`` of ``command``, sent ``sig`` as soon as the file ``ready`` exists (``signal_when``)."""
+    status, stderr, _ = signal_when(command, ready.exists, sig, env, timeout_s)
+    return status, stderr

@@ -30,6 +30,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+import stop_signal
 import sweep_beta
 
 from ris_jax import grid as grid_lib
@@ -316,6 +317,52 @@ def test_sigint_or_sigterm_stops_after_the_current_chunk_and_the_same_command_re
     assert f"resuming after chunk {saved} of {SEGMENTS}" in capsys.readouterr().err
     _assert_same_arrays(_load(tmp_path / RUNS_FILE), _load(reference / RUNS_FILE))
     assert _summary_without_wall(tmp_path / "summary.csv") == _summary_without_wall(reference / "summary.csv")
+
+
+def _command(out: Path, *options: str) -> list[str]:
+    return [sys.executable, str(ROOT / "experiments" / "sweep_beta.py"), *REFERENCE, *options, "--out", str(out)]
+
+
+def test_sigint_in_the_first_second_stops_at_once(tmp_path):
+    """Ctrl-C 0.5 s after launch, while the script imports JAX: the script's handler, set before that import,
+    ends it at once (nothing ran yet) instead of JAX's callbacks dropping the KeyboardInterrupt."""
+    out = tmp_path / "out"
+    launched = time.monotonic()
+    ready = lambda: time.monotonic() - launched >= 0.5  # noqa: E731
+    status, err, seconds = stop_signal.signal_when(_command(out), ready, signal.SIGINT, stop_signal.subprocess_env())
+    assert status == 130 and seconds < 2.0, (seconds, err)
+    assert err.strip() == "sweep_beta.py: stopped by SIGINT before it started; nothing was computed"
+    assert not out.exists()
+
+
+def test_sigint_while_compiling_stops_within_seconds(tmp_path):
+    """Ctrl-C once the sweep has claimed its folder, i.e. while it traces and compiles: the compilation runs in
+    a worker thread (``grid.compute_interruptibly``), so the stop does not wait for XLA."""
+    out = tmp_path / "out"
+    command = [arg for arg in _command(out) if arg != "--quiet"]  # the bar's "compiled in" line shows when
+    status, err, seconds = stop_signal.signal_when(
+        command, (out / "sweep_spec.json").exists, signal.SIGINT, stop_signal.subprocess_env()
+    )
+    assert status == 130 and seconds < 3.0, (seconds, err)
+    assert "compiled in" not in err and "Traceback" not in err, err
+    assert f"stopped by SIGINT after chunk 0 of {SEGMENTS} of {ALGO}" in err
+    assert not (out / PROGRESS_FILE).exists() and not (out / RUNS_FILE).exists()
+
+
+def test_sigint_mid_run_stops_within_seconds_and_the_same_command_resumes(reference, tmp_path, capsys):
+    """Ctrl-C to the command's process once a chunk is saved; resumed in this process, the results are the
+    uninterrupted run's."""
+    out = tmp_path / "out"
+    status, err, seconds = stop_signal.signal_when(
+        _command(out), lambda: _segments_saved(out) >= 1, signal.SIGINT, stop_signal.subprocess_env()
+    )
+    assert status == 130 and seconds < 3.0, (seconds, err)
+    assert "SIGINT: stopping once the current chunk is saved" in err and "Traceback" not in err, err
+    saved = _segments_saved(out)
+    assert 1 <= saved < SEGMENTS and not (out / RUNS_FILE).exists()
+    assert sweep_beta.main([*REFERENCE, "--out", str(out)]) == 0
+    assert f"resuming after chunk {saved} of {SEGMENTS}" in capsys.readouterr().err
+    _assert_same_arrays(_load(out / RUNS_FILE), _load(reference / RUNS_FILE))
 
 
 def test_sigkilled_command_restarted_equals_the_uninterrupted_run(reference, tmp_path):
