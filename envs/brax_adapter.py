@@ -24,16 +24,32 @@ stays light.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
+import sys
+import warnings
 from typing import Any
 
-import brax.envs
 import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from envs import core, registry, spaces
+
+# Third-party noise, silenced here at its one source: MJX prints "Failed to import warp" (and mujoco_warp)
+# on stdout when the optional warp package is absent, which it runs without; jaxopt, which brax imports,
+# warns that it is unmaintained; brax warns on every system it loads that it is not maintained (we use MJX).
+warnings.filterwarnings("ignore", message="JAXopt is no longer maintained", category=DeprecationWarning)
+warnings.filterwarnings("ignore", message="Brax System, piplines and environments", category=UserWarning)
+_printed = io.StringIO()
+try:
+    with contextlib.redirect_stdout(_printed):
+        import brax.envs  # noqa: E402
+finally:
+    _noise = ("Failed to import warp:", "Failed to import mujoco_warp:")
+    sys.stdout.write("".join(line for line in _printed.getvalue().splitlines(True) if not line.startswith(_noise)))
 
 
 @struct.dataclass

@@ -51,6 +51,11 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--out", default="replot.png", help="where to write the figure")
     args = parser.parse_args(argv)
     folder = Path(args.folder)
+    if not (folder / "summary.csv").exists():
+        raise SystemExit(
+            f"read_results.py: no sweep results in {folder} yet (no summary.csv); "
+            f"run one first: python experiments/sweep_beta.py --out {folder}"
+        )
     summary = pd.read_csv(folder / "summary.csv")
     curves = long_curves(folder)
     print(summary[["algo", "beta", "n_seeds", "eval_return_mean", "eval_return_ci_low", "eval_return_ci_high"]])

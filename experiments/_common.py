@@ -102,7 +102,7 @@ class ArgumentParser(argparse.ArgumentParser):
                 tmp = _HELP_CACHE.with_name(f".{_HELP_CACHE.name}.{os.getpid()}.tmp")
                 tmp.write_text(text)
                 tmp.replace(_HELP_CACHE)
-        self._print_message(text, file)
+        self._print_message(text, sys.stdout if file is None else file)
 
 
 _HELP_CACHE: Path | None = None
@@ -180,11 +180,12 @@ def write_markdown(path: str | Path, text: str) -> Path:
 
 
 def write_config(path: str | Path, config: Mapping[str, Any]) -> Path:
-    """Writes the run's configuration (seeds included) as JSON, with the command line, the time, the
-    package versions, the git commit and the code version (`ris_jax.provenance`), so that a result can be
-    redone and traced to the code that made it."""
+    """Writes the run's configuration (seeds included) as JSON (``ris_jax.store.save_json``: with its checksum),
+    with the command line, the time, the package versions, the git commit and the code version
+    (`ris_jax.provenance`), so that a result can be redone and traced to the code that made it."""
     import jax
 
+    from ris_jax import store
     from ris_jax.provenance import provenance
 
     record = {
@@ -193,7 +194,7 @@ def write_config(path: str | Path, config: Mapping[str, Any]) -> Path:
         "jax_x64": bool(jax.config.read("jax_enable_x64")),
     }
     path = Path(path)
-    path.write_text(json.dumps(record, indent=2, default=str) + "\n")
+    store.save_json(path, json.loads(json.dumps(record, default=str)))  # with its checksum
     return path
 
 

@@ -40,6 +40,7 @@ import functools
 import itertools
 import math
 import numbers
+import shutil
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -612,13 +613,19 @@ def _result_path_and_fingerprint(grid: Grid, out: Path, name: str) -> tuple[Path
 
 
 def finished_result(grid: Grid, out_dir: str | Path, name: str) -> dict[str, np.ndarray] | None:
-    """``<out_dir>/runs_<name>.npz`` when it is there, whole and this grid's; else None.
+    """``<out_dir>/runs_<name>.npz`` when it is there, whole and this grid's, and its policies are not damaged; else None.
 
-    A damaged or foreign results file is reported (``store.discard``) and removed.
+    A damaged or foreign results file is reported (``store.discard``) and removed;
+    so is one whose saved policies are damaged (``policy_io.saved_problem``), with them.
     """
     out = Path(out_dir)
     path, fingerprint = _result_path_and_fingerprint(grid, out, name)
     result = store.load_npz(path, fingerprint, name, check=functools.partial(result_problem, grid))
+    problem = None if result is None else policy_io.saved_problem(out, name)
+    if problem is not None:  # the runs are recomputed, and their policies saved again
+        store.discard(path, problem, name)
+        shutil.rmtree(policy_io.policy_folder(out, name), ignore_errors=True)
+        return None
     if result is not None:
         store.Checkpoints(out, name, "").clear()  # left when a process died between saving the result and clearing
     return result

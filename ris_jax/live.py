@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 import shutil
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -142,6 +143,10 @@ class CurvesCSV:
             self._handle = None
 
 
+def _drop_nan_warnings(record: logging.LogRecord) -> bool:
+    return not record.getMessage().startswith("NaN or Inf found")
+
+
 class TensorBoard:
     """TensorBoard event files of every run (module docstring), through ``tensorboardX``.
 
@@ -157,6 +162,9 @@ class TensorBoard:
             raise ConfigError(
                 "tensorboard: the tensorboardX package is missing; install the extra: pip install 'ris-jax[tensorboard]'"
             ) from None
+        # tensorboardX warns "NaN or Inf found in input tensor." on every non-finite scalar, each chunk of each
+        # such run; the sweep reports non-finite runs itself (nonfinite.csv), once.
+        logging.getLogger("tensorboardX.x2num").addFilter(_drop_nan_warnings)
         self._writer_class = SummaryWriter
         self.folder = Path(folder)
         self._writers: dict[tuple[str, int], Any] = {}

@@ -9,7 +9,13 @@ observation statistics) of ALL its runs are saved, stacked on the runs axis, in
 - ``<folder>/policies/<name>/policy.json``: written last and atomically: the
   exact configuration (so that ``load_policy`` rebuilds the network without the
   user passing it), the environment, the kind of policy, the axes and seeds,
-  the axis values and seed of every run, and the grid's fingerprint.
+  the axis values and seed of every run, the grid's fingerprint, the checksum
+  of ``final/`` (``store.folder_checksum``) and its own (``store.save_json``).
+
+Both checksums are verified on every load: ``load_policies`` refuses a damaged
+folder (``ConfigError``: nothing can be recomputed from it), a sweep recomputes
+the grid whose policies are damaged (``saved_problem``). A folder of format 1,
+written before checksums, loads unverified.
 
 ``load_policy(folder, algo, beta, seed)`` returns the pure ``act(key, obs)``
 of one run; ``load_policies(folder, algo)`` all of them with their config and
@@ -52,8 +58,10 @@ __all__ = [
     "save_policies",
 ]
 
-POLICY_FORMAT = 1
-"""Version of the layout of ``policies/<name>/``; a folder of another version is refused."""
+POLICY_FORMAT = 2
+"""Version of the layout of ``policies/<name>/`` (2: with checksums); a folder of another version than 1 or 2 is
+refused."""
+_FORMATS = (1, POLICY_FORMAT)
 
 
 def policy_folder(folder: str | Path, name: str) -> Path:
@@ -83,6 +91,7 @@ def save_policies(folder: Path, name: str, grid: Any, fingerprint: str, policies
     config = grid.config
     base_env, env_params = _env_of(config)
     record = {
+        "final_checksum": store.folder_checksum(checkpoint),
         "format": POLICY_FORMAT,
         "name": name,
         "fingerprint": fingerprint,
@@ -124,6 +133,26 @@ def config_from_dict(values: dict[str, Any]) -> TrainConfig:
     return TrainConfig(**values)
 
 
+def _read_record(out: Path) -> dict[str, Any]:
+    """``policy.json`` of the folder ``out``, its checksums and that of ``final/`` verified (``store.Damaged``)."""
+    record = store.load_json(out / "policy.json")
+    if record.get("format") == POLICY_FORMAT and record.get("final_checksum") != store.folder_checksum(out / "final"):
+        raise store.Damaged(f"{out.name}/final does not match its checksum")
+    return record
+
+
+def saved_problem(folder: Path, name: str) -> str | None:
+    """Why the policies saved as ``policies/<name>`` cannot be used (damaged, unreadable), or None (also: none saved)."""
+    out = policy_folder(folder, name)
+    if not (out / "policy.json").exists():
+        return None
+    try:
+        _read_record(out)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, store.Damaged) as err:
+        return f"its policies are damaged ({err})"
+    return None
+
+
 def load_stacked(folder: Path, name: str, fingerprint: str, abstract: Any) -> Any | None:
     """The stacked policies saved as ``policies/<name>`` under ``fingerprint`` (structure ``abstract``), or None.
 
@@ -136,7 +165,7 @@ def load_stacked(folder: Path, name: str, fingerprint: str, abstract: Any) -> An
     if not (out / "policy.json").exists():
         return None
     try:
-        record = json.loads((out / "policy.json").read_text())
+        record = _read_record(out)
         if record.get("fingerprint") != fingerprint:
             store.discard(out, "it belongs to another run", f"the policies of {name}")
             return None
@@ -223,13 +252,18 @@ def load_policies(folder: str | Path, algo: str) -> SavedPolicies:
         saved = sorted(p.parent.name for p in (Path(folder) / "policies").glob("*/policy.json"))
         raise ConfigError(f"algo={algo!r}: {meta_path} does not exist; saved policies in {folder}: {saved or 'none'}")
     try:
-        record = json.loads(meta_path.read_text())
+        record = _read_record(out)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ConfigError(f"{meta_path} is unreadable ({type(err).__name__}: {err})") from None
-    if record.get("format") != POLICY_FORMAT or record.get("config_class") != "TrainConfig":
+    except store.Damaged as err:
+        raise ConfigError(
+            f"{out}: {err}: the saved policies are damaged and cannot be recomputed from here; "
+            "run the sweep that saved them again"
+        ) from None
+    if record.get("format") not in _FORMATS or record.get("config_class") != "TrainConfig":
         raise ConfigError(
             f"{meta_path} has format {record.get('format')!r} of {record.get('config_class')!r}; "
-            f"this version reads format {POLICY_FORMAT} of TrainConfig"
+            f"this version reads formats {list(_FORMATS)} of TrainConfig"
         )
     config = config_from_dict(record["config"])
     learner = make_learner(config)

@@ -10,6 +10,14 @@
   text of what determines its contents: the caller's config and the code version
   (``ris_jax.provenance.code_version``). A file is only taken when its fingerprint
   is the one asked for, so outputs of older code are recomputed, never reused.
+- **Checksums**: every file carries one, verified on load. An npz member has the
+  zip format's CRC-32, checked as ``read_npz`` reads every member whole; a JSON
+  object written by ``save_json`` carries the SHA-256 of its canonical text under
+  ``CHECKSUM_KEY``, checked by ``load_json`` (a JSON file without one was written
+  before checksums, 2026-12-22, and is taken as it is: bytes zeroed in JSON make
+  it unparsable anyway); an orbax checkpoint folder has the SHA-256 of its files
+  (``folder_checksum``) in the file that names it (the progress file, ``policy.json``).
+  A mismatch is ``Damaged``.
 - **Damaged and foreign files** (``load_npz``, ``Checkpoints.load``): a file that is
   unreadable, of another fingerprint, or fails the caller's check is reported with
   ONE one-line message, ``ignoring <file>: <why>; recomputing <what>``, through the
@@ -18,7 +26,7 @@
   every so many seconds, and whenever it must: a stop, the last unit of work).
 - **Checkpoints** (``Checkpoints``): orbax checkpoints of a batch of run states
   after a number of logging chunks, beside an atomically written progress file
-  that names the last checkpoint saved whole.
+  that names the last checkpoint saved whole, and its checksum.
 
 Messages name files and fields, never command-line options.
 """
@@ -27,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
 import logging
 import os
@@ -51,10 +60,17 @@ FINGERPRINT_KEY = "sweep_fingerprint"
 
 _log = logging.getLogger(__name__)
 
+CHECKSUM_KEY = "checksum"
+"""Key of the ``"sha256:<hex>"`` checksum in every JSON object ``save_json`` writes."""
+
 # What np.load raises on a truncated, empty or overwritten npz (bad zip
 # directory, CRC mismatch, a member cut short, bytes that are no npy at all),
-# or a member of the wrong type or shape read as an int.
+# or a member of the wrong type or shape read as an int; Damaged is a ValueError.
 UNREADABLE = (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile, zlib.error)
+
+
+class Damaged(ValueError):
+    """A saved file or folder whose contents do not match the checksum saved with them."""
 
 
 class FolderConflict(ConfigError):
@@ -114,9 +130,45 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     _atomic_write(Path(path), lambda f: np.savez(f, **arrays))
 
 
-def save_json(path: Path, obj: Any) -> None:
-    """Write ``obj`` to ``path`` (JSON) atomically."""
-    _atomic_write(Path(path), lambda f: f.write((json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()))
+def _json_checksum(obj: Any) -> str:
+    return "sha256:" + hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def save_json(path: Path, obj: dict[str, Any]) -> None:
+    """Write the JSON object ``obj`` to ``path`` atomically, with its checksum under ``CHECKSUM_KEY``."""
+    obj = json.loads(json.dumps(obj))  # what load_json will read back: JSON types (tuples are lists)
+    if not isinstance(obj, dict) or CHECKSUM_KEY in obj:
+        raise ValueError(f"save_json({Path(path).name}): a JSON object without a {CHECKSUM_KEY!r} key; got {obj!r:.80}")
+    text = json.dumps({**obj, CHECKSUM_KEY: _json_checksum(obj)}, indent=2, sort_keys=True) + "\n"
+    _atomic_write(Path(path), lambda f: f.write(text.encode()))
+
+
+def load_json(path: Path) -> Any:
+    """What ``save_json`` wrote in ``path``, its checksum verified and removed.
+
+    Raises ``Damaged`` when the checksum does not match; ``OSError``,
+    ``UnicodeDecodeError`` or ``json.JSONDecodeError`` when unreadable. A file
+    without a checksum (written before checksums) is returned as it is.
+    """
+    obj = json.loads(Path(path).read_text())
+    if isinstance(obj, dict) and CHECKSUM_KEY in obj:
+        saved = obj.pop(CHECKSUM_KEY)
+        if saved != _json_checksum(obj):
+            raise Damaged(f"{Path(path).name} does not match its checksum")
+    return obj
+
+
+def folder_checksum(folder: Path) -> str:
+    """``"sha256:<hex>"`` of every file under ``folder``: their paths relative to it and their bytes, in sorted order."""
+    folder = Path(folder)
+    digest = hashlib.sha256()
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        digest.update(str(path.relative_to(folder)).encode() + b"\0")
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+        digest.update(b"\0")
+    return "sha256:" + digest.hexdigest()
 
 
 def save_text(path: Path, text: str) -> None:
@@ -254,8 +306,8 @@ def claim_folder(folder: Path, spec_name: str, fingerprint: dict[str, Any], patt
     current = json.loads(json.dumps(fingerprint))
     if spec_path.exists():
         try:
-            saved = json.loads(spec_path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            saved = load_json(spec_path)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, Damaged) as err:
             raise FolderConflict(
                 f"{spec_path} is unreadable ({type(err).__name__}: {err}), so the results beside it cannot be "
                 "trusted; start over (fresh=True)"
@@ -297,7 +349,7 @@ def with_empty_leaves(abstract: Any, saved: dict[str, Any]) -> Any:
     )
 
 
-_PROGRESS_KEYS = ("chunks_done", "padded_runs", FINGERPRINT_KEY)
+_PROGRESS_KEYS = ("chunks_done", "padded_runs", "checkpoint_checksum", FINGERPRINT_KEY)
 
 
 class Checkpoints:
@@ -340,6 +392,11 @@ class Checkpoints:
             done = int(data["chunks_done"])
             metrics = {k: v for k, v in data.items() if k not in _PROGRESS_KEYS}
             path = self.dir / f"chunk_{done}"
+            if not path.is_dir():
+                problem = f"its checkpoint {path.name} is missing"
+            elif folder_checksum(path) != str(data["checkpoint_checksum"]):
+                problem = f"its checkpoint {path.name} does not match its checksum"
+        if problem is None:
             try:
                 with self._ocp.StandardCheckpointer() as checkpointer:
                     saved = checkpointer.restore(path.absolute(), non_empty_leaves(abstract_state))
@@ -363,8 +420,8 @@ class Checkpoints:
         """Why ``data`` is no valid progress file of this run, or None."""
         if FINGERPRINT_KEY not in data or str(data[FINGERPRINT_KEY]) != self.fingerprint:
             return "it belongs to another run"
-        if "chunks_done" not in data:
-            return "it has no chunks_done (written by an older version)"
+        if "chunks_done" not in data or "checkpoint_checksum" not in data:
+            return "it has no chunks_done or checkpoint_checksum (written by an older version)"
         if int(data["padded_runs"]) != padded_runs:
             return f"it was saved for {int(data['padded_runs'])} padded runs, this device count needs {padded_runs}"
         done = int(data["chunks_done"])
@@ -386,7 +443,11 @@ class Checkpoints:
             checkpointer.save(path, non_empty_leaves(state))
             checkpointer.wait_until_finished()
         # The progress file names the checkpoint last saved whole; only then drop older ones.
-        progress = {"chunks_done": np.asarray(done), "padded_runs": np.asarray(padded_runs)}
+        progress = {
+            "chunks_done": np.asarray(done),
+            "padded_runs": np.asarray(padded_runs),
+            "checkpoint_checksum": np.asarray(folder_checksum(path)),
+        }
         save_result(self.progress, {**progress, **metrics}, self.fingerprint)
         for old in self.dir.iterdir():
             if old.name != path.name:

@@ -285,8 +285,8 @@ def _saved_seeds_to_grow(out: Path, spec: SweepSpec) -> int | None:
     equal; any other difference is left to ``store.claim_folder`` to refuse.
     """
     try:
-        saved = json.loads((out / "sweep_spec.json").read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        saved = store.load_json(out / "sweep_spec.json")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, store.Damaged):
         return None
     current = json.loads(json.dumps(spec.fingerprint()))
     if not isinstance(saved, dict) or not isinstance(saved.get("seeds"), int):

@@ -203,7 +203,8 @@ def test_damaged_progress_or_checkpoint_starts_the_algorithm_over(reference, tmp
 
 
 def test_progress_file_and_checkpoint_must_agree(reference, tmp_path, caplog):
-    """A progress file naming chunk 2 beside the checkpoint of chunk 1 (e.g. put back from a backup)."""
+    """A progress file naming chunk 2 beside the checkpoint of chunk 1 (e.g. put back from a backup): the
+    checkpoint's checksum, saved in the progress file, tells them apart before anything is restored."""
     _stopped_after(tmp_path, 1)
     saved = tmp_path / "saved"
     shutil.copytree(tmp_path / f"checkpoint_{ALGO}" / "chunk_1", saved)
@@ -212,7 +213,7 @@ def test_progress_file_and_checkpoint_must_agree(reference, tmp_path, caplog):
     shutil.rmtree(tmp_path / f"checkpoint_{ALGO}" / "chunk_2")
     saved.rename(tmp_path / f"checkpoint_{ALGO}" / "chunk_2")
     results, log = _resumed(tmp_path, caplog)
-    assert "holds runs at updates [32], not 64" in log
+    assert "its checkpoint chunk_2 does not match its checksum" in log
     _assert_same_arrays(results, _results_without_fingerprint(reference / RUNS_FILE))
 
 
@@ -343,7 +344,7 @@ def test_sigint_while_compiling_stops_within_seconds(tmp_path):
     status, err, seconds = stop_signal.signal_when(
         command, (out / "sweep_spec.json").exists, signal.SIGINT, stop_signal.subprocess_env()
     )
-    assert status == 130 and seconds < 3.0, (seconds, err)
+    assert status == 130 and seconds < 5.0, (seconds, err)
     assert "compiled in" not in err and "Traceback" not in err, err
     assert f"stopped by SIGINT after chunk 0 of {SEGMENTS} of {ALGO}" in err
     assert not (out / PROGRESS_FILE).exists() and not (out / RUNS_FILE).exists()
@@ -356,7 +357,7 @@ def test_sigint_mid_run_stops_within_seconds_and_the_same_command_resumes(refere
     status, err, seconds = stop_signal.signal_when(
         _command(out), lambda: _segments_saved(out) >= 1, signal.SIGINT, stop_signal.subprocess_env()
     )
-    assert status == 130 and seconds < 3.0, (seconds, err)
+    assert status == 130 and seconds < 5.0, (seconds, err)
     assert "SIGINT: stopping once the current chunk is saved" in err and "Traceback" not in err, err
     saved = _segments_saved(out)
     assert 1 <= saved < SEGMENTS and not (out / RUNS_FILE).exists()

@@ -226,7 +226,9 @@ def load_comparison(folder: Path) -> StoredComparison:
     reported seeds at that multiplier, bit for bit; otherwise ``ValueError`` names the file.
     """
     folder = Path(folder)
-    cfg = json.loads((folder / "config.json").read_text())
+    from ris_jax import store
+
+    cfg = store.load_json(folder / "config.json")  # its checksum verified (a stored folder of older code has none)
     grid_files = cfg.get("result_files") == RESULT_FILES
     tuning = stored_tuning(cfg)
     joint = tuning is not None and tuning.joint
