@@ -317,10 +317,14 @@ def run_stoppable(script: str, out: Path, body: Callable[[Callable[[], bool]], i
     handled = (signal.SIGINT, signal.SIGTERM)
     if _PROCESS_STOP is not None or threading.current_thread() is not threading.main_thread():
         handled = ()
-    previous = {s: signal.signal(s, stop.on_signal) for s in handled}
     stop.started = stop.running = True
+    previous = {s: signal.signal(s, stop.on_signal) for s in handled}
     try:
-        return body(stop)
+        status = body(stop)
+        if stop.signum is not None and status == 0:  # came after the last save point: the run is whole
+            say(f"{script}: {signal.Signals(stop.signum).name} came after the run finished; its results are in {out}")
+            return 128 + stop.signum
+        return status
     except StopRequested as err:
         say(stop.stopped_now_text(str(err)))
         return 128 + err.signum
@@ -331,9 +335,9 @@ def run_stoppable(script: str, out: Path, body: Callable[[Callable[[], bool]], i
         )
         return 128 + stop.signum
     finally:
-        stop.running = False
         for s, handler in previous.items():
             signal.signal(s, handler)
+        stop.running = False
 
 
 def exit_with(status: int) -> NoReturn:
