@@ -40,9 +40,13 @@ from envs import core, registry, spaces
 
 # Third-party noise, silenced here at its one source: MJX prints "Failed to import warp" (and mujoco_warp)
 # on stdout when the optional warp package is absent, which it runs without; jaxopt, which brax imports,
-# warns that it is unmaintained; brax warns on every system it loads that it is not maintained (we use MJX).
+# warns that it is unmaintained; brax warns on every system it loads that it is not maintained (we use MJX),
+# and its MJX pipeline that it reads fields of mujoco's `Data` by their deprecated names, on every trace.
 warnings.filterwarnings("ignore", message="JAXopt is no longer maintained", category=DeprecationWarning)
 warnings.filterwarnings("ignore", message="Brax System, piplines and environments", category=UserWarning)
+warnings.filterwarnings(
+    "ignore", message="Accessing `[a-z_]+` directly from `Data` is deprecated", category=DeprecationWarning
+)
 _printed = io.StringIO()
 try:
     with contextlib.redirect_stdout(_printed):

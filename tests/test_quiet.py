@@ -21,10 +21,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_brax_environments_make_no_noise():
-    """ "Failed to import warp" (MJX, printed on stdout), jaxopt's and brax's unmaintained warnings: none show."""
-    code = "import envs, jax; env, p = envs.make('brax:inverted_pendulum'); env.reset(jax.random.key(0), p)"
+    """ "Failed to import warp" (MJX, printed on stdout), jaxopt's and brax's unmaintained warnings and brax's
+    deprecated `Data` fields: none show, deprecation warnings shown (``-W default``) included."""
+    code = (
+        "import envs, jax, jax.numpy as jnp; env, p = envs.make('brax:inverted_pendulum'); "
+        "obs, state = env.reset(jax.random.key(0), p); "
+        "jax.eval_shape(env.step, jax.random.key(1), state, jnp.zeros(env.action_space(p).shape), p)"
+    )
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+    command = [sys.executable, "-W", "default", "-c", code]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
     assert done.returncode == 0, done.stderr
     assert done.stdout == "" and done.stderr == "", (done.stdout, done.stderr)
 
