@@ -296,10 +296,13 @@ def test_algorithm_names_are_the_library_ones(capsys):
 def test_stable_learning_stopped_by_sigterm_resumes_to_the_uninterrupted_arrays(outputs, tmp_path):
     """``stable_learning.py`` sent SIGTERM as soon as RIS-off-PAC's runs are saved, while RIS-off-PNAC compiles.
 
-    It stops once PNAC's first chunk of 2 is saved (exit status 143, one line
-    saying what is kept, no traceback); the same command reuses PAC's runs,
-    resumes PNAC from that chunk, and ends with the arrays and table of the
-    uninterrupted run of the fixture, bit for bit (both processes load the fixture's compiled programs).
+    It stops at once while PNAC is prepared and compiled (after chunk 0: the
+    compilation does not hold the stop up), or once PNAC's first chunk of 2 is
+    saved when the signal comes after its compilation (both processes load the
+    fixture's compiled programs, so that is quick); exit status 143, one line
+    saying what is kept, no traceback. The same command reuses PAC's runs,
+    resumes PNAC from what was saved, and ends with the arrays and table of the
+    uninterrupted run of the fixture, bit for bit.
     """
     reference, out = outputs["stable_learning"][0], tmp_path / "stable"
     command = _script("stable_learning.py", "--out", str(out), *STABLE_ARGS)
@@ -307,13 +310,12 @@ def test_stable_learning_stopped_by_sigterm_resumes_to_the_uninterrupted_arrays(
     status, err = stop_signal.signal_once_written(command, out / "runs_ris-off-pac.npz", signal.SIGTERM, env)
     assert status == 143 and "Traceback" not in err, err
     assert "stable_learning.py: SIGTERM: stopping once the current chunk is saved (send it again to stop now)" in err
-    assert (
-        f"stable_learning.py: stopped by SIGTERM after chunk 1 of 2 of ris-off-pnac; the finished chunks are saved "
-        f"in {out}; run the same command to resume" in err
-    ), err
-    assert (out / "progress_ris-off-pnac.npz").exists() and not (out / "runs_ris-off-pnac.npz").exists()
+    done = next((k for k in (0, 1) if f"stopped by SIGTERM after chunk {k} of 2 of ris-off-pnac;" in err), None)
+    assert done is not None and f"the finished chunks are saved in {out}; run the same command to resume" in err, err
+    assert (out / "progress_ris-off-pnac.npz").exists() == (done == 1) and not (out / "runs_ris-off-pnac.npz").exists()
     resumed = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
-    assert resumed.returncode == 0 and "ris-off-pnac: resuming after chunk 1 of 2" in resumed.stderr, resumed.stderr
+    assert resumed.returncode == 0, resumed.stderr
+    assert ("ris-off-pnac: resuming after chunk 1 of 2" in resumed.stderr) == (done == 1), resumed.stderr
     for name in ("runs_ris-off-pac.npz", "runs_ris-off-pnac.npz", "per_run_ris-off-pnac.npz"):
         with np.load(out / name) as got, np.load(reference / name) as expected:
             assert got.files == expected.files, name
