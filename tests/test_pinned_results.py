@@ -5,8 +5,9 @@ small gap-factor run: each short enough not to be chaotic, so on another instruc
 the last bits only. Every numeric array the commands save (``runs_*.npz``) and every number of the CSVs they
 write is compared with the stored one within ``RTOL``/``ATOL`` (``within_tolerance``); integers and text
 must be equal. The tolerance is fixed by measurement (docs/RELIABILITY.md, section 3): the references of the
-sweep, the comparison and the gap factor were written on a CPU with AVX-512, and reruns under AVX2, AVX and
-SSE4.2 (``XLA_FLAGS=--xla_cpu_max_isa=...``) stay within a hundredth of it. SAC is far more sensitive (its
+sweep and the gap factor were written on a CPU with AVX-512, and reruns under AVX2, AVX and SSE4.2
+(``XLA_FLAGS=--xla_cpu_max_isa=...``) stay within a hundredth of it; the comparison's, written under AVX2,
+stays within two hundredths under AVX. SAC is far more sensitive (its
 differences grow past the tolerance within a few hundred updates), so its command stops after 16 updates
 (``--sac-learning-starts 384`` of 400 steps); its reference was written under AVX2, and AVX and SSE4.2 stay
 within a tenth of the tolerance. What the test exists to catch, a changed random stream or a changed update,
