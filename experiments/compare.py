@@ -44,9 +44,11 @@ from pathlib import Path
 
 import _common
 
-from ris_jax.core.errors import ConfigError
-from ris_jax.run import cli
-from ris_jax.studies import compare
+_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+
+from ris_jax.core.errors import ConfigError  # noqa: E402
+from ris_jax.run import cli  # noqa: E402
+from ris_jax.studies import compare  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

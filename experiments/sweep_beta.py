@@ -21,10 +21,12 @@ from pathlib import Path
 
 import _common
 
-from ris_jax.learners.config import ConfigError, TrainConfig
-from ris_jax.run import cli
-from ris_jax.run.progress import ChunkProgress, messages_to_stderr
-from ris_jax.studies.sweep import DEFAULT_SWEEP, SweepSpec
+_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+
+from ris_jax.learners.config import ConfigError, TrainConfig  # noqa: E402
+from ris_jax.run import cli  # noqa: E402
+from ris_jax.run.progress import ChunkProgress, messages_to_stderr  # noqa: E402
+from ris_jax.studies.sweep import DEFAULT_SWEEP, SweepSpec  # noqa: E402
 
 # What this script writes into --out besides the sweep's own files (ris_jax.studies.sweep); --fresh removes them too.
 REPORT_FILES = (
@@ -124,7 +126,6 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
 
     from ris_jax.run import grid as grid_lib
     from ris_jax.run import live
-    from ris_jax.studies import report
     from ris_jax.studies.sweep import config_to_dict, run_sweep
 
     # Sinks are made before anything compiles, so that a missing extra fails at once.
@@ -166,6 +167,8 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
         bar.close()
         for sink in sinks:
             sink.close()
+
+    from ris_jax.studies import report  # after the run: it imports SciPy (seconds), during which a stop would wait
 
     rows, bad, figures = report.write_report(out, spec, results, wall)
     for row in rows:

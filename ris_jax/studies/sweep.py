@@ -232,7 +232,9 @@ def run_sweep(
     them all), at the price of holding every algorithm's run states at once.
     ``on_chunk`` gets each algorithm's ``grid.Progress`` (its ``name`` is the
     algorithm). When ``should_stop()`` turns true after a chunk, every
-    unfinished algorithm's states are saved and ``grid.Stopped`` is raised.
+    unfinished algorithm's states are saved and ``grid.Stopped`` is raised;
+    while an algorithm compiles, ``grid.Stopped`` is raised at once (nothing
+    has run since the last save).
     """
     if out_dir is None:
         return _run_algorithms(spec, None, on_chunk, should_stop, devices)
@@ -253,7 +255,7 @@ def _run_algorithms(spec, out, on_chunk, should_stop, devices) -> dict[str, dict
         grid = spec.grid(algo)
         result = None if out is None else grid_lib.finished_result(grid, out, algo)
         if result is None:
-            runs[algo] = grid_lib.GridRun(grid, out, algo, on_chunk=on_chunk, devices=devices)
+            runs[algo] = grid_lib.GridRun(grid, out, algo, on_chunk=on_chunk, should_stop=should_stop, devices=devices)
         else:
             results[algo] = result
             if on_chunk:
@@ -284,8 +286,8 @@ def _saved_seeds_to_grow(out: Path, spec: SweepSpec) -> int | None:
     equal; any other difference is left to ``store.claim_folder`` to refuse.
     """
     try:
-        saved = json.loads((out / "sweep_spec.json").read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        saved = store.load_json(out / "sweep_spec.json")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, store.Damaged):
         return None
     current = json.loads(json.dumps(spec.fingerprint()))
     if not isinstance(saved, dict) or not isinstance(saved.get("seeds"), int):
