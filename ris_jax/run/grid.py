@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 import itertools
 import math
 import numbers
@@ -545,15 +546,7 @@ class GridRun:
         return metrics
 
 
-def run_segments(
-    grid: Grid,
-    out_dir: Path | None = None,
-    name: str = "grid",
-    *,
-    on_chunk: Callable[[Progress], None] | None = None,
-    should_stop: Callable[[], bool] | None = None,
-    devices: Sequence[Any] | None = None,
-) -> dict[str, np.ndarray]:
+def run_segments(grid: Grid, out_dir: Path | None = None, name: str = "grid", **options: Any) -> dict[str, np.ndarray]:
     """Run every run of ``grid``; returns per-run metrics ``[num_runs, ...]`` plus the axis and seed columns.
 
     With ``out_dir``, saves the states after each segment (``store.Checkpoints``
@@ -562,16 +555,17 @@ def run_segments(
     With ``grid.segments`` None, the whole run is one call instead: no saves,
     no policies, no ``"chunk"`` events, ``should_stop`` not asked (and
     ``devices`` unused: the default device).
-    ``on_chunk(Progress)`` is
+    ``options`` are ``GridRun``'s keywords: ``on_chunk(Progress)`` is
     called once the states are ready, once compiled, after every chunk (with
     its metrics) and when finished. ``should_stop()``, asked while it compiles
     and after every chunk, stops the run by raising ``Stopped`` once the chunks finished so far
-    are saved.
+    are saved; ``devices``.
     """
+    inspect.signature(GridRun).bind(grid, out_dir, name, **options)  # a keyword GridRun has not: TypeError
     if grid.segments is None:
-        return _run_whole(grid, name, on_chunk or (lambda progress: None))
-    run = GridRun(grid, out_dir, name, on_chunk=on_chunk, should_stop=should_stop, devices=devices)
-    run.advance(should_stop=should_stop)
+        return _run_whole(grid, name, options.get("on_chunk") or (lambda progress: None))
+    run = GridRun(grid, out_dir, name, **options)
+    run.advance(should_stop=options.get("should_stop"))
     return run.result()
 
 
