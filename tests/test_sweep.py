@@ -407,7 +407,8 @@ from pathlib import Path
 import jax, numpy as np
 sys.path[:0] = [{root!r}, {experiments!r}]
 import sweep_beta
-from ris_jax import grid, sweep
+from ris_jax.run import grid
+from ris_jax.studies import sweep
 spec = sweep_beta.build_spec(sweep_beta.parse_args({argv!r}))
 results = sweep.run_sweep(spec)["{algo}"]
 np.savez({npz!r}, **results)
