@@ -55,6 +55,7 @@ LEAVE_OUT = {
     "fonttools": "image",
     "uvloop": "image",
     "cryptography": "image",
+    "pandas": "image",  # 12 MiB; without it the carried tree measured 63.8 MiB and a call refused it
     # imported by nothing MJX or brax's environments use
     "mujoco-studio": "unused",
     "mujoco-studio-wasm": "unused",
