@@ -12,7 +12,7 @@ with ``--image-freeze``. jax and jaxlib never travel: the image's CUDA build
 is used, and ``gpu_setup.sh`` fails unless its version equals the lock's.
 
     make gpu-wheels                                   # everything but jax/jaxlib
-    .venv/bin/python benchmarks/gpu_wheels.py --image-freeze docs/results/gpu/image_freeze.txt
+    .venv/bin/python benchmarks/gpu_wheels.py --image-freeze docs/results/gpu/2026-12-16/image_freeze.txt
 """
 
 from __future__ import annotations
