@@ -901,6 +901,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--live", type=Path, default=Path("/tmp/gpu_queue"), help="the machine's own copy of the state")
     p.add_argument("--max-parallel", type=int, default=3, help="items sharing the card at once")
     p.add_argument("--no-setup", action="store_true", help="run in this Python as it is (no wheels)")
+    p.add_argument(
+        "--skip",
+        nargs="+",
+        default=[],
+        metavar="ITEM",
+        help="items this call leaves pending (one that cannot finish or save what travels on this machine)",
+    )
     p = verbs.add_parser("collect", help="here: the files a call brought back become the carried state")
     p.add_argument("files", type=Path, help="the folder holding queue.tar.gz (the call's files_at)")
     p.add_argument("--state", type=Path, default=base / "state")
@@ -926,7 +933,12 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 0 if total <= CARRY_LIMIT_MB else 1
     if args.verb == "advance":
-        return device_main(args)
+        try:
+            items = without(ITEMS, args.skip)
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        return device_main(args, items)
     if args.verb == "collect":
         try:
             state = unpack_state(args.files, args.state, args.force)
@@ -946,8 +958,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def device_main(args: argparse.Namespace) -> int:
-    """``advance``: restore the state, set up, run the queue; 0 when it ran, 1 when the set-up failed."""
+def without(items: tuple[Item, ...], skip: Iterable[str]) -> tuple[Item, ...]:
+    """``items`` less those named in ``skip``, in queue order; refuses (ValueError) a name that is not an item."""
+    names = {item.name for item in items}
+    unknown = sorted(set(skip) - names)
+    if unknown:
+        raise ValueError(f"--skip {' '.join(unknown)}: no such item (the items: {', '.join(sorted(names))})")
+    return tuple(item for item in items if item.name not in set(skip))
+
+
+def device_main(args: argparse.Namespace, items: tuple[Item, ...] = ITEMS) -> int:
+    """``advance`` over ``items``: restore the state, set up, run the queue; 0 when it ran, 1 when the set-up
+    failed."""
     how = restore_live(args.state, args.live)
     log = args.live / "driver.log"
 
@@ -969,7 +991,9 @@ def device_main(args: argparse.Namespace) -> int:
             pack_state(args.live, args.out)
             return 1
         say("set-up: " + " | ".join(setup_log.read_text().strip().splitlines()[-4:]))
-    state = advance(ITEMS, args.live, args.out, args.budget_s, env=env, max_parallel=args.max_parallel, say=say)
+    if len(items) < len(ITEMS):
+        say("skipped this call: " + ", ".join(item.name for item in ITEMS if item not in items))
+    state = advance(items, args.live, args.out, args.budget_s, env=env, max_parallel=args.max_parallel, say=say)
     say(queue_markdown(state))
     return 0
 

@@ -71,6 +71,18 @@ def test_a_slice_starts_the_items_that_fit_in_order_and_an_exclusive_one_alone()
     assert "b" not in names(gq.next_items(items, state, set(), 1e9, set()))
 
 
+def test_a_call_can_skip_named_items_and_a_name_that_is_no_item_is_refused_before_anything_runs(capsys, tmp_path):
+    items = (_item("a", 100, resumable=True), _item("b", 100), _item("c", 100))
+    kept = gq.without(items, ["a"])
+    assert [i.name for i in kept] == ["b", "c"]
+    # the skipped item stays as it was (its record untouched): later calls run it
+    state = gq.new_state()
+    assert [i.name for i in gq.next_items(kept, state, set(), 1e9, set())] == ["b", "c"] and "a" not in state["items"]
+    live = tmp_path / "live"
+    assert gq.main(["advance", "--out", str(tmp_path / "out"), "--live", str(live), "--skip", "humanoid-sac", "x"]) == 2
+    assert "--skip x: no such item" in capsys.readouterr().err and not live.exists()
+
+
 def test_a_changed_command_restarts_an_unfinished_item_and_marks_a_finished_one_stale():
     old = _item("a", 100, resumable=True)
     state = gq.new_state()
