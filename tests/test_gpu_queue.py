@@ -2,8 +2,9 @@
 trip to and from the device, and one item cut at its deadline on one "machine", resumed on another and merged.
 
 The end-to-end test runs ``experiments/compare.py``, the script of the queue's Humanoid items, on a tiny
-CartPole-v0 program (a tiny ``brax:`` one compiles for minutes on this shared CPU); its subprocesses share
-JAX's persistent compilation cache, so only the first compiles.
+CartPole-v0 program (a tiny ``brax:`` one compiles for minutes on this shared CPU), held at its first save point
+until the driver's deadline stops it (``tests/hold_at_first_save.py``: else it can finish before the driver notices);
+its subprocesses share JAX's persistent compilation cache, so only the first compiles.
 """
 
 from __future__ import annotations
@@ -219,13 +220,15 @@ TINY = "--tasks CartPole-v0 --episodes CartPole-v0=30 --seeds 0 1 --num-logs 6 -
 TINY += "--eval-episodes 1 --bootstrap-reps 50 --no-tune --quiet".split()
 ITEM = gq.Item(
     "cartpole-pac",
-    ("experiments/compare.py", *TINY, "--algos", "ris-off-pac", "--out", "{out}"),
+    # compare.py as itself; with HOLD_AT_FIRST_SAVE it waits at its first save point for the stop signal
+    ("tests/hold_at_first_save.py", "experiments/compare.py", *TINY, "--algos", "ris-off-pac", "--out", "{out}"),
     resumable=True,
     estimate_s=60,
     first_save_s=30,
     group="tiny",
 )
-SAVED = "runs_CartPole-v0_ris-off-pac"
+PROGRAM = "CartPole-v0_ris-off-pac"
+SAVED = f"runs_{PROGRAM}"  # its result; its running state: progress_{PROGRAM}.npz and checkpoint_{PROGRAM}/
 
 
 def _arrays(path: Path) -> dict[str, np.ndarray]:
@@ -239,22 +242,24 @@ def test_an_item_cut_at_its_deadline_resumes_on_another_machine_and_merges_with_
     env = stop_signal.subprocess_env(tmp_path / "jax_cache")
     items, quiet = (ITEM,), lambda message: None
     machine1, machine2, carried, out1, out2 = (tmp_path / n for n in ("m1", "m2", "carried", "out1", "out2"))
-    progress = machine1 / "items" / ITEM.name / f"progress_{SAVED}.npz"
-    # the deadline comes once the program's first chunk is saved: the clock jumps past the budget
+    progress = machine1 / "items" / ITEM.name / f"progress_{PROGRAM}.npz"
+    # the deadline comes once the program's first chunk is saved: the clock jumps past the budget; the program
+    # waits there for the driver's SIGTERM (HOLD_AT_FIRST_SAVE), so it cannot finish first, however loaded the CPU
     clock = lambda: time.monotonic() + (1000.0 if progress.exists() else 0.0)  # noqa: E731
-    state = gq.advance(items, machine1, out1, budget_s=600, env=env, clock=clock, say=quiet)
+    held = {**env, "HOLD_AT_FIRST_SAVE": "1"}
+    state = gq.advance(items, machine1, out1, budget_s=600, env=held, clock=clock, say=quiet)
     record = state["items"][ITEM.name]
     assert [r["outcome"] for r in record["runs"]] == ["partial"] and record["runs"][0]["rc"] == 143
     assert not (machine1 / "items" / ITEM.name / f"{SAVED}.npz").exists()
 
     gq.unpack_state(out1, carried)  # here: what came back becomes the carried state ...
-    assert (carried / "items" / ITEM.name / f"progress_{SAVED}.npz").exists()  # ... running state included
+    assert (carried / "items" / ITEM.name / f"progress_{PROGRAM}.npz").exists()  # ... running state included
     assert gq.restore_live(carried, machine2) == "from the carried state"  # a fresh machine
     state = gq.advance(items, machine2, out2, budget_s=600, env=env, say=quiet)
     record = state["items"][ITEM.name]
     assert record["status"] == "done" and [r["outcome"] for r in record["runs"]] == ["partial", "done"]
     log = (machine2 / "items" / ITEM.name / "log_call2.txt").read_text()
-    assert re.search(rf"{SAVED}: resuming after chunk [1-5] of 6", log), log
+    assert re.search(rf"{PROGRAM}: resuming after chunk [1-5] of 6", log), log
 
     # the program resumed across machines equals the uninterrupted one bit for bit
     reference = tmp_path / "reference"
