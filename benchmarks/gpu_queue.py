@@ -90,7 +90,7 @@ class Item:
       estimate_s: wall time alone on one H100, compilation included.
       first_save_s: resumable items: wall time to its first save point (compilation and one segment);
         an item starts only when this much (``estimate_s`` for the others) is left.
-      exclusive: it times something, so it runs alone on the card.
+      exclusive: it runs alone on the card: it times something, or must finish within one call.
       group: items whose results are tabled together (``GROUPS``), or None.
       summary: ``(key of SUMMARIES, file the item writes)``: ``merge`` writes ``summary.md`` from it, or None.
     """
@@ -152,13 +152,14 @@ GROUPS = {
 }
 
 
-def _comparison(algo: str, estimate_s: float, first_save_s: float) -> Item:
+def _comparison(algo: str, estimate_s: float, first_save_s: float, exclusive: bool = False) -> Item:
     return Item(
         f"humanoid-{algo}",
         HUMANOID_COMPARISON + ("--algos", algo, "--out", "{out}"),
         resumable=True,
         estimate_s=estimate_s,
         first_save_s=first_save_s,
+        exclusive=exclusive,
         group="compare_humanoid",
     )
 
@@ -185,14 +186,19 @@ ITEMS: tuple[Item, ...] = (
     _comparison("ris-off-pac", 240, 150),
     _comparison("ppo", 300, 170),
     _comparison("a3c", 260, 160),
-    _comparison("ris-off-pnac", 420, 220),
+    # alone on the card: sharing it, its program needs ~730 s (call 1: chunk 9 of 20 in 348 s beside two others),
+    # more than a call, and its saved running state is too large to travel; alone it should take about half (SAC:
+    # 16 chunks in 353 s shared, all 20 in 223 s alone), which one call holds
+    _comparison("ris-off-pnac", 420, 220, exclusive=True),
     _comparison("sac", 480, 260),
     _comparison("ris-off-pac-64x64", 240, 150),
     # (ii) time to an evaluation return of 500, RIS vmapping 16 seeds, brax PPO one run (brax's settings). At the
     # learners' default step sizes: the tuned ones come from (i), and the baselines need the comparison's
     # redesign (one evaluation protocol) before such a race is fair, so they wait for it.
     _time_to_500("ris-off-pac", "--brax-ppo-steps 4000000 --brax-evals 16", 380),
-    _time_to_500("ris-off-pnac", "--fisher-structure unit", 330),
+    # call 2: compiled in 63.7 s, then 144 s a chunk of 20, so ~2,950 s; not resumable, it cannot finish in a call
+    # (600 s) and never starts until time_to_return.py saves chunks (or the item asks for fewer steps)
+    _time_to_500("ris-off-pnac", "--fisher-structure unit", 2950),
     # (iii) the long Humanoid RIS-off-PNAC run with the square-root form (the runs that went non-finite with the
     # direct form: 8 at beta 1, 8 at beta 0, unit Fisher), then BENCHMARKS' GPU tables with the locked versions
     Item(
