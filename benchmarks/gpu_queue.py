@@ -55,6 +55,7 @@ LEAVE_OUT = {
     "fonttools": "image",
     "uvloop": "image",
     "cryptography": "image",
+    "pandas": "image",  # 12 MiB; without it the carried tree measured 63.8 MiB and a call refused it
     # imported by nothing MJX or brax's environments use
     "mujoco-studio": "unused",
     "mujoco-studio-wasm": "unused",
@@ -89,7 +90,7 @@ class Item:
       estimate_s: wall time alone on one H100, compilation included.
       first_save_s: resumable items: wall time to its first save point (compilation and one segment);
         an item starts only when this much (``estimate_s`` for the others) is left.
-      exclusive: it times something, so it runs alone on the card.
+      exclusive: it runs alone on the card: it times something, or must finish within one call.
       group: items whose results are tabled together (``GROUPS``), or None.
       summary: ``(key of SUMMARIES, file the item writes)``: ``merge`` writes ``summary.md`` from it, or None.
     """
@@ -151,13 +152,14 @@ GROUPS = {
 }
 
 
-def _comparison(algo: str, estimate_s: float, first_save_s: float) -> Item:
+def _comparison(algo: str, estimate_s: float, first_save_s: float, exclusive: bool = False) -> Item:
     return Item(
         f"humanoid-{algo}",
         HUMANOID_COMPARISON + ("--algos", algo, "--out", "{out}"),
         resumable=True,
         estimate_s=estimate_s,
         first_save_s=first_save_s,
+        exclusive=exclusive,
         group="compare_humanoid",
     )
 
@@ -184,14 +186,19 @@ ITEMS: tuple[Item, ...] = (
     _comparison("ris-off-pac", 240, 150),
     _comparison("ppo", 300, 170),
     _comparison("a3c", 260, 160),
-    _comparison("ris-off-pnac", 420, 220),
+    # alone on the card: sharing it, its program needs ~730 s (call 1: chunk 9 of 20 in 348 s beside two others),
+    # more than a call, and its saved running state is too large to travel; alone it should take about half (SAC:
+    # 16 chunks in 353 s shared, all 20 in 223 s alone), which one call holds
+    _comparison("ris-off-pnac", 420, 220, exclusive=True),
     _comparison("sac", 480, 260),
     _comparison("ris-off-pac-64x64", 240, 150),
     # (ii) time to an evaluation return of 500, RIS vmapping 16 seeds, brax PPO one run (brax's settings). At the
     # learners' default step sizes: the tuned ones come from (i), and the baselines need the comparison's
     # redesign (one evaluation protocol) before such a race is fair, so they wait for it.
     _time_to_500("ris-off-pac", "--brax-ppo-steps 4000000 --brax-evals 16", 380),
-    _time_to_500("ris-off-pnac", "--fisher-structure unit", 330),
+    # call 2: compiled in 63.7 s, then 144 s a chunk of 20, so ~2,950 s; not resumable, it cannot finish in a call
+    # (600 s) and never starts until time_to_return.py saves chunks (or the item asks for fewer steps)
+    _time_to_500("ris-off-pnac", "--fisher-structure unit", 2950),
     # (iii) the long Humanoid RIS-off-PNAC run with the square-root form (the runs that went non-finite with the
     # direct form: 8 at beta 1, 8 at beta 0, unit Fisher), then BENCHMARKS' GPU tables with the locked versions
     Item(
@@ -900,6 +907,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--live", type=Path, default=Path("/tmp/gpu_queue"), help="the machine's own copy of the state")
     p.add_argument("--max-parallel", type=int, default=3, help="items sharing the card at once")
     p.add_argument("--no-setup", action="store_true", help="run in this Python as it is (no wheels)")
+    p.add_argument(
+        "--skip",
+        nargs="+",
+        default=[],
+        metavar="ITEM",
+        help="items this call leaves pending (one that cannot finish or save what travels on this machine)",
+    )
     p = verbs.add_parser("collect", help="here: the files a call brought back become the carried state")
     p.add_argument("files", type=Path, help="the folder holding queue.tar.gz (the call's files_at)")
     p.add_argument("--state", type=Path, default=base / "state")
@@ -925,7 +939,12 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 0 if total <= CARRY_LIMIT_MB else 1
     if args.verb == "advance":
-        return device_main(args)
+        try:
+            items = without(ITEMS, args.skip)
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        return device_main(args, items)
     if args.verb == "collect":
         try:
             state = unpack_state(args.files, args.state, args.force)
@@ -945,8 +964,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def device_main(args: argparse.Namespace) -> int:
-    """``advance``: restore the state, set up, run the queue; 0 when it ran, 1 when the set-up failed."""
+def without(items: tuple[Item, ...], skip: Iterable[str]) -> tuple[Item, ...]:
+    """``items`` less those named in ``skip``, in queue order; refuses (ValueError) a name that is not an item."""
+    names = {item.name for item in items}
+    unknown = sorted(set(skip) - names)
+    if unknown:
+        raise ValueError(f"--skip {' '.join(unknown)}: no such item (the items: {', '.join(sorted(names))})")
+    return tuple(item for item in items if item.name not in set(skip))
+
+
+def device_main(args: argparse.Namespace, items: tuple[Item, ...] = ITEMS) -> int:
+    """``advance`` over ``items``: restore the state, set up, run the queue; 0 when it ran, 1 when the set-up
+    failed."""
     how = restore_live(args.state, args.live)
     log = args.live / "driver.log"
 
@@ -968,7 +997,9 @@ def device_main(args: argparse.Namespace) -> int:
             pack_state(args.live, args.out)
             return 1
         say("set-up: " + " | ".join(setup_log.read_text().strip().splitlines()[-4:]))
-    state = advance(ITEMS, args.live, args.out, args.budget_s, env=env, max_parallel=args.max_parallel, say=say)
+    if len(items) < len(ITEMS):
+        say("skipped this call: " + ", ".join(item.name for item in ITEMS if item not in items))
+    state = advance(items, args.live, args.out, args.budget_s, env=env, max_parallel=args.max_parallel, say=say)
     say(queue_markdown(state))
     return 0
 
