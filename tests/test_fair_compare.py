@@ -244,8 +244,10 @@ def test_a_comparison_program_in_segments_resumes_after_a_stop_bit_for_bit(tmp_p
     whole.mkdir(), stopped.mkdir()
     reference, _, _ = compare.run_or_load(whole, "tune_x", run, seeds, scales)
     path = stopped / "runs_tune_x.npz"
+    # Asked while compiling too (a stop there keeps nothing): the stop comes once the first segment is saved.
+    first_saved = lambda: (stopped / "progress_tune_x.npz").exists()  # noqa: E731
     with pytest.raises(grid.Stopped, match="tune_x: stopped after chunk 1 of 2"):
-        compare.run_or_load(stopped, "tune_x", run, seeds, scales, should_stop=lambda: True)
+        compare.run_or_load(stopped, "tune_x", run, seeds, scales, should_stop=first_saved)
     assert (stopped / "progress_tune_x.npz").exists() and not path.exists()
     with caplog.at_level(logging.INFO, logger="ris_jax"):
         resumed, _, reused = compare.run_or_load(stopped, "tune_x", run, seeds, scales)
