@@ -70,8 +70,9 @@ def test_the_script_writes_every_file(finished):
 
 
 def test_a_stopped_study_resumes_to_the_same_bits(finished, tmp_path):
+    # Stop as soon as the first chunk is saved (a stop asked before it stops at once, with nothing saved).
     with pytest.raises(grid.Stopped) as stopped:
-        regime_map.run(TINY, tmp_path, should_stop=lambda: True)
+        regime_map.run(TINY, tmp_path, should_stop=(tmp_path / f"progress_{PROGRAM}.npz").exists)
     assert (stopped.value.done, stopped.value.total) == (1, 2)
     assert not (tmp_path / f"runs_{PROGRAM}.npz").exists()
     resumed, _ = regime_map.run(TINY, tmp_path)
