@@ -7,7 +7,10 @@ the tests name the folder in pytest's ``pythonpath``). ``ris_jax`` (and
 What the scripts compute lives in the library (``ris_jax.studies.paper`` and the
 modules it uses); this module only parses, reports and writes.
 
-- `start`: the first call of every script (before JAX is imported): signals handled, a cached `--help`.
+- `start`: the first call of every script (before JAX is imported): signals handled, a cached `--help`;
+  for a script that runs grids (``processes=True``), this process joins the others of its run.
+- `add_process_options`, `join_processes`: ``--coordinator-address``, ``--num-processes``, ``--process-id``
+  (``ris_jax.run.processes``); `writes`: whether this process writes the output folder.
 - `fail`, `check`, `positive_int`, `unit_interval`, `ArgumentParser`: validate
   options; a bad one exits with status 2 and ONE readable line.
 - `prepare_out`: create the output folder.
@@ -132,13 +135,15 @@ def _help_cache(script: Path) -> Path:
     return cache / f"{script.stem}-{digest.hexdigest()[:16]}.txt"
 
 
-def start(module: str) -> None:
+def start(module: str, processes: bool = False) -> None:
     """What every script does first, before it imports ``ris_jax`` (and so JAX, seconds): ``module`` its ``__name__``.
 
     Run as ``__main__``: SIGINT and SIGTERM are handled from here on
     (``stop_on_signals``), and ``--help`` prints the cached text of an earlier
     ``--help`` of the same sources (``_help_cache``) without importing JAX.
-    Imported (tests), it does nothing.
+    With ``processes`` (a script that runs grids), this process then joins the
+    others of its run (``join_processes``): before the script's imports, which
+    touch a device. Imported (tests), it does nothing.
     """
     global _HELP_CACHE
     if module != "__main__":
@@ -150,6 +155,48 @@ def start(module: str) -> None:
             if _HELP_CACHE.exists():
                 sys.stdout.write(_HELP_CACHE.read_text())
                 raise SystemExit(0)
+        return
+    if processes:
+        join_processes(sys.argv[1:])
+
+
+def add_process_options(p: argparse.ArgumentParser) -> None:
+    """The options of ``ris_jax.run.processes.Processes`` (``--coordinator-address``, ``--num-processes``, ...)."""
+    from ris_jax.run import cli
+    from ris_jax.run.processes import ENVIRONMENT, Processes
+
+    title = f"several processes (ris_jax.run.processes; else the environment {', '.join(ENVIRONMENT.values())})"
+    cli.add_options(p, Processes(), title=title)
+
+
+def join_processes(argv: Sequence[str]) -> None:
+    """Join the other processes of this run as the options in ``argv`` (and the environment) say; a bad value
+    exits with status 2 and one line, before anything is computed. One process: nothing to do."""
+    from ris_jax.learners.config import ConfigError
+    from ris_jax.run import cli, processes
+
+    p = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    add_process_options(p)
+    known, _ = p.parse_known_args(argv)
+    try:
+        config = processes.Processes.from_environment(**cli.given(known, processes.Processes))
+    except ConfigError as err:
+        fail(f"{Path(sys.argv[0]).name}: {err}")
+    processes.join(config)
+
+
+def process_text() -> str:
+    """``", process I of N"`` when this process is one of several, else ``""`` (for a script's first line)."""
+    from ris_jax.run import processes
+
+    return f", process {processes.index()} of {processes.count()}" if processes.count() > 1 else ""
+
+
+def writes() -> bool:
+    """Whether this process writes the output folder and the report (the only one, or process 0 of several)."""
+    from ris_jax.run import processes
+
+    return processes.is_writer()
 
 
 def prepare_out(path: str | Path) -> Path:
@@ -328,6 +375,18 @@ def run_stoppable(script: str, out: Path, body: Callable[[Callable[[], bool]], i
     except StopRequested as err:
         say(stop.stopped_now_text(str(err)))
         return 128 + err.signum
+    except Exception as err:
+        from ris_jax.run import processes
+
+        if not processes.lost_contact(err):
+            raise
+        # Not through the interpreter's teardown: jax.distributed's would wait for the lost process.
+        say(
+            f"{script}: process {processes.index()} of {processes.count()} lost contact with the others "
+            f"({str(err).splitlines()[0][:160]}); what was saved is kept in {out}; run the same command in "
+            "every process to resume"
+        )
+        os._exit(1)
     except grid.Stopped as err:
         say(
             f"{script}: stopped by {signal.Signals(stop.signum).name} after {err.unit} {err.done} of {err.total} of "

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import _common
 
-_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+_common.start(__name__, processes=True)  # before ris_jax imports JAX: signals, a cached --help, the processes
 
 from ris_jax.learners.config import ConfigError, TrainConfig  # noqa: E402
 from ris_jax.run import cli  # noqa: E402
@@ -80,6 +80,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default=None, help="output folder (default results/sweep_beta/<env>)")
     p.add_argument("--fresh", action="store_true", help="discard what --out holds and start over")
     _common.add_quiet_option(p)
+    _common.add_process_options(p)
     cli.add_options(p, DEFAULT_SWEEP, exclude=("config",), title="the sweep")
     cli.add_options(
         p, DEFAULT_SWEEP.config, exclude=("algo", "beta"), title="the learner (ris_jax.learners.config.TrainConfig)"
@@ -128,17 +129,19 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
     from ris_jax.run import live
     from ris_jax.studies.sweep import config_to_dict, run_sweep
 
-    # Sinks are made before anything compiles, so that a missing extra fails at once.
-    curves = live.CurvesCSV(out / "curves.csv")
-    sinks: list = [curves]
+    # Sinks are made before anything compiles, so that a missing extra fails at once; by the writer alone.
+    writes = _common.writes()
+    sinks: list = []
     try:
-        if args.tensorboard:
+        if writes:
+            sinks.append(live.CurvesCSV(out / "curves.csv"))
+        if writes and args.tensorboard:
             sinks.append(live.TensorBoard(out / "tensorboard"))
-        if args.wandb:
+        if writes and args.wandb:
             sinks.append(live.Wandb(args.wandb_project, args.wandb_mode, out / "wandb", config_to_dict(spec.config)))
     except ConfigError as err:
         return _error(str(err))
-    if args.fresh:
+    if args.fresh and writes:
         for name in REPORT_FILES:
             (out / name).unlink(missing_ok=True)
         for name in STREAM_FOLDERS:
@@ -146,11 +149,12 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
     print(
         f"{spec.config.env}: {len(spec.algos)} algorithms x {len(spec.betas)} betas x {spec.seeds} seeds, "
         f"{spec.config.env_steps:,} env steps per run, {spec.num_runs} runs per compiled program "
-        f"on {len(jax.devices())} {jax.devices()[0].platform} device(s), {spec.config.num_logs} chunks per run",
+        f"on {len(jax.devices())} {jax.devices()[0].platform} device(s){_common.process_text()}, "
+        f"{spec.config.num_logs} chunks per run",
         file=sys.stderr,
         flush=True,
     )
-    bar = ChunkProgress({algo: spec.config.num_logs for algo in spec.algos}, quiet=args.quiet)
+    bar = ChunkProgress({algo: spec.config.num_logs for algo in spec.algos}, quiet=args.quiet or not writes)
     wall: dict[str, float] = {}
 
     def on_chunk(progress: grid_lib.Progress) -> None:
@@ -167,6 +171,8 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
         bar.close()
         for sink in sinks:
             sink.close()
+    if not writes:
+        return 0  # the writer (process 0) writes the report
 
     from ris_jax.studies import report  # after the run: it imports SciPy (seconds), during which a stop would wait
 

@@ -56,7 +56,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ris_jax.learners import loop, registry
 from ris_jax.learners.config import ConfigError, config_to_dict
 from ris_jax.learners.fields import check_value, static
-from ris_jax.run import policy_io, store
+from ris_jax.run import policy_io, processes, store
 
 RESULT_FORMAT_VERSION = 3
 
@@ -272,7 +272,7 @@ def grid_program(grid: Grid, devices: Sequence[Any] | None = None) -> tuple[Grid
     """The compiled program of ``grid`` and its inputs ``(keys, hyper)``, padded and sharded."""
     devices = tuple(jax.devices() if devices is None else devices)
     program = _program(grid.config, devices)
-    inputs = jax.device_put(_pad_runs((grid.keys(), grid.hyper()), grid.num_runs, len(devices)), program.sharding)
+    inputs = processes.put(_pad_runs((grid.keys(), grid.hyper()), grid.num_runs, len(devices)), program.sharding)
     return program, inputs
 
 
@@ -449,16 +449,21 @@ class GridRun:
         padded_runs = int(inputs[0].shape[0])
         restored = None
         if self.checkpoints is not None:
-            restored = self.checkpoints.load(
-                jax.eval_shape(program.init, *inputs),
+            abstract = jax.eval_shape(program.init, *inputs)
+            if processes.count() > 1:  # restored by the writer alone, onto its own host: no global sharding
+                abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), abstract)
+            load = functools.partial(
+                self.checkpoints.load,
+                abstract,
                 padded_runs=padded_runs,
                 num_chunks=self.total,
                 updates_per_chunk=program.updates_per_chunk,
             )
+            restored = processes.from_writer(load)  # the writer reads the folder; the others get its states
         if restored is None:
             return program, padded_runs, 0, program.init(*inputs), {}
         done, state, history = restored
-        return program, padded_runs, done, jax.device_put(state, program.sharding), history
+        return program, padded_runs, done, processes.put(state, program.sharding), history
 
     def _report(self, event: str, **fields: Any) -> None:
         self.on_chunk(Progress(self.name, event, self.done, self.total, self.columns, **fields))
@@ -486,7 +491,7 @@ class GridRun:
         while len(self._pending) > keep:
             number, metrics = self._pending[0]
             wait_interruptibly(metrics)
-            metrics = jax.tree.map(np.asarray, metrics)
+            metrics = jax.tree.map(np.asarray, processes.gather(metrics))
             self._pending.pop(0)
             self._history.append(metrics)
             self.done = number
@@ -503,7 +508,9 @@ class GridRun:
         if self.checkpoints is not None and 0 < self.done < self.total and self.saved != self.done:
             history = self._metrics_so_far()
             self._history = [history]
-            self.checkpoints.save(self.done, self.state, history, self.padded_runs)
+            state = processes.gather(self.state)  # every process: a collective with several
+            if processes.is_writer():
+                self.checkpoints.save(self.done, state, history, self.padded_runs)
             self.saved = self.done
 
     def advance(self, until: int | None = None, should_stop: Callable[[], bool] | None = None) -> None:
@@ -535,14 +542,15 @@ class GridRun:
         """Per-run metrics ``[num_runs, ...]``: per chunk, whole-run, and the axis and seed columns."""
         assert self.done == self.total and not self._pending, "result() before every chunk is done"
         metrics = self._metrics_so_far()
-        metrics.update(jax.tree.map(np.asarray, self.program.summarize(self.state)))
+        metrics.update(jax.tree.map(np.asarray, processes.gather(self.program.summarize(self.state))))
         metrics = {k: v[: self.grid.num_runs] for k, v in metrics.items()}
         metrics.update(self.columns)
         if self.out_dir is not None and self.program.policy is not None:
             policies = jax.tree.map(
-                lambda leaf: np.asarray(leaf)[: self.grid.num_runs], self.program.policy(self.state)
+                lambda leaf: np.asarray(leaf)[: self.grid.num_runs], processes.gather(self.program.policy(self.state))
             )
-            policy_io.save_policies(self.out_dir, self.name, self.grid, self.fingerprint, policies)
+            if processes.is_writer():
+                policy_io.save_policies(self.out_dir, self.name, self.grid, self.fingerprint, policies)
         return metrics
 
 
@@ -613,7 +621,10 @@ def finished_result(grid: Grid, out_dir: str | Path, name: str) -> dict[str, np.
     A damaged or foreign results file is reported (``store.discard``) and removed;
     so is one whose saved policies are damaged (``policy_io.saved_problem``), with them.
     """
-    out = Path(out_dir)
+    return processes.from_writer(functools.partial(_finished_result, grid, Path(out_dir), name))
+
+
+def _finished_result(grid: Grid, out: Path, name: str) -> dict[str, np.ndarray] | None:
     path, fingerprint = _result_path_and_fingerprint(grid, out, name)
     result = store.load_npz(path, fingerprint, name, check=functools.partial(result_problem, grid))
     problem = None if result is None else policy_io.saved_problem(out, name)
@@ -627,7 +638,9 @@ def finished_result(grid: Grid, out_dir: str | Path, name: str) -> dict[str, np.
 
 
 def save_finished(grid: Grid, out_dir: str | Path, name: str, result: dict[str, np.ndarray]) -> None:
-    """Save a finished grid's ``result`` as ``<out_dir>/runs_<name>.npz``, then drop its checkpoints."""
+    """Save a finished grid's ``result`` as ``<out_dir>/runs_<name>.npz``, then drop its checkpoints (the writer)."""
+    if not processes.is_writer():
+        return
     out = Path(out_dir)
     path, fingerprint = _result_path_and_fingerprint(grid, out, name)
     store.save_result(path, result, fingerprint)

@@ -76,7 +76,6 @@ def save_policies(folder: Path, name: str, grid: Any, fingerprint: str, policies
     folder whose ``policy.json`` names this ``fingerprint`` holds a whole
     checkpoint; a save interrupted before that is overwritten by the next one.
     """
-    import orbax.checkpoint as ocp
 
     chex.assert_tree_shape_prefix(policies, (grid.num_runs,))
     out = policy_folder(folder, name)
@@ -85,7 +84,7 @@ def save_policies(folder: Path, name: str, grid: Any, fingerprint: str, policies
     checkpoint = (out / "final").absolute()
     if checkpoint.exists():
         shutil.rmtree(checkpoint)
-    with ocp.StandardCheckpointer() as checkpointer:
+    with store.orbax_checkpointer() as checkpointer:
         checkpointer.save(checkpoint, store.non_empty_leaves(jax.tree.map(np.asarray, policies)))
         checkpointer.wait_until_finished()
     config = grid.config
@@ -159,7 +158,6 @@ def load_stacked(folder: Path, name: str, fingerprint: str, abstract: Any) -> An
     None when nothing is saved there, or (reported by ``store.discard``, folder
     removed) when it belongs to another run or cannot be restored.
     """
-    import orbax.checkpoint as ocp
 
     out = policy_folder(folder, name)
     if not (out / "policy.json").exists():
@@ -169,7 +167,7 @@ def load_stacked(folder: Path, name: str, fingerprint: str, abstract: Any) -> An
         if record.get("fingerprint") != fingerprint:
             store.discard(out, "it belongs to another run", f"the policies of {name}")
             return None
-        with ocp.StandardCheckpointer() as checkpointer:
+        with store.orbax_checkpointer() as checkpointer:
             saved = checkpointer.restore((out / "final").absolute(), store.non_empty_leaves(abstract))
     # Orbax and tensorstore raise many types for a missing or damaged checkpoint.
     except Exception as err:  # noqa: BLE001
@@ -242,7 +240,6 @@ class SavedPolicies(NamedTuple):
 def load_policies(folder: str | Path, algo: str) -> SavedPolicies:
     """Every saved policy of the grid ``algo`` in ``folder`` (a sweep's output folder); raises ``ConfigError``
     naming the file when nothing usable is saved there."""
-    import orbax.checkpoint as ocp
 
     from ris_jax.learners.train import make_learner
 
@@ -269,7 +266,7 @@ def load_policies(folder: str | Path, algo: str) -> SavedPolicies:
     learner = make_learner(config)
     abstract = abstract_policies(config, len(record["runs"][record["seed_name"]]))
     try:
-        with ocp.StandardCheckpointer() as checkpointer:
+        with store.orbax_checkpointer() as checkpointer:
             saved = checkpointer.restore((out / "final").absolute(), store.non_empty_leaves(abstract))
     # Orbax and tensorstore raise many types for a missing or damaged checkpoint.
     except Exception as err:  # noqa: BLE001

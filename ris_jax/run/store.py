@@ -5,7 +5,7 @@
   killed mid-write leaves a ``.<name>.*.tmp`` file, removed by ``clean_temporaries``.
 - **Folder lock** (``folder_lock``): ``flock`` on ``<folder>/.lock`` while a run
   writes there; a second run in the same folder is refused, and the kernel drops
-  the lock when a process dies.
+  the lock when a process dies. Of several processes, process 0 (the writer) holds it.
 - **Fingerprints**: every saved file carries, under ``FINGERPRINT_KEY``, the JSON
   text of what determines its contents: the caller's config and the code version
   (``ris_jax.run.provenance.code_version``). A file is only taken when its fingerprint
@@ -53,6 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ris_jax.learners.config import ConfigError
+from ris_jax.run import processes
 from ris_jax.run.provenance import code_version
 
 FINGERPRINT_KEY = "sweep_fingerprint"
@@ -254,9 +255,17 @@ class SaveSchedule:
 # --------------------------------------------------------------------------- folders
 
 
+def folder_lock(folder: Path) -> contextlib.AbstractContextManager[Path]:
+    """Hold ``folder/.lock`` (``flock``) while writing there; the kernel drops it when the process dies.
+
+    With several processes (``ris_jax.run.processes``) the writer alone holds it, and
+    every process gets the folder, or the error of a folder another run holds.
+    """
+    return processes.held_by_writer(lambda: _folder_lock(folder))
+
+
 @contextlib.contextmanager
-def folder_lock(folder: Path) -> Iterator[Path]:
-    """Hold ``folder/.lock`` (``flock``) while writing there; the kernel drops it when the process dies."""
+def _folder_lock(folder: Path) -> Iterator[Path]:
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise ConfigError(f"out_dir={str(folder)!r} exists and is not a folder")
@@ -292,9 +301,13 @@ def claim_folder(folder: Path, spec_name: str, fingerprint: dict[str, Any], patt
 
     With ``fresh``, every file matching ``patterns`` is removed first. Otherwise a
     different or unreadable ``spec_name``, or saved files without one, raise
-    ``FolderConflict`` and nothing is touched. Writes ``spec_name`` when absent.
+    ``FolderConflict`` and nothing is touched. Writes ``spec_name`` when absent. With several processes the
+    writer alone does this, and every process raises its ``FolderConflict``.
     """
-    folder = Path(folder)
+    processes.from_writer(lambda: _claim_folder(Path(folder), spec_name, fingerprint, patterns, fresh))
+
+
+def _claim_folder(folder: Path, spec_name: str, fingerprint: dict[str, Any], patterns: tuple[str, ...], fresh: bool):
     spec_path = folder / spec_name
     if fresh:
         for pattern in (spec_name, *patterns):
@@ -349,6 +362,19 @@ def with_empty_leaves(abstract: Any, saved: dict[str, Any]) -> Any:
     )
 
 
+def orbax_checkpointer() -> Any:
+    """An orbax ``StandardCheckpointer`` of this process alone (with several processes, the writer saves and
+    restores whole host arrays by itself: no barrier waits for the others)."""
+    import orbax.checkpoint as ocp
+
+    if jax.process_count() == 1:
+        return ocp.StandardCheckpointer()
+    me = jax.process_index()
+    return ocp.StandardCheckpointer(
+        multiprocessing_options=ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
+    )
+
+
 _PROGRESS_KEYS = ("chunks_done", "padded_runs", "checkpoint_checksum", FINGERPRINT_KEY)
 
 
@@ -362,9 +388,6 @@ class Checkpoints:
     """
 
     def __init__(self, folder: Path, name: str, fingerprint: str):
-        import orbax.checkpoint as ocp
-
-        self._ocp = ocp
         self.name = name
         self.fingerprint = fingerprint
         self.dir = Path(folder) / f"checkpoint_{name}"
@@ -398,7 +421,7 @@ class Checkpoints:
                 problem = f"its checkpoint {path.name} does not match its checksum"
         if problem is None:
             try:
-                with self._ocp.StandardCheckpointer() as checkpointer:
+                with orbax_checkpointer() as checkpointer:
                     saved = checkpointer.restore(path.absolute(), non_empty_leaves(abstract_state))
                 state = with_empty_leaves(abstract_state, saved)
                 updates = np.asarray(state.update)
@@ -439,7 +462,7 @@ class Checkpoints:
         path = (self.dir / f"chunk_{done}").absolute()
         if path.exists():
             shutil.rmtree(path)
-        with self._ocp.StandardCheckpointer() as checkpointer:
+        with orbax_checkpointer() as checkpointer:
             checkpointer.save(path, non_empty_leaves(state))
             checkpointer.wait_until_finished()
         # The progress file names the checkpoint last saved whole; only then drop older ones.

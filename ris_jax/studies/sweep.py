@@ -57,7 +57,7 @@ from ris_jax.learners import registry
 from ris_jax.learners.config import ALGORITHMS, ConfigError, TrainConfig, config_to_dict
 from ris_jax.learners.fields import static
 from ris_jax.run import grid as grid_lib
-from ris_jax.run import policy_io, store
+from ris_jax.run import policy_io, processes, store
 from ris_jax.run.store import FINGERPRINT_KEY, save_json, save_npz
 
 __all__ = [
@@ -239,13 +239,14 @@ def run_sweep(
     if out_dir is None:
         return _run_algorithms(spec, None, on_chunk, should_stop, devices)
     with store.folder_lock(Path(out_dir)) as out:
-        grown_from = None if fresh else _saved_seeds_to_grow(out, spec)
+        grown_from = None if fresh else processes.from_writer(lambda: _saved_seeds_to_grow(out, spec))
         if grown_from is None:
             store.claim_folder(out, "sweep_spec.json", spec.fingerprint(), _SWEEP_FILES, fresh)
             return _run_algorithms(spec, out, on_chunk, should_stop, devices)
         options = {"on_chunk": on_chunk, "should_stop": should_stop, "devices": devices}
         results = {algo: _grow(spec, algo, out, grown_from, **options) for algo in spec.algos}
-        save_json(out / "sweep_spec.json", spec.fingerprint())  # only once every algorithm holds all the seeds
+        if processes.is_writer():  # only once every algorithm holds all the seeds
+            save_json(out / "sweep_spec.json", spec.fingerprint())
         return results
 
 
@@ -334,11 +335,15 @@ def _grow(
     full_fingerprint = store.fingerprint_text({**full.fingerprint(), "name": algo})
     old = dataclasses.replace(spec, seeds=old_seeds).grid(algo)
     old_fingerprint = store.fingerprint_text({**old.fingerprint(), "name": algo})
-    old_result = None
-    # Grown already (by a run that stopped before the sweep's other algorithms), or anything else: run_grid
-    # reuses the first, and reports and recomputes the rest.
-    if store.saved_fingerprint(path) == old_fingerprint:
-        old_result = store.load_npz(path, old_fingerprint, algo, check=functools.partial(grid_lib.result_problem, old))
+
+    def saved_old() -> dict[str, np.ndarray] | None:
+        # Grown already (by a run that stopped before the sweep's other algorithms), or anything else: run_grid
+        # reuses the first, and reports and recomputes the rest.
+        if store.saved_fingerprint(path) != old_fingerprint:
+            return None
+        return store.load_npz(path, old_fingerprint, algo, check=functools.partial(grid_lib.result_problem, old))
+
+    old_result = processes.from_writer(saved_old)
     if old_result is None:
         return grid_lib.run_grid(full, out, algo, on_chunk=on_chunk, should_stop=should_stop, devices=devices)
     new = dataclasses.replace(old, seeds=tuple(range(old_seeds, int(spec.seeds))))
@@ -351,6 +356,8 @@ def _grow(
         if key not in ("beta", "seed")
     }
     merged["beta"], merged["seed"] = full.run_values("beta"), full.run_seeds()
+    if not processes.is_writer():
+        return merged
     if registry.make_learner(full.config).policy is not None:  # policies saved by the grid: merge them too
         abstract_old = policy_io.abstract_policies(full.config, old.num_runs)
         abstract_new = policy_io.abstract_policies(full.config, new.num_runs)
