@@ -58,6 +58,7 @@ class Processes:
     heartbeat_timeout_s: int = static(
         10, "seconds without a heartbeat after which the others take a process for dead and stop"
     )
+    join_timeout_s: int = static(300, "seconds to wait at the start for every process to join")
 
     def __post_init__(self):
         n, i, address = self.num_processes, self.process_id, self.coordinator_address
@@ -70,8 +71,9 @@ class Processes:
             )
         if address is not None and not re.fullmatch(r".+:\d{1,5}", address):
             raise ConfigError(f"coordinator_address={address!r} is not allowed; give HOST:PORT")
-        if not (isinstance(self.heartbeat_timeout_s, int) and self.heartbeat_timeout_s >= 1):
-            raise ConfigError(f"heartbeat_timeout_s={self.heartbeat_timeout_s!r} is not allowed; it must be >= 1")
+        for name in ("heartbeat_timeout_s", "join_timeout_s"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ConfigError(f"{name}={getattr(self, name)!r} is not allowed; it must be an integer >= 1")
         given = [name for name in ENVIRONMENT if getattr(self, name) is not None]
         if given and (n or 1) > 1 and len(given) < 3 and not detected():
             missing = [name for name in ENVIRONMENT if name not in given]
@@ -120,8 +122,8 @@ def join(processes: Processes) -> None:
         processes.coordinator_address,
         processes.num_processes,
         processes.process_id,
+        initialization_timeout=processes.join_timeout_s,
         heartbeat_timeout_seconds=processes.heartbeat_timeout_s,
-        shutdown_timeout_seconds=processes.heartbeat_timeout_s,
     )
 
 
