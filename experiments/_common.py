@@ -439,6 +439,7 @@ def parse_simulation_args(experiment: Any, description: str, argv=None) -> argpa
     )
     grid_defaults = Grid(experiment.base, {}, experiment.seeds, key_seed=0, segments=5, seed_name="sim")
     add_quiet_option(p)
+    add_process_options(p)
     p.add_argument(
         "--full", action="store_true", help=f"the paper's {experiment.paper_seeds} simulations (seeds) per {axis}"
     )
@@ -505,7 +506,7 @@ def _simulate_and_write(experiment: Any, args: argparse.Namespace, grids: Any, o
     )
     for name, grid in grids.items():
         progress(f"{name}: compiling and running {grid.num_runs} runs as one program", args.quiet)
-    bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, args.quiet)
+    bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, args.quiet or not writes())
     try:
         with messages_to_stderr(Path(sys.argv[0]).name):
             results, timings = simulations.run_grids(grids, out, on_chunk=bar, should_stop=should_stop)
@@ -513,6 +514,8 @@ def _simulate_and_write(experiment: Any, args: argparse.Namespace, grids: Any, o
         fail(str(err))
     finally:
         bar.close()
+    if not writes():
+        return 0  # the writer (process 0) writes the files
     for algo, metrics in results.items():
         progress(f"{algo}: writing", args.quiet)
         simulations.save_per_run(out / f"per_run_{algo}.npz", axis, values, args.seeds, metrics)

@@ -14,7 +14,7 @@ again, it resumes from what it saved.
 
 import _common
 
-_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+_common.start(__name__, processes=True)  # before ris_jax imports JAX: signals, a cached --help, the processes
 
 from ris_jax.studies.paper.gap_factor import EXPERIMENT  # noqa: E402
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import _common
 
-_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+_common.start(__name__, processes=True)  # before ris_jax imports JAX: signals, a cached --help, the processes
 
 from ris_jax.run import cli  # noqa: E402
 from ris_jax.studies.paper.regime_map import RegimeMapConfig  # noqa: E402
@@ -32,6 +32,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = _common.ArgumentParser(prog="regime_map.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="results/regime_map", help="output folder")
     _common.add_quiet_option(p)
+    _common.add_process_options(p)
     cli.add_options(p, RegimeMapConfig(envs=("CartPole-v1",)), title="the study (ris_jax.studies.paper.regime_map)")
     args = p.parse_args(argv)
     try:
@@ -60,12 +61,16 @@ def _run(args: argparse.Namespace, out: Path, should_stop) -> int:
         f"({', '.join(f'{name} {g.num_runs}' for name, g in grids.items())})",
         args.quiet,
     )
-    bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, args.quiet)
+    bar = ChunkProgress(
+        {name: grid.config.num_logs for name, grid in grids.items()}, args.quiet or not _common.writes()
+    )
     try:
         with messages_to_stderr("regime_map.py"):
             results, timings = regime_map.run(config, out, on_chunk=bar, should_stop=should_stop)
     finally:
         bar.close()
+    if not _common.writes():
+        return 0  # the writer (process 0) writes the files
     tables = regime_map.regime_rows(config, results)
     regime_map.save_per_run(out / "per_run.npz", results)
     for name, rows in tables.items():

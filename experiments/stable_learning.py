@@ -15,7 +15,7 @@ into ``--out``; run again, it resumes from what it saved.
 
 import _common
 
-_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+_common.start(__name__, processes=True)  # before ris_jax imports JAX: signals, a cached --help, the processes
 
 from ris_jax.studies.paper.stable_learning import EXPERIMENT  # noqa: E402
 
