@@ -44,7 +44,7 @@ from pathlib import Path
 
 import _common
 
-_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
+_common.start(__name__, processes=True)  # before ris_jax imports JAX: signals, a cached --help, the processes
 
 from ris_jax.core.errors import ConfigError  # noqa: E402
 from ris_jax.run import cli  # noqa: E402
@@ -57,6 +57,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default="results/compare", help="output folder")
     p.add_argument("--fresh", action="store_true", help="recompute programs already saved in --out")
     _common.add_quiet_option(p)
+    _common.add_process_options(p)
     cli.add_options(p, compare.ComparisonSpec(), exclude=("tuning", "overrides"), title="the comparison")
     cli.add_options(p, compare.Tuning(), prefix="tune", title="the tuning grid (with --tune)")
     for target in compare.OVERRIDE_TARGETS:
@@ -100,7 +101,7 @@ def _run(args: argparse.Namespace, spec, runs, out: Path, started: float, should
     import jax
 
     platform = jax.devices()[0].platform
-    say = lambda message: _common.progress(message, args.quiet)  # noqa: E731
+    say = lambda message: _common.progress(message, args.quiet or not _common.writes())  # noqa: E731
     programs = compare.program_count(runs, spec.active_tuning, spec.seeds)
     say(
         f"compare: {len(runs)} learners x tasks, {programs} programs ({len(spec.seeds)} reported seeds) on {platform}; "
@@ -115,6 +116,8 @@ def _run(args: argparse.Namespace, spec, runs, out: Path, started: float, should
         )
     with _common.saving_in(out):
         results, tuning_rows, reused = compare.run_comparison(spec, runs, out, args.fresh, say, should_stop)
+    if not _common.writes():
+        return 0  # the writer (process 0) writes the report
 
     tables = compare.table_rows(results, tuning_rows, spec.bootstrap_reps)
     sections = compare.report_sections(tables, results, spec.active_tuning)

@@ -228,8 +228,20 @@ def _program(config: Any, devices: tuple[Any, ...]) -> GridProgram:
     # ``chunk`` (chunks already run) is one unbatched scalar for all runs. One chunk per call gives the
     # host control once per logging chunk; the results equal those of one call over many chunks bit for
     # bit (tests/test_live.py), since the chunk's computation is the same.
+    chunk = jax.vmap(lambda s, chunk: learner.run(s, 1, chunk), in_axes=(0, None))
+    if len(devices) > 1:
+        # Each device runs its own runs as a program of its own (shard_map): a vmapped while loop (episodes
+        # until every run is done) then asks only its own runs, not every device at every iteration (an
+        # all-reduce per iteration, a network round trip between processes). The values are the same.
+        chunk = jax.shard_map(
+            chunk,
+            mesh=sharding.mesh,
+            in_specs=(PartitionSpec("runs"), PartitionSpec()),
+            out_specs=sharding.spec,
+            check_vma=False,  # the learner's loops carry unbatched constants beside per-run values
+        )
     run_chunk = jax.jit(
-        jax.vmap(lambda s, chunk: learner.run(s, 1, chunk), in_axes=(0, None)),
+        chunk,
         in_shardings=(sharding, None),
         out_shardings=sharding,
         donate_argnums=0,

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import pickle
 import re
@@ -157,9 +158,20 @@ def gather(tree: Any) -> Any:
     calls it), the arrays themselves (already whole) with one."""
     if count() == 1:
         return tree
-    from jax.experimental import multihost_utils
+    leaves, treedef = jax.tree.flatten(tree)
+    meshes = {getattr(getattr(leaf, "sharding", None), "mesh", None) for leaf in leaves}
+    if len(meshes) != 1 or None in meshes:  # not arrays of one mesh: one collective per leaf
+        from jax.experimental import multihost_utils
 
-    return multihost_utils.process_allgather(tree, tiled=True)
+        return multihost_utils.process_allgather(tree, tiled=True)
+    # One program replicating every leaf: one dispatch, and XLA combines the all-gathers.
+    whole = _replicate(jax.sharding.NamedSharding(meshes.pop(), jax.sharding.PartitionSpec()))(leaves)
+    return treedef.unflatten([np.asarray(leaf.addressable_data(0)) for leaf in whole])
+
+
+@functools.lru_cache(maxsize=8)
+def _replicate(replicated: jax.sharding.NamedSharding) -> Callable[[Any], Any]:
+    return jax.jit(lambda leaves: leaves, out_shardings=replicated)
 
 
 def _broadcast_bytes(data: bytes) -> bytes:

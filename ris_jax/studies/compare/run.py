@@ -180,9 +180,9 @@ def load_or_run_program(
     out: Path, name: str, program: Any, fresh: bool = False, should_stop=None
 ) -> tuple[dict[str, np.ndarray], dict[str, float], bool]:
     """``run_or_load`` of a ``grid.Grid`` built already."""
-    from ris_jax.run import grid, store
+    from ris_jax.run import grid, processes, store
 
-    if fresh:
+    if fresh and processes.is_writer():
         (out / f"runs_{name}.npz").unlink(missing_ok=True)
         store.Checkpoints(out, name, "").clear()
     saved = grid.finished_result(program, out, name)
