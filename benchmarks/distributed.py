@@ -1,6 +1,6 @@
 """One sweep in 1 process and in 2 processes (``jax.distributed`` on localhost), each pinned to its cores: start-up and throughput.
 
-    python benchmarks/distributed.py --out docs/results/distributed/cpu_1v2.json
+    python benchmarks/distributed.py --out docs/results/distributed/cpu_1v2_200runs.json
 
 Layouts (``taskset``): one process on core 0; one process on cores 0-1; two processes, one core each. Every
 layout runs the same grid (``ris_jax.studies.sweep.run_sweep``, no output folder: compute and the per-chunk
@@ -87,12 +87,12 @@ def _layout(name: str, cores: list[list[str]], args: argparse.Namespace, folder:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", default="docs/results/distributed/cpu_1v2.json")
+    p.add_argument("--out", default="docs/results/distributed/cpu_1v2_200runs.json")
     p.add_argument("--algo", default="ris-off-pac")
-    p.add_argument("--seeds", type=int, default=4, help="seeds per beta (5 betas)")
-    p.add_argument("--total-steps", type=int, default=20_000)
+    p.add_argument("--seeds", type=int, default=40, help="seeds per beta (5 betas)")
+    p.add_argument("--total-steps", type=int, default=50_000)
     p.add_argument("--chunks", type=int, default=10)
-    p.add_argument("--repeats", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     for name in ("--record", "--started", "--port", "--num-processes", "--process-id"):
         p.add_argument(name, help=argparse.SUPPRESS)

@@ -10,9 +10,13 @@ the learner's step sizes (for the RIS learners ``actor_lr`` and ``critic_lr``
 together, for the baselines ``loop.StepScale``), the comparison's tuning grid. When
 several devices are visible the runs axis is sharded over a 1-D mesh
 (padded to a multiple of the device count with copies of run 0, dropped at the
-end). Seed ``s``'s PRNG key is the same in every group (common random numbers):
-``PRNGKey(s)``, or key ``s`` of ``split(PRNGKey(key_seed), seeds)`` when
-``key_seed`` is given.
+end), each device running its runs as a program of its own (``shard_map``).
+The devices may be those of several processes (``ris_jax.run.processes``):
+every process runs the same calls, the metrics are gathered to every process,
+a stop asked in one stops all at the same chunk, and process 0 alone reads and
+writes ``out_dir``. Seed ``s``'s PRNG key is the same in every group (common
+random numbers): ``PRNGKey(s)``, or key ``s`` of ``split(PRNGKey(key_seed),
+seeds)`` when ``key_seed`` is given.
 
 ``run_grid(grid, out_dir, name)`` calls the compiled program once per logging
 chunk (``GridRun``): the calls are dispatched asynchronously, so the host gets
@@ -542,7 +546,7 @@ class GridRun:
             self._collect(0 if drain else 1)
             if self.done % per_segment == 0 and not self._pending:
                 self.save()
-            if should_stop is not None and self.done < self.total and should_stop():
+            if should_stop is not None and self.done < self.total and processes.anyone(should_stop()):
                 self._collect(0)
                 self.save()
                 if self.done < self.total:

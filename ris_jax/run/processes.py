@@ -174,6 +174,16 @@ def _replicate(replicated: jax.sharding.NamedSharding) -> Callable[[Any], Any]:
     return jax.jit(lambda leaves: leaves, out_shardings=replicated)
 
 
+def anyone(flag: bool) -> bool:
+    """Whether ``flag`` is true in any process (a collective): a stop request that every process then obeys at
+    the same chunk, wherever the signal came."""
+    if count() == 1:
+        return flag
+    from jax.experimental import multihost_utils
+
+    return bool(np.any(multihost_utils.process_allgather(np.asarray(flag))))
+
+
 def _broadcast_bytes(data: bytes) -> bytes:
     from jax.experimental import multihost_utils
 
