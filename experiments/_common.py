@@ -375,6 +375,14 @@ def run_stoppable(script: str, out: Path, body: Callable[[Callable[[], bool]], i
     except StopRequested as err:
         say(stop.stopped_now_text(str(err)))
         return 128 + err.signum
+    except grid.Stopped as err:
+        # Of several processes, one that got no signal stops with the one that did (ris_jax.run.processes.anyone).
+        by = "another process of the run" if stop.signum is None else signal.Signals(stop.signum).name
+        say(
+            f"{script}: stopped by {by} after {err.unit} {err.done} of {err.total} of "
+            f"{err.name}; the finished {err.unit}s are saved in {out}; run the same command to resume"
+        )
+        return 128 + (stop.signum or signal.SIGINT)
     except Exception as err:
         from ris_jax.run import processes
 
@@ -387,12 +395,6 @@ def run_stoppable(script: str, out: Path, body: Callable[[Callable[[], bool]], i
             "every process to resume"
         )
         os._exit(1)
-    except grid.Stopped as err:
-        say(
-            f"{script}: stopped by {signal.Signals(stop.signum).name} after {err.unit} {err.done} of {err.total} of "
-            f"{err.name}; the finished {err.unit}s are saved in {out}; run the same command to resume"
-        )
-        return 128 + stop.signum
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
