@@ -158,7 +158,7 @@ def test_two_processes_equal_one_process_and_resume_after_a_kill(tmp_path):
     ],
 )
 def test_bad_process_options_exit_with_one_line_before_joining(argv, message, capsys, monkeypatch):
-    for variable in ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID", "SLURM_NTASKS"):
+    for variable in ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID", "SLURM_STEP_NUM_TASKS"):
         monkeypatch.delenv(variable, raising=False)
     with pytest.raises(SystemExit) as stopped:
         _common.join_processes(argv)

@@ -1,22 +1,13 @@
 """One run over several processes (hosts): JAX's multi-controller runtime, and who does what.
 
-``Processes`` says how this process joins the others (coordinator address,
-process count, this process's id: options, else ``JAX_COORDINATOR_ADDRESS``,
-``JAX_NUM_PROCESSES``, ``JAX_PROCESS_ID``, else ``jax.distributed.initialize``'s
-own detection under SLURM or Open MPI); ``join`` starts ``jax.distributed``
-(CPU collectives through gloo) before anything touches a device. Every process
-then builds the same program, and ``jax.devices()`` lists the devices of all.
-
-Process 0 is the writer: it alone reads and writes the output folder. The
-others compute their shards and get what the writer read through ``from_writer``
-(a decision, restored states, an error to raise). ``put`` places host data
-with a global sharding; ``gather`` brings a global array whole to every
-process. With one process every function here is the plain single-process
-operation (``from_writer(f)`` is ``f()``), so nothing changes there.
-
-A process that dies is noticed by the others at their next collective (gloo:
-the connection is closed) or after ``heartbeat_timeout_s`` (the coordination
-service); ``lost_contact`` tells that error apart, for the scripts' one line.
+``Processes`` says how this process joins the others (options, else the
+``ENVIRONMENT`` variables, else ``jax.distributed``'s own SLURM/Open MPI
+detection); ``join`` starts ``jax.distributed`` (CPU collectives through gloo)
+before anything touches a device. Process 0 is the writer: it alone reads and
+writes the output folder; the others get what it read through ``from_writer``.
+``put`` and ``gather`` move arrays between hosts and global shardings;
+``anyone`` agrees on a stop; ``lost_contact`` recognises a dead peer's error.
+With one process each is the plain single-process operation.
 """
 
 from __future__ import annotations
@@ -43,8 +34,9 @@ ENVIRONMENT = {
 }
 """The environment variables read for the fields not given (the first is also ``jax.distributed``'s own)."""
 
-_DETECTED = ("SLURM_NTASKS", "OMPI_COMM_WORLD_SIZE")
-"""Launchers whose environment ``jax.distributed.initialize`` reads itself: several tasks there join by default."""
+_DETECTED = ("SLURM_STEP_NUM_TASKS", "OMPI_COMM_WORLD_SIZE")
+"""The task counts of an ``srun`` step and of ``mpirun``, whose environment ``jax.distributed.initialize`` reads
+itself: several tasks there join by default (``num_processes=1`` opts out)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,7 +199,11 @@ def from_writer(work: Callable[[], Any]) -> Any:
             outcome = (True, jax.tree.map(lambda x: np.asarray(x) if isinstance(x, jax.Array) else x, value))
         except Exception as err:  # noqa: BLE001  (raised again in every process)
             outcome = (False, err)
-    ok, value = pickle.loads(_broadcast_bytes(pickle.dumps(outcome)))
+    try:
+        data = pickle.dumps(outcome)
+    except Exception as err:  # noqa: BLE001  (what cannot be sent still reaches every process, as text)
+        data = pickle.dumps((False, RuntimeError(f"{outcome[1]!r} (not picklable: {err})")))
+    ok, value = pickle.loads(_broadcast_bytes(data))
     if not ok:
         raise value
     return value
