@@ -123,6 +123,22 @@ def test_q_estimator_saves_equal_their_json(rebuilt):
         assert_rounded(share.rstrip("%"), 100 * sum(save_s) / record["chunk_seconds_total"])
 
 
+def test_distributed_ratios_are_of_the_same_repeat(rebuilt):
+    """Each rate is env steps of all runs over the median chunk; each ratio is against 1 process on 2 cores of its repeat."""
+    record = json.loads((DATA / "distributed" / "cpu_1v2_200runs.json").read_text())
+    grid = record["grid"]
+    shown = rows(rebuilt["distributed"])
+    assert len(shown) == len(record["rows"]) == 6
+    for (repeat, layout, *_, chunk_s, rate, ratio), row in zip(shown, record["rows"], strict=True):
+        assert (int(repeat), layout) == (row["repeat"], row["layout"])
+        steps = grid["betas"] * grid["seeds"] * grid["total_steps"] / grid["chunks"]
+        assert abs(row["steps_per_s"] * row["chunk_s_median"] / steps - 1) < 0.01  # env_steps: whole rollouts
+        assert_rounded(rate, row["steps_per_s"], 1e6)
+        assert_rounded(chunk_s, row["chunk_s_median"])
+        base = next(r for r in record["rows"] if r["repeat"] == row["repeat"] and r["layout"] == "1 process, 2 cores")
+        assert_rounded(ratio.rstrip("x"), row["steps_per_s"] / base["steps_per_s"])
+
+
 def test_gpu_cartpole_rows_equal_its_json(rebuilt):
     record = json.loads((DATA / "gpu" / "2026-12-16" / "throughput_gpu_cartpole.json").read_text())
     table = rows(rebuilt["gpu_cartpole"])

@@ -185,6 +185,44 @@ def q_estimator_saves() -> str:
     return _block(commands, machine, markdown_table(headers, rows))
 
 
+def distributed() -> str:
+    """The same sweep in 1 process and in 2 (``benchmarks/distributed.py``): start-up and steady rate per layout."""
+    path = stored.DATA / "distributed" / "cpu_1v2_200runs.json"
+    record = json.loads(path.read_text())
+    machine = record["machine"]
+    line = (
+        f"{machine['cpu']}, {machine['cpu_count']} cores (KVM guest, XLA CPU ISA {machine['xla_cpu_isa']}); "
+        f"Python {record['python']}, jax {record['packages']['jax']} (CPU)"
+    )
+    base = {row["repeat"]: row["steps_per_s"] for row in record["rows"] if row["layout"] == "1 process, 2 cores"}
+    rows = [
+        [
+            row["repeat"],
+            row["layout"],
+            row["load_1min"],
+            f"{row['start_s']:.1f}",
+            f"{row['joined_s']:.1f}",
+            f"{row['compile_s']:.1f}",
+            f"{row['chunk_s_median']:.2f}",
+            _rate(row["steps_per_s"]),
+            f"{row['steps_per_s'] / base[row['repeat']]:.2f}x",
+        ]
+        for row in record["rows"]
+    ]
+    headers = [
+        "repeat",
+        "layout (taskset)",
+        "load (1 min)",
+        "start-up (s)",
+        "of it: joined (s)",
+        "compile (s)",
+        "chunk, median (s)",
+        "env steps (M/s)",
+        "vs 1 process, 2 cores",
+    ]
+    return _block([_command(record["argv"], path)], line, markdown_table(headers, rows))
+
+
 GPU_PROGRAMS = {"env limit": "env limit (uniform random actions)", "ris-off-pac": "RIS-off-PAC training"}
 GPU_PROGRAMS["ris-off-pnac"] = "RIS-off-PNAC training (full Fisher)"
 """The programs of ``benchmarks/throughput.py``'s GPU parts, as the tables name them."""
@@ -275,6 +313,7 @@ SECTIONS: dict[str, Callable[[], str]] = {
     "cpu_profile": cpu_profile,
     "host_control": host_control,
     "q_estimator_saves": q_estimator_saves,
+    "distributed": distributed,
     "gpu_cartpole": gpu_cartpole,
     "gpu_humanoid": gpu_humanoid,
     "time_to_500": time_to_500,
