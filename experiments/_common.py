@@ -203,7 +203,8 @@ def prepare_out(path: str | Path) -> Path:
     """Creates the output folder (and parents); fails with status 2 if it is a file."""
     out = Path(path)
     check(not out.exists() or out.is_dir(), f"--out {str(out)!r} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    if writes():  # of several processes only process 0 writes the folder, and only its host needs it
+        out.mkdir(parents=True, exist_ok=True)
     return out
 
 

@@ -30,6 +30,9 @@ finished one. In ``out_dir``:
 - ``.lock``: held (``flock``) while a sweep runs; a second sweep in the same
   folder is refused, and the kernel releases the lock when a process dies.
 
+Over several processes (``ris_jax.run.processes``) process 0 alone reads and
+writes ``out_dir``; the others get what it read.
+
 Each algorithm is one ``ris_jax.run.grid.Grid`` (axis ``beta``), run by
 ``grid.run_grid``; every file goes through ``ris_jax.run.store``, carries its
 grid's fingerprint and is checked on load (readable, same grid, expected
