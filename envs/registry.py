@@ -131,6 +131,15 @@ class RegisteredNames(tuple):
         return bool(colon) and prefix in _PREFIXES and rest in importlib.import_module(_PREFIXES[prefix]).names()
 
 
+def make_fn_of(name: str) -> MakeFn | None:
+    """The ``make_fn`` registered under ``name`` now (None for a `gymnax:`/`brax:` name or an unknown one).
+
+    A cache of what ``make(name)`` builds keys on it, so that a name registered again
+    (``overwrite=True``) is built anew.
+    """
+    return _REGISTRY.get(name)
+
+
 def registered() -> RegisteredNames:
     """The names `make` accepts: the registered ones, plus `gymnax:*` and `brax:*` for `in`."""
     return RegisteredNames(_REGISTRY)

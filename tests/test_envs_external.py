@@ -95,6 +95,16 @@ def test_from_constructor_applies_and_checks_overrides(clean_registry):
         envs.make("Walk", max_steps_in_episode=0)
 
 
+def test_a_name_registered_again_is_described_anew(clean_registry):
+    """The learners' cached description of a name follows its registration (a second test's own "Walk")."""
+    from ris_jax.learners.environment import describe
+
+    envs.register("Walk", functools.partial(envs.from_constructor, Walk))
+    assert describe("Walk").params == WalkParams()
+    envs.register("Walk", functools.partial(envs.from_constructor, Walk, goal=1.0), overwrite=True)
+    assert describe("Walk").params == WalkParams(goal=1.0)
+
+
 def test_register_rejects_duplicates_prefixes_and_bad_make_fns(clean_registry):
     with pytest.raises(ValueError, match="already registered.*overwrite=True"):
         envs.register("CartPole-v1", lambda **kw: (Walk(), WalkParams()))

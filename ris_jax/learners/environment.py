@@ -60,11 +60,17 @@ class Environment:
         return jnp.clip(action, self.action_low, self.action_high)
 
 
-@functools.lru_cache(maxsize=64)
 def describe(name: str, overrides: tuple[tuple[str, Any], ...] = ()) -> Environment:
     """``envs.make(name, **dict(overrides))`` described; ``ConfigError`` for an unknown name or a bad override."""
     if name not in envs.registered():
         raise ConfigError(f"env={name!r} is not known; choose one of {list(envs.registered())}")
+    return _describe(name, overrides, envs.registry.make_fn_of(name))
+
+
+@functools.lru_cache(maxsize=64)
+def _describe(name: str, overrides: tuple[tuple[str, Any], ...], make_fn: Any) -> Environment:
+    """``describe``, cached per registered ``make_fn`` (a name registered again is described anew)."""
+    del make_fn  # only a key of the cache
     try:
         env, params = envs.make(name, **dict(overrides))
     except (TypeError, ValueError) as err:
