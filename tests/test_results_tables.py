@@ -14,7 +14,7 @@ import pytest
 import scipy.stats
 
 from docs.tables import build, stored, sweeps
-from docs.tables.comparison import comparison_folders, limit_text, paper_table1
+from docs.tables.comparison import comparison_folders, folder_text, limit_text, paper_table1
 from ris_jax.run import store
 from ris_jax.studies import compare
 
@@ -73,16 +73,32 @@ def _cells(table: str) -> list[list[str]]:
     return [[c.strip() for c in line.split("|")[1:-1]] for line in table.splitlines()[2:]]
 
 
-def _limit_text(folder, task):
-    """The time-limit cell the builder writes for ``task``'s rows of the comparison in ``folder``."""
+def _reading(folder, task):
+    """The folder and time-limit cells the builder writes for ``task``'s rows of the comparison in ``folder``."""
     comparison = compare.load_comparison(folder)
-    return limit_text(comparison, next(iter(comparison.results[task].values())).run)
+    return folder_text(comparison), limit_text(comparison, next(iter(comparison.results[task].values())).run)
+
+
+def _programs(folder, config, task, algo):
+    """``(reported, tuning)``: the arrays of ``algo``'s reported seeds on ``task`` and of its tuning program (None
+    untuned), read with NumPy. A folder of grid result files names them ``runs_<task>_<algo>.npz`` and
+    ``runs_tune_<task>_<algo>.npz``, older folders ``runs_`` and ``tune_``; a joint-tuned grid folder keeps the
+    reported seeds in the tuning program only, as its rows at the picked multiplier."""
+    grid_files = config.get("result_files") == "grid"
+    tuning = None
+    if config["tuning"] is not None:
+        with np.load(folder / f"{'runs_' if grid_files else ''}tune_{task}_{algo}.npz") as data:
+            tuning = {k: data[k] for k in ("eval_return", "step_scale", "seed")}
+    if grid_files and config["tuning"]["joint"]:
+        return None, tuning
+    with np.load(folder / f"runs_{task}_{algo}.npz") as data:
+        return {k: data[k] for k in ("recent_returns", "eval_return")}, tuning
 
 
 def test_paper_budget_tables_agree_with_the_raw_arrays_and_with_what_the_comparison_wrote(rebuilt):
     """Table 1 from the npz by plain NumPy/SciPy, and against table1.csv and tuning.csv (written by compare.py), for
     every stored comparison folder."""
-    rows = {(r[0], r[1].split(":")[0], r[2]): r for r in _cells(rebuilt["paper_table1"])}
+    rows = {(r[0], r[1], r[2].split(":")[0], r[3]): r for r in _cells(rebuilt["paper_table1"])}
     expected = set()
     for folder in comparison_folders():
         config = json.loads((folder / "config.json").read_text())
@@ -95,27 +111,31 @@ def test_paper_budget_tables_agree_with_the_raw_arrays_and_with_what_the_compari
             }
             assert set(written) == set(picked)
         for task, label in written:
-            row = rows[(_limit_text(folder, task), task, label)]
-            expected.add((row[0], task, label))
+            key = (*_reading(folder, task), task, label)
+            row = rows[key]
+            expected.add(key)
             algo = written[(task, label)]["algo"]
-            with np.load(folder / f"runs_{task}_{algo}.npz") as data:
-                recent = data["recent_returns"].astype(np.float64)
-                final = data["eval_return"][:, -1].astype(np.float64)
+            reported, tuning = _programs(folder, config, task, algo)
+            if tuned:
+                evals, scales, seeds = tuning["eval_return"].astype(np.float64), tuning["step_scale"], tuning["seed"]
+                on_tuning_seeds = np.isin(seeds, config["tuning"]["seeds"])  # joint tuning: the reported seeds ran too
+                tail = evals[:, -max(1, evals.shape[1] // 4) :].mean(axis=1)
+                unique = list(dict.fromkeys(scales.tolist()))
+                best = unique[int(np.argmax([tail[(scales == s) & on_tuning_seeds].mean() for s in unique]))]
+                assert row[5].startswith(f"{best:g}:") and float(picked[(task, label)]["step_scale"]) == best
+            if reported is None:  # the reported seeds' rows of the joint tuning program, at the picked multiplier
+                with np.load(folder / f"runs_tune_{task}_{algo}.npz") as data:
+                    rows_of = (data["step_scale"] == best) & np.isin(data["seed"], config["seeds"])
+                    reported = {k: data[k][rows_of] for k in ("recent_returns", "eval_return")}
+                assert rows_of.sum() == len(config["seeds"])
+            recent = reported["recent_returns"].astype(np.float64)
+            final = reported["eval_return"][:, -1].astype(np.float64)
             finished = np.isfinite(recent).any(axis=1)  # a seed with no finished episode has no last-100 mean
             seed_means = np.nanmean(recent[finished], axis=1)
             half = scipy.stats.t.ppf(0.975, seed_means.size - 1) * seed_means.std(ddof=1) / np.sqrt(seed_means.size)
-            assert row[5] == f"{seed_means.mean():.1f} ± {half:.1f}"
-            assert row[5].split(" ± ")[0] == f"{float(written[(task, label)]['last100_mean']):.1f}"
-            assert row[6].split(" ± ")[0] == f"{final.mean():.1f}"
-            if not tuned:
-                continue
-            with np.load(folder / f"tune_{task}_{algo}.npz") as data:
-                evals, scales, seeds = data["eval_return"].astype(np.float64), data["step_scale"], data["seed"]
-            on_tuning_seeds = np.isin(seeds, config["tuning"]["seeds"])  # joint tuning: the reported seeds ran too
-            tail = evals[:, -max(1, evals.shape[1] // 4) :].mean(axis=1)
-            unique = list(dict.fromkeys(scales.tolist()))
-            best = unique[int(np.argmax([tail[(scales == s) & on_tuning_seeds].mean() for s in unique]))]
-            assert row[4].startswith(f"{best:g}:") and float(picked[(task, label)]["step_scale"]) == best
+            assert row[6] == f"{seed_means.mean():.1f} ± {half:.1f}"
+            assert row[6].split(" ± ")[0] == f"{float(written[(task, label)]['last100_mean']):.1f}"
+            assert row[7].split(" ± ")[0] == f"{final.mean():.1f}"
     assert set(rows) == expected
 
 
@@ -145,7 +165,7 @@ def test_a_comparison_folder_stored_later_joins_the_tables(tmp_path, monkeypatch
     folders = comparison_folders()
     assert folders == [later, tmp_path / "compare_paper" / "limit"]
     table = paper_table1([compare.load_comparison(f) for f in folders])
-    assert sum(r[1].startswith("MountainCar-v0") for r in _cells(table)) == 2 * len(config["runs"])
+    assert sum(r[2].startswith("MountainCar-v0") for r in _cells(table)) == 2 * len(config["runs"])
 
 
 HUMANOID = ROOT / "docs" / "results" / "compare_humanoid" / "limit"
@@ -185,30 +205,30 @@ def test_paper_budget_table2_agrees_with_what_the_comparison_wrote(rebuilt):
     """Raw p-values and probabilities of improvement as compare.py wrote them (table2.csv and
     probability_of_improvement.csv) in every stored folder; the Holm column by its definition over every defined
     seed-level p-value of the table."""
-    rows = {(r[0], r[1], r[2]): r for r in _cells(rebuilt["paper_table2"])}
+    rows = {(r[0], r[1], r[2], r[3]): r for r in _cells(rebuilt["paper_table2"])}
     tests, poi = {}, {}
     for folder in comparison_folders():
         for t in stored.read_csv(folder / "table2.csv"):
-            tests[(_limit_text(folder, t["task"]), t["task"], t["pair"])] = t
+            tests[(*_reading(folder, t["task"]), t["task"], t["pair"])] = t
         for r in stored.read_csv(folder / "probability_of_improvement.csv"):
             if r["task"] == "all":  # the task average: not in the table
                 continue
-            poi[(_limit_text(folder, r["task"]), r["task"], r["ris_algo"], r["baseline"], r["score"])] = r
+            poi[(*_reading(folder, r["task"]), r["task"], r["ris_algo"], r["baseline"], r["score"])] = r
     assert set(rows) == set(tests)
     seed_p = np.array([float(t["p_seed_means"]) for t in tests.values()])
     defined = np.sort(seed_p[~np.isnan(seed_p)])
     for key, test in tests.items():
         row = rows[key]
-        for cell, column in ((row[3], "p_episodes"), (row[4], "p_seed_means")):
+        for cell, column in ((row[4], "p_episodes"), (row[5], "p_seed_means")):
             p = float(test[column])
             assert cell == "n/a (all values equal)" if np.isnan(p) else cell.startswith(f"{p:.3g} / "), (cell, p)
         p = float(test["p_seed_means"])
         if not np.isnan(p):  # Holm: max over the smaller-or-equal p of (m - rank) p, capped at 1
             rank = int(np.searchsorted(defined, p, side="right"))
             holm = min(1.0, max((defined.size - j) * defined[j] for j in range(rank)))
-            assert row[4].split(" / ")[1].split(" (")[0] == f"{holm:.3g}"
-        for cell, score in ((row[5], "last100"), (row[6], "final_eval")):
-            r = poi[(key[0], test["task"], test["ris_algo"], test["baseline"], score)]
+            assert row[5].split(" / ")[1].split(" (")[0] == f"{holm:.3g}"
+        for cell, score in ((row[6], "last100"), (row[7], "final_eval")):
+            r = poi[(*key[:2], test["task"], test["ris_algo"], test["baseline"], score)]
             expected = f"{float(r['probability']):.2f} [{float(r['ci_low']):.2f}, {float(r['ci_high']):.2f}]"
             assert cell == expected
 

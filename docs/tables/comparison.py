@@ -17,6 +17,7 @@ import numpy as np
 from docs.tables import stored
 from docs.tables.cells import ALPHA, interval, pm, significant
 from ris_jax.core.stats import holm, mean_ci95
+from ris_jax.studies.compare.stored import RESULT_FILES
 from ris_jax.studies import analysis, compare
 from ris_jax.studies.analysis import markdown_table
 
@@ -127,6 +128,11 @@ PAPER_TABLE1_RANGE = {
 -6448 and -66613; Pendulum -3.78)."""
 
 
+def folder_text(comparison: compare.StoredComparison) -> str:
+    """The comparison's folder under ``docs/results/``: what tells two readings of one task and time limit apart."""
+    return comparison.folder.relative_to(stored.DATA).as_posix()
+
+
 def limit_text(comparison: compare.StoredComparison, run: compare.Run) -> str:
     """The reading of a comparison: its time limit, and "untuned" where no tuning grid ran (rows of a tuned and an
     untuned comparison of the same task stay apart)."""
@@ -177,6 +183,7 @@ def paper_table1(comparisons: list[compare.StoredComparison]) -> str:
             sizes = " ".join(f"{k}={v:.3g}" for k, v in run.step_sizes().items())
             rows.append(
                 [
+                    folder_text(comparison),
                     limit_text(comparison, run),
                     f"{task}: {run.episodes:,} episodes ({run.step_budget:,} steps)",
                     compare.ALGORITHMS[algo].label,
@@ -188,6 +195,7 @@ def paper_table1(comparisons: list[compare.StoredComparison]) -> str:
                 ]
             )
     headers = [
+        "stored in",
         "time limit",
         "task: budget",
         "algorithm",
@@ -241,6 +249,7 @@ def paper_table2(corrected: list[tuple[compare.StoredComparison, str, dict[str, 
         run = comparison.results[task][r["ris_algo"]].run
         rows.append(
             [
+                folder_text(comparison),
                 limit_text(comparison, run),
                 task,
                 f"{compare.ALGORITHMS[r['ris_algo']].label} vs. {compare.ALGORITHMS[r['baseline']].label}",
@@ -250,6 +259,7 @@ def paper_table2(corrected: list[tuple[compare.StoredComparison, str, dict[str, 
             ]
         )
     headers = [
+        "stored in",
         "time limit",
         "task",
         "pair",
@@ -301,7 +311,9 @@ def _seeds_text(comparison: compare.StoredComparison) -> str:
 
 
 def _source_text(comparison: compare.StoredComparison) -> str:
-    patterns = ["runs_*.npz"] + (["tune_*.npz"] if comparison.tuning else []) + ["config.json"]
+    # A folder of grid result files holds its tuning programs as runs_tune_*.npz; older folders as tune_*.npz.
+    older_tuning = comparison.tuning and comparison.cfg.get("result_files") != RESULT_FILES
+    patterns = ["runs_*.npz"] + (["tune_*.npz"] if older_tuning else []) + ["config.json"]
     return ", ".join(f"`{stored.rel(comparison.folder / p)}`" for p in patterns)
 
 
