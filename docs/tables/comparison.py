@@ -17,9 +17,9 @@ import numpy as np
 from docs.tables import stored
 from docs.tables.cells import ALPHA, interval, pm, significant
 from ris_jax.core.stats import holm, mean_ci95
-from ris_jax.studies.compare.stored import RESULT_FILES
 from ris_jax.studies import analysis, compare
 from ris_jax.studies.analysis import markdown_table
+from ris_jax.studies.compare.stored import RESULT_FILES
 
 # --------------------------------------------------------------------------- the old comparison (aggregates only)
 
