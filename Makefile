@@ -1,6 +1,9 @@
 # Two entry points, both self-contained on a fresh machine with Python 3.11+:
 #   make sweep   set up .venv from uv.lock, then run the default beta sweep
-#   make test    set up .venv from uv.lock, then run the whole test suite (and its `isa` tests under lower ISAs)
+#   make test    set up .venv from uv.lock, then run the test suite (and its `isa` tests under lower ISAs), but
+#                the end-to-end checks marked `slow`
+#   make test-slow  those: MJX Humanoid, brax, a MuJoCo video, the GPU queue's cut-and-resume, the wheel install
+#                (CI, .ci/run, runs both)
 # and the lock's own maintenance:
 #   make lock    re-resolve uv.lock on purpose (newest versions pyproject.toml allows)
 #   make gpu-wheels  download the locked Python 3.12 x86-64 wheels into .whl/ for an offline GPU machine
@@ -18,7 +21,7 @@ STAMP := $(VENV)/.installed
 export UV_PYTHON_DOWNLOADS := never
 export UV_PROJECT_ENVIRONMENT := $(VENV)
 
-.PHONY: sweep test venv lock gpu-wheels tables clean
+.PHONY: sweep test test-slow venv lock gpu-wheels tables clean
 
 venv: $(STAMP)
 
@@ -43,10 +46,13 @@ sweep: $(STAMP)
 PORTABLE_ISAS := $(if $(shell grep -s -m1 -o -w avx512f /proc/cpuinfo),AVX2) AVX
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile tests
+	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m "not slow" tests
 	for isa in $(PORTABLE_ISAS); do \
-	  XLA_FLAGS="$$XLA_FLAGS --xla_cpu_max_isa=$$isa" $(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m isa tests || exit 1; \
+	  XLA_FLAGS="$$XLA_FLAGS --xla_cpu_max_isa=$$isa" $(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m "isa and not slow" tests || exit 1; \
 	done
+
+test-slow: $(STAMP)
+	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m slow tests
 
 lock: | $(UV)
 	$(UV) lock --upgrade

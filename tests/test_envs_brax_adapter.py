@@ -20,6 +20,8 @@ from ris_jax import envs
 from ris_jax.envs import brax_adapter
 from ris_jax.envs.brax_adapter import BraxEnv, BraxParams
 
+pytestmark = pytest.mark.slow  # brax compiles: `make test-slow`
+
 NAME = "inverted_pendulum"
 EPISODE_LENGTH = 2
 TILT = 0.25  # rad, past brax's termination angle 0.2

@@ -34,6 +34,8 @@ import pytest
 from ris_jax import envs
 from ris_jax.envs.humanoid import Humanoid, HumanoidParams, HumanoidState
 
+pytestmark = pytest.mark.slow  # MJX Humanoid compiles: `make test-slow`
+
 BATCH = (2, 2)
 FALLEN = (0, 1)
 TIME_LIMIT = (1, 0)

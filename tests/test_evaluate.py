@@ -74,6 +74,7 @@ def test_bad_runs_and_non_mujoco_videos_are_one_line_errors(cartpole, capsys, tm
     assert "CartPole-v1 is not a MuJoCo environment" in err
 
 
+@pytest.mark.slow
 def test_video_of_a_mujoco_policy(mujoco_policies, tmp_path, capsys):
     import imageio.v3 as iio
 
@@ -97,6 +98,7 @@ def test_video_of_a_mujoco_policy(mujoco_policies, tmp_path, capsys):
     assert np.ptp(frames[0].astype(np.int16)) > 0  # not a blank image
 
 
+@pytest.mark.slow
 def test_no_opengl_backend_is_a_one_line_error(mujoco_policies, tmp_path):
     """MUJOCO_GL=osmesa where OSMesa is not installed (as on the project's CPU machine): one line, status 2."""
     probe = "import ctypes.util, sys; sys.exit(0 if ctypes.util.find_library('OSMesa') else 1)"

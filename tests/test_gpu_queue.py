@@ -237,6 +237,7 @@ def _arrays(path: Path) -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files if not k.startswith("timing_")}
 
 
+@pytest.mark.slow
 def test_an_item_cut_at_its_deadline_resumes_on_another_machine_and_merges_with_its_provenance(tmp_path):
     """Machine 1 cuts the program at its deadline; its packed state, carried to a fresh machine 2, resumes it to the
     uninterrupted program's bits; merge writes it with card, commit and code version and tables its group."""

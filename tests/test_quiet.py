@@ -20,6 +20,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_brax_environments_make_no_noise():
     """ "Failed to import warp" (MJX, printed on stdout), jaxopt's and brax's unmaintained warnings and brax's
     deprecated `Data` fields: none show, deprecation warnings shown (``-W default``) included."""
