@@ -2,8 +2,8 @@
 #   make sweep   set up .venv from uv.lock, then run the default beta sweep
 #   make test    set up .venv from uv.lock, then run the test suite (and its `isa` tests under lower ISAs), but
 #                the end-to-end checks marked `slow`
-#   make test-slow  those: MJX Humanoid, brax, a MuJoCo video, the GPU queue's cut-and-resume, the wheel install
-#                (CI, .ci/run, runs both)
+#   make test-slow  those: MJX Humanoid, brax, a MuJoCo video, the wheel install, and the experiment scripts run
+#                whole in subprocesses (CI, .ci/run, runs both)
 # and the lock's own maintenance:
 #   make lock    re-resolve uv.lock on purpose (newest versions pyproject.toml allows)
 #   make gpu-wheels  download the locked Python 3.12 x86-64 wheels into .whl/ for an offline GPU machine
@@ -41,14 +41,16 @@ sweep: $(STAMP)
 
 # XLA compiles CPU code per instruction set, and float results differ in the last bits between them: the
 # tests that compare floats with stored values or float64 references (marker `isa`) run again with XLA
-# capped at lower instruction sets than this machine's (docs/RELIABILITY.md, section 3): AVX (no FMA, 128-bit
-# integer vectors), and AVX2 where the machine has AVX-512. SSE4.2 was measured too and agrees as closely.
-PORTABLE_ISAS := $(if $(shell grep -s -m1 -o -w avx512f /proc/cpuinfo),AVX2) AVX
+# capped at AVX (no FMA, 128-bit integer vectors), the farthest from this machine's default of the sets
+# measured (docs/RELIABILITY.md, section 3: AVX2 and SSE4.2 agree with AVX-512 at least as closely).
+PORTABLE_ISAS := AVX
+# Only the files that hold `isa` tests are collected again (collecting every module costs each worker ~15 s).
+ISA_TESTS := $(shell grep -l -s "mark.isa" tests/test_*.py)
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m "not slow" tests
 	for isa in $(PORTABLE_ISAS); do \
-	  XLA_FLAGS="$$XLA_FLAGS --xla_cpu_max_isa=$$isa" $(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m "isa and not slow" tests || exit 1; \
+	  XLA_FLAGS="$$XLA_FLAGS --xla_cpu_max_isa=$$isa" $(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m "isa and not slow" $(ISA_TESTS) || exit 1; \
 	done
 
 test-slow: $(STAMP)

@@ -463,6 +463,7 @@ def e2e(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_script_end_to_end(e2e):
     for name in ("table1", "table2", "table2_holm", "iqm", "probability_of_improvement"):
         assert (e2e / f"{name}.csv").is_file() and (e2e / f"{name}.md").is_file()
@@ -487,6 +488,7 @@ def test_script_end_to_end(e2e):
     assert int(row["n_ris_episodes"]) == pooled[0].size
 
 
+@pytest.mark.slow
 def test_script_reuses_saved_runs(e2e, capsys):
     before = (e2e / "table2.csv").read_text()
     capsys.readouterr()
@@ -519,6 +521,7 @@ def _saved_arrays(path: Path) -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files if not k.startswith("timing_")}
 
 
+@pytest.mark.slow
 def test_sigterm_mid_program_exits_143_and_the_same_command_resumes_bit_for_bit(tmp_path, capsys):
     """``compare.py --segments 6`` in a subprocess, sent SIGTERM once its first segment is saved.
 
@@ -551,6 +554,7 @@ def test_sigterm_mid_program_exits_143_and_the_same_command_resumes_bit_for_bit(
     assert not ready.exists() and not (out / f"checkpoint_{name}").exists()
 
 
+@pytest.mark.slow
 def test_without_segments_a_stop_comes_between_programs_each_finished_one_saved(e2e, tmp_path):
     """``should_stop`` is asked before every program: true before the second, the comparison stops after the
     first (reused here from the end-to-end run: nothing compiles), and the second is neither run nor saved."""

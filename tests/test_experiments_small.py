@@ -31,6 +31,7 @@ def _rows(path):
         return list(csv.DictReader(handle))
 
 
+@pytest.mark.slow
 def test_variance_vs_beta_small(tmp_path):
     out = tmp_path / "vvb"
     _run(
@@ -70,6 +71,7 @@ def test_variance_vs_beta_small(tmp_path):
     assert "Theorem 1" in summary and "beta = 1" in summary
 
 
+@pytest.mark.slow
 def test_q_estimators_small(tmp_path):
     out = tmp_path / "qe"
     _run(

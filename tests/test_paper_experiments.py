@@ -111,6 +111,7 @@ def outputs(tmp_path_factory):
     return results
 
 
+@pytest.mark.slow
 def test_gap_factor_files_and_progress(outputs):
     out, stderr = outputs["gap_factor"]
     for name in ("gap_factor.csv", "gap_factor.png", "summary.md", "config.json", "runs_ris-off-pac.npz"):
@@ -124,6 +125,7 @@ def test_gap_factor_files_and_progress(outputs):
     assert (out / "gap_factor.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_gap_factor_numbers(outputs):
     out, _ = outputs["gap_factor"]
     rows = _read_csv(out / "gap_factor.csv")
@@ -157,6 +159,7 @@ def test_gap_factor_numbers(outputs):
         np.testing.assert_allclose(float(row["weight_var_mean"]), runs["weight_var"][sel].mean(), rtol=1e-5, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_stable_learning_files_and_numbers(outputs):
     out, stderr = outputs["stable_learning"]
     for name in ("stable_learning.csv", "summary.md", "config.json"):
@@ -293,6 +296,7 @@ def test_algorithm_names_are_the_library_ones(capsys):
         assert "{" + ",".join(ALGORITHMS) + "}" in capsys.readouterr().out, script.__name__
 
 
+@pytest.mark.slow
 def test_stable_learning_stopped_by_sigterm_resumes_to_the_uninterrupted_arrays(outputs, tmp_path):
     """``stable_learning.py`` sent SIGTERM as soon as RIS-off-PAC's runs are saved, while RIS-off-PNAC compiles.
 

@@ -15,7 +15,7 @@ moves the numbers by far more: ``test_tolerance_separates_runs`` checks on the s
 of one configuration lie outside the tolerance of each other. Wall times (``wall_s``, ``compile_s``,
 ``run_s``, ``timing_*``) are left out.
 
-``make test`` runs this module again under ``--xla_cpu_max_isa=AVX``, and ``AVX2`` on a machine with AVX-512 (marker ``isa``).
+``make test`` runs this module again under ``--xla_cpu_max_isa=AVX`` (marker ``isa``).
 Regenerate references after a deliberate change of results with
 ``python tests/test_pinned_results.py --regenerate [NAME ...]`` and say why in the commit.
 """

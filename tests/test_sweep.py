@@ -366,6 +366,7 @@ def test_sigint_mid_run_stops_within_seconds_and_the_same_command_resumes(refere
     _assert_same_arrays(_load(out / RUNS_FILE), _load(reference / RUNS_FILE))
 
 
+@pytest.mark.slow
 def test_sigkilled_command_restarted_equals_the_uninterrupted_run(reference, tmp_path):
     """``sweep_beta.py`` in a subprocess, SIGKILLed mid-way (wherever it is), then the same command again.
 
