@@ -1,99 +1,10 @@
 """Evaluate a saved policy of a sweep: episodes of pi, their mean return and 95% CI; optionally a video.
 
-Every sweep (``sweep_beta.py``, the gap factor, stable learning) saves the final
-policy of each run in ``FOLDER/policies/<algo>/`` (``ris_jax.run.policy_io``).
-
-    python experiments/evaluate.py results/sweep_beta/CartPole-v1 --algo ris-off-pac --beta 0.5 --seed 0
-    python experiments/evaluate.py FOLDER --algo ris-off-pac --beta 0 --video out.mp4   # MuJoCo envs (Humanoid)
-
-``--video`` renders one episode with MuJoCo's own renderer, headless
-(``MUJOCO_GL=egl`` unless set; ``osmesa`` also works where installed); where
-rendering is impossible it exits with one line saying why.
+The command ``ris-jax-evaluate`` (``ris_jax.commands.evaluate``, where its options and files are described): this script
+runs it from a checkout, ``python experiments/evaluate.py --help``.
 """
 
-from __future__ import annotations
-
-import os
-import sys
-from pathlib import Path
-
-# MuJoCo reads its OpenGL backend when first imported: headless EGL unless the user chose another.
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import _common  # noqa: E402  (after MUJOCO_GL: nothing may import mujoco first)
-
-
-def parse_args(argv: list[str] | None = None):
-    p = _common.ArgumentParser(prog="evaluate.py", description=__doc__.split("\n\n")[0])
-    p.add_argument("folder", help="a sweep's output folder (holding policies/<algo>/)")
-    p.add_argument("--algo", default=None, help="which saved algorithm (default: the only one saved)")
-    p.add_argument("--beta", type=float, default=None, help="the run's beta (may be left out when one was swept)")
-    p.add_argument("--seed", type=int, default=0, help="the run's seed")
-    p.add_argument("--episodes", type=_common.positive_int, default=100, help="evaluation episodes")
-    p.add_argument("--key", type=int, default=0, help="PRNG seed of the evaluation (jax.random.PRNGKey(KEY))")
-    p.add_argument("--video", default=None, help="render one episode into this .mp4 or .gif (MuJoCo envs)")
-    p.add_argument("--video-steps", type=_common.positive_int, default=1000, help="longest video, in env steps")
-    p.add_argument("--width", type=_common.positive_int, default=480, help="video width in pixels")
-    p.add_argument("--height", type=_common.positive_int, default=360, help="video height in pixels")
-    return p.parse_args(argv)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Print the evaluation; 0 when done, 2 (one line on stderr) on a bad folder, run or a machine that cannot render."""
-    args = parse_args(argv)
-    from ris_jax.learners.config import ConfigError
-    from ris_jax.run import policy_io
-    from ris_jax.studies import analysis
-
-    folder = Path(args.folder)
-    algo = args.algo
-    if algo is None:
-        saved = sorted(p.parent.name for p in (folder / "policies").glob("*/policy.json"))
-        _common.check(len(saved) == 1, f"evaluate.py: give --algo, one of the saved {saved} in {folder}")
-        algo = saved[0]
-    try:
-        saved = policy_io.load_policies(folder, algo)
-        selection = {"beta": args.beta} if args.beta is not None else {}
-        run = saved.index(**selection, **{saved.record["seed_name"]: args.seed})
-    except ConfigError as err:
-        _common.fail(f"evaluate.py: {err}")
-    import jax
-    import numpy as np
-
-    from ris_jax.learners.evaluation import evaluate_policy
-
-    act = saved.act_fn(run)
-    key = jax.random.PRNGKey(args.key)
-    label = ", ".join(f"{name}={values[run]:g}" for name, values in saved.runs.items())
-    if args.video:
-        from ris_jax.run import rendering
-
-        try:
-            video = rendering.render_rollout(
-                args.video,
-                jax.random.fold_in(key, 1),
-                saved.env,
-                saved.env_params,
-                act,
-                steps=args.video_steps,
-                width=args.width,
-                height=args.height,
-            )
-        except rendering.RenderError as err:
-            _common.fail(f"evaluate.py: --video: {err}")
-        print(
-            f"video: {video['path']}: {video['frames']} frames at {video['fps']:.0f} fps, "
-            f"episode return {video['return']:.1f} over {video['length']} steps"
-        )
-    evaluate = jax.jit(lambda k: evaluate_policy(k, saved.env, saved.env_params, act, args.episodes))
-    returns, lengths = (np.asarray(x, np.float64) for x in evaluate(key))
-    mean, half = analysis.mean_ci(returns)
-    print(
-        f"{saved.config.env} {algo} ({label}): {args.episodes} episodes, return {mean:.1f} "
-        f"(95% CI {mean - half:.1f} to {mean + half:.1f}), mean length {lengths.mean():.1f}"
-    )
-    return 0
-
+from ris_jax.commands.entry import evaluate
 
 if __name__ == "__main__":
-    sys.exit(main())
+    evaluate()

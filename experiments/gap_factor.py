@@ -1,24 +1,11 @@
 """Gap factor between target and behaviour policy (paper section "Gap Factor
 Between Target and Behavior Policy"): rewards and variances versus the gap.
 
-The command line of ``ris_jax.studies.paper.gap_factor``, where the gap, the measures
-and the verdict are defined: ``--gaps``, ``--algos``, ``--full`` (the paper's
-500 simulations per gap) and the flags of the grid's and the learner's fields.
-Writes ``gap_factor.csv``, ``gap_factor.png``, ``per_run_<algo>.npz``,
-``runs_<algo>.npz``, ``summary.md`` and ``config.json`` into ``--out``; run
-again, it resumes from what it saved.
-
-    python experiments/gap_factor.py                      # default: 100 simulations per gap
-    python experiments/gap_factor.py --full               # the paper's 500 simulations per gap
+The command ``ris-jax-gap-factor`` (``ris_jax.commands.gap_factor``, where its options and files are described): this script
+runs it from a checkout, ``python experiments/gap_factor.py --help``.
 """
 
-import _common
-
-_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
-
-from ris_jax.studies.paper.gap_factor import EXPERIMENT  # noqa: E402
-
-parse_args, main = _common.simulation_script(EXPERIMENT, __doc__)
+from ris_jax.commands.entry import gap_factor
 
 if __name__ == "__main__":
-    _common.exit_with(main())
+    gap_factor()

@@ -2,24 +2,11 @@
 Variance"): RIS-off-PAC and RIS-off-PNAC on Pendulum with discrete torques,
 total reward and its variance across simulations for each beta.
 
-The command line of ``ris_jax.studies.paper.stable_learning``, where the set-up, the
-measures and the verdict are defined: ``--betas``, ``--algos``, ``--full`` (the
-paper's 500 simulations per beta) and the flags of the grid's and the
-learner's fields. Writes ``stable_learning.csv``, ``stable_learning_<algo>.png``,
-``per_run_<algo>.npz``, ``runs_<algo>.npz``, ``summary.md`` and ``config.json``
-into ``--out``; run again, it resumes from what it saved.
-
-    python experiments/stable_learning.py                 # default
-    python experiments/stable_learning.py --full          # the paper's 500 simulations per beta
+The command ``ris-jax-stable-learning`` (``ris_jax.commands.stable_learning``, where its options and files are described): this script
+runs it from a checkout, ``python experiments/stable_learning.py --help``.
 """
 
-import _common
-
-_common.start(__name__)  # before ris_jax imports JAX: signals handled, a cached --help
-
-from ris_jax.studies.paper.stable_learning import EXPERIMENT  # noqa: E402
-
-parse_args, main = _common.simulation_script(EXPERIMENT, __doc__)
+from ris_jax.commands.entry import stable_learning
 
 if __name__ == "__main__":
-    _common.exit_with(main())
+    stable_learning()

@@ -38,16 +38,16 @@ def held(should_stop, out: Path):
 def main() -> None:
     script = Path(sys.argv[1]).resolve()
     sys.argv = [str(script), *sys.argv[2:]]
-    sys.path.insert(0, str(script.parent))  # as `python script` does: the experiments import _common
+    sys.path.insert(0, str(script.parent))  # as `python script` does
     if os.environ.get("HOLD_AT_FIRST_SAVE"):
-        import _common
+        from ris_jax.commands import common
 
-        run_stoppable = _common.run_stoppable
+        run_stoppable = common.run_stoppable
 
         def holding(name, out, body, unit="chunk"):
             return run_stoppable(name, out, lambda should_stop: body(held(should_stop, out)), unit)
 
-        _common.run_stoppable = holding
+        common.run_stoppable = holding
     runpy.run_path(str(script), run_name="__main__")
 
 

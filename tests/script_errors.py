@@ -14,9 +14,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 _DRIVER = """
-import contextlib, io, json, runpy, sys
-sys.path.insert(0, {experiments!r})
-main = runpy.run_path({script!r}, run_name="script_under_test")["main"]
+import contextlib, importlib, io, json, sys
+main = importlib.import_module({module!r}).main
 results = []
 for argv in json.loads(sys.stdin.read()):
     err = io.StringIO()
@@ -31,13 +30,13 @@ print(json.dumps(results))
 
 
 def bad_option_results(script: str, cases: list[list[str]], timeout_s: float = 300.0) -> list[tuple[int, str]]:
-    """``(exit status, stderr)`` of ``experiments/<script>`` called as ``main(argv)`` for each ``argv`` of ``cases``.
+    """``(exit status, stderr)`` of ``experiments/<script>`` (its command, ``ris_jax.commands.<name>``) called as
+    ``main(argv)`` for each ``argv`` of ``cases``.
 
-    ``main`` runs as the command line does (argparse errors and ``_common.fail`` raise ``SystemExit``); the
+    ``main`` runs as the command line does (argparse errors and ``common.fail`` raise ``SystemExit``); the
     cases share one process, so a case that got past the option checks would run, and its test fail.
     """
-    experiments = str(ROOT / "experiments")
-    driver = _DRIVER.format(experiments=experiments, script=str(ROOT / "experiments" / script))
+    driver = _DRIVER.format(module=f"ris_jax.commands.{Path(script).stem}")
     proc = subprocess.run(
         [sys.executable, "-c", driver],
         input=json.dumps(cases),

@@ -1,7 +1,7 @@
 """Runs an experiment script in a subprocess and sends it a real signal once it is ready (a file it writes
 appears, a time has passed); a ``should_stop`` that asks for a stop after a given number of units.
 
-Shared by the tests of the scripts' signal handling (``experiments/_common.run_stoppable``) and of resuming:
+Shared by the tests of the scripts' signal handling (``ris_jax.commands.common.run_stoppable``) and of resuming:
 ``tests/test_compare.py``, ``tests/test_paper_experiments.py``, ``tests/test_sweep.py``,
 ``tests/test_q_estimators_resume.py`` and ``tests/test_variance_vs_beta_resume.py``.
 """

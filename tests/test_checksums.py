@@ -14,13 +14,13 @@ import json
 import logging
 from pathlib import Path
 
-import evaluate
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax import struct
 
+from ris_jax.commands import evaluate
 from ris_jax.learners.config import ConfigError, TrainConfig
 from ris_jax.run import grid as grid_lib
 from ris_jax.run import policy_io, store

@@ -8,11 +8,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-import gap_factor
 import pytest
-import stable_learning
-import sweep_beta
 
+from ris_jax.commands import gap_factor, stable_learning, sweep_beta
 from ris_jax.learners import registry
 from ris_jax.learners.baselines import A2CConfig, PGConfig, PPOConfig, SACConfig
 from ris_jax.learners.config import TRACED_FIELDS, ConfigError, HyperParams, TrainConfig

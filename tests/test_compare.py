@@ -36,10 +36,8 @@ SCRIPT = ROOT / "experiments" / "compare.py"
 
 
 def _load_script():
-    spec = importlib.util.spec_from_file_location("compare_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    """The command of ``experiments/compare.py``: ``ris_jax.commands.compare``."""
+    return importlib.import_module("ris_jax.commands.compare")
 
 
 def _read_csv(path: Path) -> list[dict[str, str]]:

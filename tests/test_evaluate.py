@@ -10,12 +10,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-import evaluate  # noqa: E402  (first: it picks MuJoCo's headless backend before mujoco is imported)
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import scipy.stats  # noqa: E402
 
+from ris_jax.commands import evaluate  # noqa: E402  (before anything imports mujoco: it picks its headless backend)
 from ris_jax.learners.config import TrainConfig  # noqa: E402
 from ris_jax.learners.evaluation import evaluate_policy  # noqa: E402
 from ris_jax.learners.train import make_learner  # noqa: E402

@@ -11,7 +11,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-import sweep_beta  # noqa: E402
+from ris_jax.commands import sweep_beta  # noqa: E402
 
 
 def _example(name: str):

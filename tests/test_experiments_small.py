@@ -168,9 +168,7 @@ def test_bad_options_exit_2_with_one_message(tmp_path, script):
 
 
 def test_flags_parse_to_the_configs_built_by_hand():
-    import q_estimators
-    import variance_vs_beta
-
+    from ris_jax.commands import q_estimators, variance_vs_beta
     from ris_jax.studies.paper.q_estimators import QEstimatorConfig
     from ris_jax.studies.paper.variance_vs_beta import PAPER_SIMS, VarianceConfig
 

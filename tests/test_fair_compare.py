@@ -28,10 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _load_script():
-    spec = importlib.util.spec_from_file_location("compare_script", ROOT / "experiments" / "compare.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    """The command of ``experiments/compare.py``: ``ris_jax.commands.compare``."""
+    return importlib.import_module("ris_jax.commands.compare")
 
 
 # --------------------------------------------------------------------------- the step-size multiplier

@@ -119,7 +119,7 @@ def test_the_queues_table_is_valid_and_its_comparison_items_follow_the_compariso
     assert algos[:5] == ["ris-off-pac", "ppo", "a3c", "ris-off-pnac", "sac"]  # the five learners come first
     assert gq.ITEMS[: len(comparison)] == tuple(comparison)
     # compare.py reads these flags as the design asks: >= 10 reported seeds, tuning seeds disjoint from them
-    script = _load_script("experiments/compare.py")
+    script = importlib.import_module("ris_jax.commands.compare")  # the command of experiments/compare.py
     for item in comparison:
         spec = script.build_spec(script.parse_args(list(item.command[1:])))
         assert len(spec.seeds) >= 10 and not set(spec.seeds) & set(spec.tuning.seeds)

@@ -1,12 +1,13 @@
 """Layers: no module of the library imports a layer above its own.
 
-The library is five layers, lowest first:
+The library is six layers, lowest first:
 
 - ``ris_jax.envs`` (the ``envs/`` folder): the environments; imports no other part of ``ris_jax``;
 - ``ris_jax.core``: the maths (weights, losses, natural gradient, networks, distributions, statistics);
 - ``ris_jax.learners``: configs, the learner type and loop, the RIS learner, the baselines, the registry;
 - ``ris_jax.run``: the grid runner, the store, policy files, live metrics, progress, provenance, command lines;
-- ``ris_jax.studies``: the sweep and its report, the comparison, the paper's experiments, analysis, figures.
+- ``ris_jax.studies``: the sweep and its report, the comparison, the paper's experiments, analysis, figures;
+- ``ris_jax.commands``: the command lines (``ris-jax-sweep`` and the rest; the thin scripts of ``experiments/``).
 
 A module may import its own layer and the layers below it. ``ris_jax/__init__.py`` (the public names) sits
 above every layer: no layer imports it. Imports are read from the source with ``ast`` (those inside functions
@@ -19,7 +20,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYERS = ("envs", "core", "learners", "run", "studies")
+LAYERS = ("envs", "core", "learners", "run", "studies", "commands")
 PUBLIC = len(LAYERS)
 """The layer index of ``ris_jax`` itself: above every layer."""
 
@@ -95,12 +96,17 @@ def test_an_upward_import_is_found_in_every_spelling():
         "from ..learners import loop\n"
         "from ris_jax.core import weights\n"
         "from ris_jax import envs\n"
+        "from ris_jax.commands import common\n"
     )
     assert upward_imports(source, "ris_jax.core.losses") == [
         "ris_jax.core.losses -> ris_jax",
+        "ris_jax.core.losses -> ris_jax.commands.common",
         "ris_jax.core.losses -> ris_jax.learners.loop",
         "ris_jax.core.losses -> ris_jax.run.grid",
         "ris_jax.core.losses -> ris_jax.studies.sweep",
+    ]
+    assert upward_imports("from ris_jax.commands import common\n", "ris_jax.studies.sweep") == [
+        "ris_jax.studies.sweep -> ris_jax.commands.common"
     ]
     assert upward_imports("from ris_jax.core import policies\n", "ris_jax.envs.core") == [
         "ris_jax.envs.core -> ris_jax.core.policies"
@@ -117,3 +123,15 @@ def test_nothing_imports_the_bare_name_envs():
         if name.split(".")[0] == "envs"
     ]
     assert bare == []
+
+
+def test_the_scripts_of_experiments_are_thin_and_run_the_commands():
+    """Each script of ``experiments/`` runs one entry point of ``ris_jax.commands.entry`` and imports nothing else
+    (its code lives in the package, the top layer), and every command has its script."""
+    from ris_jax.commands import entry
+
+    scripts = sorted((ROOT / "experiments").glob("*.py"))
+    assert {path.stem for path in scripts} == set(entry.COMMANDS.values())
+    for path in scripts:
+        assert imported_modules(path.read_text(), "script") == {"ris_jax.commands.entry"}, path.name
+        assert len(path.read_text().splitlines()) < 200, path.name

@@ -21,8 +21,8 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-import sweep_beta  # experiments/ is on pytest's pythonpath (pyproject.toml)
 
+from ris_jax.commands import sweep_beta  # experiments/ is on pytest's pythonpath (pyproject.toml)
 from ris_jax.learners import registry
 from ris_jax.run import grid as grid_lib
 from ris_jax.run import live

@@ -282,9 +282,7 @@ def test_simulation_keys_repeat_across_groups():
 
 
 def test_algorithm_names_are_the_library_ones(capsys):
-    import gap_factor
-    import stable_learning
-
+    from ris_jax.commands import gap_factor, stable_learning
     from ris_jax.learners.config import ALGORITHMS
 
     for script in (gap_factor, stable_learning):

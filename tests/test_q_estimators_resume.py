@@ -20,9 +20,9 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-import q_estimators as script
 import stop_signal
 
+from ris_jax.commands import q_estimators as script
 from ris_jax.run.grid import Stopped
 from ris_jax.studies.paper import q_estimators as experiment
 

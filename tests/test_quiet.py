@@ -57,7 +57,14 @@ def test_help_is_served_from_its_cache_without_importing_jax(tmp_path, script):
     assert first.stdout.startswith(f"usage: {script}") and second.stdout == first.stdout
     imported = [line.rsplit("|", 1)[-1].strip() for line in second.stderr.splitlines()]
     assert "jax" in [line.rsplit("|", 1)[-1].strip() for line in first.stderr.splitlines()]
-    assert "jax" not in imported and "ris_jax" not in imported
+    # ris_jax itself and the commands' light modules only: the public names load lazily
+    assert "jax" not in imported and "numpy" not in imported
+    assert {name for name in imported if name.startswith("ris_jax")} == {
+        "ris_jax",
+        "ris_jax.commands",
+        "ris_jax.commands.entry",
+        "ris_jax.commands.common",
+    }
 
 
 def test_read_results_before_any_sweep_is_one_friendly_line(tmp_path):

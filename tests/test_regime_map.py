@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import regime_map as script
 import scipy.stats
 
+from ris_jax.commands import regime_map as script
 from ris_jax.core import power
 from ris_jax.core.errors import ConfigError
 from ris_jax.run import grid, store

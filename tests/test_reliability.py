@@ -32,8 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.stats
-import sweep_beta
 
+from ris_jax.commands import sweep_beta
 from ris_jax.core.weights import WEIGHT_FORMS, WEIGHT_KINDS, importance_weight
 from ris_jax.learners.config import ConfigError, TrainConfig
 from ris_jax.run import grid

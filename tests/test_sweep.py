@@ -31,8 +31,8 @@ import jax
 import numpy as np
 import pytest
 import stop_signal
-import sweep_beta
 
+from ris_jax.commands import sweep_beta
 from ris_jax.learners.config import ConfigError
 from ris_jax.learners.train import make_train
 from ris_jax.run import grid as grid_lib
@@ -406,7 +406,7 @@ import json, sys
 from pathlib import Path
 import jax, numpy as np
 sys.path[:0] = [{root!r}, {experiments!r}]
-import sweep_beta
+from ris_jax.commands import sweep_beta
 from ris_jax.run import grid
 from ris_jax.studies import sweep
 spec = sweep_beta.build_spec(sweep_beta.parse_args({argv!r}))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import sweep_beta
+from ris_jax.commands import sweep_beta
 
 
 def _config(*argv: str):

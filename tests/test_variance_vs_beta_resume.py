@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import stop_signal
-import variance_vs_beta as script
 
+from ris_jax.commands import variance_vs_beta as script
 from ris_jax.run.grid import Stopped
 from ris_jax.studies.paper import variance_vs_beta as experiment
 

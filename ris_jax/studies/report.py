@@ -139,15 +139,20 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]
 
 
 def write_report(
-    out: Path, spec: Any, results: dict[str, dict[str, np.ndarray]], wall: dict[str, float]
+    out: Path,
+    spec: Any,
+    results: dict[str, dict[str, np.ndarray]],
+    wall: dict[str, float],
+    extra: dict[str, Any] | None = None,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[Path]]:
-    """A finished sweep's files in ``out``: ``summary.csv``, ``nonfinite.csv``, ``config.json`` (the provenance
-    and ``spec.record()``), ``summary.md`` and the figures. Returns ``(rows, non-finite runs, figure paths)``."""
+    """A finished sweep's files in ``out``: ``summary.csv``, ``nonfinite.csv``, ``config.json`` (the provenance,
+    ``spec.record()`` and the caller's ``extra``: a command's ``imports``), ``summary.md`` and the figures.
+    Returns ``(rows, non-finite runs, figure paths)``."""
     rows = summary_rows(spec.config.env, results, spec.config.env_steps, wall)
     write_csv(out / "summary.csv", rows, SUMMARY_COLUMNS)
     bad = nonfinite_runs(results)
     write_csv(out / "nonfinite.csv", bad, NONFINITE_COLUMNS)
-    store.save_json(out / "config.json", {**provenance.provenance(), **spec.record()})
+    store.save_json(out / "config.json", {**provenance.provenance(), **spec.record(), **(extra or {})})
     (out / "summary.md").write_text(summary_markdown(spec, rows, results))
     return rows, bad, plot_sweep(out, spec.config.env, results)
 

@@ -1,22 +1,23 @@
-"""Command-line helpers shared by the experiment scripts: argument checks, output files, simulation options.
+"""What the command lines share: argument checks, ``--import``, output files, signals, the ``--help`` cache.
 
-Scripts run as ``python experiments/<name>.py``, so this module imports as
-``import _common`` (Python puts the script's folder first on ``sys.path``;
-the tests name the folder in pytest's ``pythonpath``). ``ris_jax`` (and
-``ris_jax.envs``) comes from the installed project (``make venv`` installs it editable).
-What the scripts compute lives in the library (``ris_jax.studies.paper`` and the
-modules it uses); this module only parses, reports and writes.
+The commands (``ris_jax.commands``: ``ris-jax-sweep`` and the rest, and the thin
+scripts of ``experiments/``) parse, report and write; what they compute lives in
+the library layers below. This module imports nothing heavy at import time: an
+entry point calls ``start`` before the command's module (and JAX) is imported.
 
-- `start`: the first call of every script (before JAX is imported): signals handled, a cached `--help`.
+- `start`: the first call of every command (before JAX is imported): signals handled, a cached `--help`.
+- `name`: the command's name in its messages (as it was started: ``sweep_beta.py``, ``ris-jax-sweep``).
 - `fail`, `check`, `positive_int`, `unit_interval`, `ArgumentParser`: validate
   options; a bad one exits with status 2 and ONE readable line.
+- `add_import_option`, `import_modules`: ``--import MODULE ...``, the user's modules (their environments
+  registered with ``ris_jax.envs.register``) imported as soon as the options are parsed.
 - `prepare_out`: create the output folder.
 - `write_csv`, `write_markdown`, `write_config`: results.
 - `progress`, `add_quiet_option`: a flushed progress line on stderr, and ``--quiet``.
 - `saving_in`: the output folder's lock and the library's messages on stderr.
-- `stop_on_signals`, `run_stoppable`, `StopRequested`, `exit_with`: SIGINT/SIGTERM from the script's first
-  line (before JAX is imported) through a long run (the first stops at the next save point, the second at
-  once; status 128 + signal), for every script that saves as it goes; `say`: a line through tqdm's writer.
+- `stop_on_signals`, `run_stoppable`, `StopRequested`, `exit_with`: SIGINT/SIGTERM from the command's start
+  (before JAX is imported) through a long run (the first stops at the next save point, the second at
+  once; status 128 + signal), for every command that saves as it goes; `say`: a line through tqdm's writer.
 - `config_from`: a config dataclass from the flags ``ris_jax.run.cli`` generated for it.
 - `simulation_script`, `parse_simulation_args`, `run_simulation_experiment`: the options and the
   run of a simulation experiment (gap factor, stable learning: a
@@ -94,6 +95,14 @@ class ArgumentParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         fail(f"{self.prog}: {message} (see --help)")
 
+    def parse_args(self, args: Any = None, namespace: Any = None) -> argparse.Namespace:  # type: ignore[override]
+        """The options parsed; with ``add_import_option``, the modules of ``--import`` imported at once, so that an
+        environment they register is known before any option naming it is resolved (``args.imports``: resolved)."""
+        parsed = super().parse_args(args, namespace)
+        if "imports" in vars(parsed):
+            parsed.imports = import_modules(parsed.imports, self.prog)
+        return parsed
+
     def print_help(self, file: Any = None) -> None:
         text = self.format_help()
         if _HELP_CACHE is not None:
@@ -106,50 +115,110 @@ class ArgumentParser(argparse.ArgumentParser):
 
 
 _HELP_CACHE: Path | None = None
+_NAME: str | None = None
 
 
-def _help_cache(script: Path) -> Path:
-    """Where the ``--help`` text of ``script`` is cached: keyed by every source it is built from and the width.
+def name(default: str) -> str:
+    """The command's name in its messages: as ``start`` saw it started (``sweep_beta.py`` for
+    ``python experiments/sweep_beta.py``, ``ris-jax-sweep`` installed); ``default`` when ``main`` is called in-process."""
+    return _NAME or default
+
+
+def _help_cache(command: str) -> Path:
+    """Where the ``--help`` text of ``command`` (its module) is cached: keyed by every source it is built from and
+    the width.
 
     The options are generated from the config dataclasses (``ris_jax.run.cli``), and
     building them imports JAX (seconds); the text changes only with the sources
-    of the script, this module, ``ris_jax`` and ``envs``, and with the terminal
-    width argparse wraps to. Their SHA-256 is read without importing anything.
+    of ``ris_jax`` and ``ris_jax.envs``, with the name the command was started
+    as and with the terminal width argparse wraps to. Their SHA-256 is read
+    without importing anything but ``ris_jax`` itself (light: its names load lazily).
     """
     import hashlib
     import importlib.util
     import shutil
 
-    digest = hashlib.sha256(f"{sys.version}\n{shutil.get_terminal_size().columns}\n".encode())
-    files = [script, Path(__file__)]
-    for package in ("ris_jax", "envs"):
+    digest = hashlib.sha256(f"{sys.version}\n{shutil.get_terminal_size().columns}\n{name(command)}\n".encode())
+    files = []
+    for package in ("ris_jax", "ris_jax.envs"):
         spec = importlib.util.find_spec(package)
         for folder in spec.submodule_search_locations if spec and spec.submodule_search_locations else ():
             files += sorted(Path(folder).rglob("*.py"))
     for path in files:
         digest.update(str(path).encode() + b"\0" + path.read_bytes())
     cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ris-jax" / "help"
-    return cache / f"{script.stem}-{digest.hexdigest()[:16]}.txt"
+    return cache / f"{command}-{digest.hexdigest()[:16]}.txt"
 
 
-def start(module: str) -> None:
-    """What every script does first, before it imports ``ris_jax`` (and so JAX, seconds): ``module`` its ``__name__``.
+def start(command: str) -> None:
+    """What every command does first, before its module imports JAX (seconds): ``command`` is its module's name.
 
-    Run as ``__main__``: SIGINT and SIGTERM are handled from here on
-    (``stop_on_signals``), and ``--help`` prints the cached text of an earlier
-    ``--help`` of the same sources (``_help_cache``) without importing JAX.
-    Imported (tests), it does nothing.
+    SIGINT and SIGTERM are handled from here on (``stop_on_signals``), messages
+    name the command as it was started (``name``), and ``--help`` prints the
+    cached text of an earlier ``--help`` of the same sources (``_help_cache``)
+    without importing JAX. ``ris_jax.commands.run`` calls it; a test calling a
+    command's ``main`` in-process does not.
     """
-    global _HELP_CACHE
-    if module != "__main__":
-        return
+    global _HELP_CACHE, _NAME
+    _NAME = Path(sys.argv[0]).name
     stop_on_signals()
     if "-h" in sys.argv[1:] or "--help" in sys.argv[1:]:
         with contextlib.suppress(OSError):
-            _HELP_CACHE = _help_cache(Path(sys.argv[0]).resolve())
+            _HELP_CACHE = _help_cache(command)
             if _HELP_CACHE.exists():
                 sys.stdout.write(_HELP_CACHE.read_text())
                 raise SystemExit(0)
+
+
+def add_import_option(p: argparse.ArgumentParser) -> None:
+    """``--import MODULE ...``: the user's modules, imported before any option is resolved (``import_modules``)."""
+    p.add_argument(
+        "--import",
+        dest="imports",
+        nargs="+",
+        default=[],
+        metavar="MODULE",
+        help="import these modules first (a dotted name importable from the current folder, or a .py file), "
+        "e.g. one that registers an own environment with ris_jax.envs.register",
+    )
+
+
+def import_modules(modules: Sequence[str], prog: str, recorded_in: Path | None = None) -> list[str]:
+    """Imports each of ``modules`` (a dotted name, found on ``sys.path`` and in the current folder, or a ``.py``
+    file) and returns them as they can be imported again from elsewhere (a file as its absolute path). A module
+    that fails to import exits with status 2 and one line naming it, its error and where its code raised it;
+    ``recorded_in``: the ``config.json`` the modules were read from (the line says so, and how to give others)."""
+    import importlib.util
+    import traceback
+
+    if os.getcwd() not in sys.path and "" not in sys.path:  # an installed command's sys.path[0] is its bin/
+        sys.path.append(os.getcwd())
+    resolved = []
+    for module in modules:
+        try:
+            if module.endswith(".py"):
+                path = Path(module).resolve()
+                check(path.is_file(), f"{prog}: --import {module}: no such file")
+                spec = importlib.util.spec_from_file_location(path.stem, path)
+                loaded = importlib.util.module_from_spec(spec)
+                sys.modules[path.stem] = loaded
+                try:
+                    spec.loader.exec_module(loaded)
+                except BaseException:
+                    del sys.modules[path.stem]
+                    raise
+                resolved.append(str(path))
+            else:
+                importlib.import_module(module)
+                resolved.append(module)
+        except Exception as err:  # anything the user's module raises is theirs to see, in one line
+            machinery = (str(Path(importlib.util.__file__).parent), "<")  # the import system's own frames
+            frames = [f for f in traceback.extract_tb(err.__traceback__)[1:] if not f.filename.startswith(machinery)]
+            at = f" (at {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
+            where = f" (recorded in {recorded_in})" if recorded_in else ""
+            hint = "; run from the folder it imports from, or give --import MODULE" if recorded_in else ""
+            fail(f"{prog}: --import {module}{where}: cannot import it: {type(err).__name__}: {err}{at}{hint}")
+    return resolved
 
 
 def prepare_out(path: str | Path) -> Path:
@@ -211,7 +280,7 @@ def saving_in(out: Path) -> Iterator[Path]:
     from ris_jax.run import store
     from ris_jax.run.progress import messages_to_stderr
 
-    with messages_to_stderr(Path(sys.argv[0]).name):
+    with messages_to_stderr(name(Path(sys.argv[0]).name)):
         try:
             lock = store.folder_lock(out)
             lock.__enter__()
@@ -380,6 +449,7 @@ def parse_simulation_args(experiment: Any, description: str, argv=None) -> argpa
     )
     grid_defaults = Grid(experiment.base, {}, experiment.seeds, key_seed=0, segments=5, seed_name="sim")
     add_quiet_option(p)
+    add_import_option(p)
     p.add_argument(
         "--full", action="store_true", help=f"the paper's {experiment.paper_seeds} simulations (seeds) per {axis}"
     )
@@ -425,7 +495,7 @@ def run_simulation_experiment(experiment: Any, args: argparse.Namespace) -> int:
         fail(str(err))
     out = prepare_out(args.out)
     body = functools.partial(_simulate_and_write, experiment, args, grids, out)
-    return run_stoppable(f"{experiment.name}.py", out, body)
+    return run_stoppable(name(f"{experiment.name}.py"), out, body)
 
 
 def _simulate_and_write(experiment: Any, args: argparse.Namespace, grids: Any, out: Path, should_stop) -> int:
@@ -448,7 +518,7 @@ def _simulate_and_write(experiment: Any, args: argparse.Namespace, grids: Any, o
         progress(f"{name}: compiling and running {grid.num_runs} runs as one program", args.quiet)
     bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, args.quiet)
     try:
-        with messages_to_stderr(Path(sys.argv[0]).name):
+        with messages_to_stderr(name(f"{experiment.name}.py")):
             results, timings = simulations.run_grids(grids, out, on_chunk=bar, should_stop=should_stop)
     except ConfigError as err:  # a folder another run holds
         fail(str(err))
@@ -465,7 +535,7 @@ def _simulate_and_write(experiment: Any, args: argparse.Namespace, grids: Any, o
     write_markdown(out / "summary.md", text)
     verdicts = analysis.verdicts
     record = simulations.config_record(experiment.name, axis, values, grids, timings, elapsed, verdicts)
-    write_config(out / "config.json", record)
+    write_config(out / "config.json", {**record, "imports": args.imports})
     progress(
         f"{experiment.name}: wrote {out}/{experiment.files}, summary.md, config.json, runs_*.npz ({elapsed:.0f} s); "
         f"verdict {verdicts}",
