@@ -485,6 +485,36 @@ def test_script_end_to_end(e2e):
     assert int(row["n_ris_episodes"]) == pooled[0].size
 
 
+def test_the_comparison_saves_every_programs_final_policy(e2e):
+    """Each program's policies (``policies/<task>_<algo>/``) load with the exact config config.json records, one
+    per reported seed, and act with the return of each run's last in-run evaluation (its key: the second half
+    of the last chunk key of ``Learner.init``)."""
+    import jax
+    import jax.numpy as jnp
+
+    from ris_jax.envs import prng
+    from ris_jax.learners import registry
+    from ris_jax.learners.evaluation import evaluate_policy
+    from ris_jax.run import policy_io
+
+    records = {r["algo"]: r for r in json.loads((e2e / "config.json").read_text())["runs"]}
+    for algo in ("ris-off-pac", "a3c"):
+        saved = policy_io.load_policies(e2e, f"CartPole-v0_{algo}")
+        assert saved.record["config"] == records[algo]["config"] and list(saved.runs["seed"]) == [0, 1, 2]
+        learner = registry.make_learner(saved.config)
+        keys = grid.Grid(saved.config, {}, (0, 1, 2)).keys()  # as compare's program_grid makes them
+        chunk_keys = jax.vmap(learner.init, in_axes=(0, None))(keys, registry.hyper(saved.config)).chunk_keys
+        eval_keys = jax.vmap(lambda k: prng.split(k[-1])[1])(chunk_keys)
+
+        def evaluation(policy, key, saved=saved):
+            act = lambda k, obs: saved.act(policy, k, obs)  # noqa: E731
+            return jnp.mean(evaluate_policy(key, saved.env, saved.env_params, act, saved.config.eval_episodes)[0])
+
+        with np.load(e2e / f"runs_CartPole-v0_{algo}.npz") as data:
+            last = data["eval_return"][:, -1]
+        np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(evaluation))(saved.params, eval_keys)), last, rtol=1e-5)
+
+
 def test_script_reuses_saved_runs(e2e, capsys):
     before = (e2e / "table2.csv").read_text()
     capsys.readouterr()

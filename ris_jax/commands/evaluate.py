@@ -1,7 +1,10 @@
 """Evaluate a saved policy of a sweep: episodes of pi, their mean return and 95% CI; optionally a video.
 
 Every sweep (``ris-jax-sweep``, the gap factor, stable learning) saves the final
-policy of each run in ``FOLDER/policies/<algo>/`` (``ris_jax.run.policy_io``).
+policy of each run in ``FOLDER/policies/<algo>/``, and a comparison
+(``ris-jax-compare``) that of every program in ``FOLDER/policies/<task>_<algo>/``
+(``ris_jax.run.policy_io``). ``--deterministic`` acts greedily instead of
+sampling pi.
 A run on an own environment recorded its ``--import`` modules in
 ``FOLDER/config.json``: they are imported again (from the current folder or
 ``sys.path``, a ``.py`` file by its path), unless ``--import`` names others.
@@ -36,9 +39,20 @@ def parse_args(argv: list[str] | None = None):
     p.add_argument("folder", help="a sweep's output folder (holding policies/<algo>/)")
     p.add_argument("--algo", default=None, help="which saved algorithm (default: the only one saved)")
     p.add_argument("--beta", type=float, default=None, help="the run's beta (may be left out when one was swept)")
+    p.add_argument(
+        "--step-scale",
+        type=float,
+        default=None,
+        help="the run's step-size multiplier (a comparison's tuning program; may be left out when one was run)",
+    )
     p.add_argument("--seed", type=int, default=0, help="the run's seed")
     p.add_argument("--episodes", type=common.positive_int, default=100, help="evaluation episodes")
     p.add_argument("--key", type=int, default=0, help="PRNG seed of the evaluation (jax.random.PRNGKey(KEY))")
+    p.add_argument(
+        "--deterministic",
+        action="store_true",
+        help="act greedily: the argmax of the logits, the Gaussian's mean (SAC: its squashed mean) instead of a sample",
+    )
     p.add_argument("--video", default=None, help="render one episode into this .mp4 or .gif (MuJoCo envs)")
     p.add_argument("--video-steps", type=common.positive_int, default=1000, help="longest video, in env steps")
     p.add_argument("--width", type=common.positive_int, default=480, help="video width in pixels")
@@ -69,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     """Print the evaluation; 0 when done, 2 (one line on stderr) on a bad folder, run or a machine that cannot render."""
     args = parse_args(argv)
     from ris_jax.learners.config import ConfigError
-    from ris_jax.run import policy_io
+    from ris_jax.run import grid, policy_io
     from ris_jax.studies import analysis
 
     folder = Path(args.folder)
@@ -81,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         algo = saved[0]
     try:
         saved = policy_io.load_policies(folder, algo)
-        selection = {"beta": args.beta} if args.beta is not None else {}
+        given = {"beta": args.beta, grid.STEP_SCALE: args.step_scale}
+        selection = {axis: value for axis, value in given.items() if value is not None}
         run = saved.index(**selection, **{saved.record["seed_name"]: args.seed})
     except ConfigError as err:
         common.fail(f"{common.name(SCRIPT)}: {err}")
@@ -90,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from ris_jax.learners.evaluation import evaluate_policy
 
-    act = saved.act_fn(run)
+    act = saved.act_fn(run, deterministic=args.deterministic)
     key = jax.random.PRNGKey(args.key)
     label = ", ".join(f"{name}={values[run]:g}" for name, values in saved.runs.items())
     if args.video:
@@ -117,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     returns, lengths = (np.asarray(x, np.float64) for x in evaluate(key))
     mean, half = analysis.mean_ci(returns)
     print(
-        f"{saved.config.env} {algo} ({label}): {args.episodes} episodes, return {mean:.1f} "
+        f"{saved.config.env} {algo} ({label}{', deterministic' if args.deterministic else ''}): "
+        f"{args.episodes} episodes, return {mean:.1f} "
         f"(95% CI {mean - half:.1f} to {mean + half:.1f}), mean length {lengths.mean():.1f}"
     )
     return 0

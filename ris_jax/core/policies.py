@@ -6,7 +6,9 @@ one action. ``jax.vmap`` gives batches. Two are provided:
 - ``Categorical``: output ``logits [A]``, action an int32 scalar (softmax policy).
 - ``DiagGaussian``: output ``(mean [D], log_std [D])``, action ``[D]`` float32.
 
-Besides ``sample(key, out)``, each draws from uniforms it is given:
+Besides ``sample(key, out)`` and ``mode(out)`` (the greedy action: the argmax
+of the logits, the Gaussian's mean; ``action`` picks one of the two), each
+draws from uniforms it is given:
 ``sample_from_uniforms(out, u)`` and ``uniform_from_uniforms(u)`` take
 ``u [num_uniforms]`` in [0, 1) and return a sample of the same distribution,
 so that a learner can draw all of a step's randomness in one PRNG call
@@ -154,6 +156,12 @@ class DiagGaussian:
 
 
 Distribution = Categorical | DiagGaussian
+
+
+def action(dist: Distribution, key: chex.PRNGKey, out: Any, deterministic: bool = False) -> jax.Array:
+    """The action of a policy with output ``out``: a sample of ``dist`` (``key``), or with ``deterministic``
+    (a Python bool: it picks the program) its mode, the argmax of the logits or the Gaussian's mean."""
+    return dist.mode(out) if deterministic else dist.sample(key, out)
 
 
 def distribution_for(action_space: Any) -> Distribution:

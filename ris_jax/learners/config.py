@@ -64,6 +64,21 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
+def _as_tuples(value: Any) -> Any:
+    return tuple(_as_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def config_from_dict(config_class: type, values: Mapping[str, Any]) -> Any:
+    """The ``config_class`` instance that ``config_to_dict`` wrote (JSON lists back to tuples), validated at
+    construction; ``ConfigError`` naming the values that are not its fields (saved by another version)."""
+    unknown = sorted(set(values) - {field.name for field in dataclasses.fields(config_class)})
+    if unknown:
+        raise ConfigError(
+            f"config fields {unknown} are not fields of {config_class.__name__} (saved by another version?)"
+        )
+    return config_class(**{name: _as_tuples(value) for name, value in values.items()})
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig(RunFields):
     """Configuration of one RIS-off-PAC / RIS-off-PNAC run (each field's ``help`` says what it is).

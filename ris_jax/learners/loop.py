@@ -14,10 +14,13 @@ Every learner of the library is a ``Learner``:
 - ``summary(state) -> metrics``: the whole-run records (the last finished
   episodes, the first non-finite update);
 - ``evaluate(state, key) -> (returns, lengths)``: the evaluation that closes
-  every chunk; and, where the learner offers them, ``policy(state)`` (what
-  acting needs, what ``ris_jax.run.policy_io`` saves), ``act(policy, key, obs)``
-  and ``pieces``, the parts of its update callable alone (networks,
-  optimizers, losses; the transition tests check them).
+  every chunk; ``policy(state)`` (what acting needs, what
+  ``ris_jax.run.policy_io`` saves) and ``act(policy, key, obs,
+  deterministic=False)`` (the action the environment is given for ONE
+  observation: sampled, or with ``deterministic`` the greedy one, the argmax
+  of the logits or the mean, SAC's squashed mean); and ``pieces``, the parts of
+  its update callable alone (networks, optimizers, losses; the transition
+  tests check them).
 
 so that ``train(key, hyper) = run(init(key, hyper), num_logs, 0)`` plus the
 summary is the whole run, and a grid (``ris_jax.run.grid``) can stop after any
@@ -110,8 +113,8 @@ def with_step_scale(tree: Any, step_scale: Any) -> Any:
 
 
 class Learner(NamedTuple):
-    """One learner (see the module docstring): ``policy`` and ``act`` are None for a learner whose
-    trained policy is not saved (the baselines); ``pieces`` names the parts of its update."""
+    """One learner (see the module docstring): ``policy`` and ``act`` (every learner of the library has them)
+    are None for a learner whose trained policy cannot be saved; ``pieces`` names the parts of its update."""
 
     config: Any
     init: Callable[..., Any]
@@ -120,7 +123,7 @@ class Learner(NamedTuple):
     updates_per_chunk: int
     evaluate: Callable[[Any, chex.PRNGKey], tuple[jax.Array, jax.Array]]
     policy: Callable[[Any], Any] | None = None
-    act: Callable[[Any, chex.PRNGKey, jax.Array], jax.Array] | None = None
+    act: Callable[..., jax.Array] | None = None
     pieces: Mapping[str, Any] = MappingProxyType({})
 
 
@@ -257,7 +260,7 @@ def chunked(
     derive: Callable[[Metrics], Metrics] = lambda metrics: metrics,
     *,
     policy: Callable[[Any], Any] | None = None,
-    act: Callable[[Any, chex.PRNGKey, jax.Array], jax.Array] | None = None,
+    act: Callable[..., jax.Array] | None = None,
     pieces: Mapping[str, Any] | None = None,
 ) -> Learner:
     """The ``Learner`` of every learner: ``config.num_logs`` chunks of ``updates_per_chunk`` updates.
@@ -281,7 +284,7 @@ def chunked(
         the reduced statistics (the RIS learners' variances from first and
         second moments).
       policy: ``policy(learner) -> pytree``, what acting needs (optional).
-      act: ``act(policy, key, obs [obs_dim]) -> action`` for ONE observation (optional).
+      act: ``act(policy, key, obs [obs_dim], deterministic=False) -> action`` for ONE observation (optional).
       pieces: the parts of the update callable alone (``Learner.pieces``).
 
     Keys: chunk ``c``'s key (``chunk_keys[c]``) splits into an update key, split

@@ -388,9 +388,9 @@ def make_learner(config: TrainConfig) -> loop.Learner:
     def policy_of(rs: RunState) -> dict[str, Any]:
         return {"actor": rs.actor_params, "obs_stats": rs.obs_stats}
 
-    def act(pi: dict[str, Any], key: chex.PRNGKey, obs: jax.Array) -> jax.Array:
+    def act(pi: dict[str, Any], key: chex.PRNGKey, obs: jax.Array, deterministic: bool = False) -> jax.Array:
         obs = pi["obs_stats"].normalize(obs) if config.normalize_observations else obs
-        return environment.env_action(dist.sample(key, actor.apply(pi["actor"], obs)))
+        return environment.env_action(policies.action(dist, key, actor.apply(pi["actor"], obs), deterministic))
 
     def evaluate_run(rs: RunState, key: chex.PRNGKey) -> tuple[jax.Array, jax.Array]:
         pi = policy_of(rs)

@@ -27,7 +27,8 @@ to an uninterrupted run.
 ``segments=None`` runs the whole run instead as ONE call of one program,
 ``jit(vmap(train))`` with initialisation, every chunk and the summary fused
 (the hyperparameters compiled in as constants when the grid has no axis), on
-the default device: no checkpoints, no per-chunk progress, no stop. It is how
+the default device: no checkpoints, no per-chunk progress, no stop (with an
+output folder, the final policies are saved all the same). It is how
 the stored comparison results were made; XLA rounds that fused program's
 diagnostics (and SAC's returns) differently from the chunk program's, so the
 two modes agree to float rounding, not bit for bit.
@@ -208,7 +209,7 @@ class GridProgram(NamedTuple):
     ``init(keys, hyper) -> states``, ``run_chunk(states, chunk) -> (states, metrics)``
     (ONE logging chunk; ``chunk`` = chunks already run, an int32 scalar; donates
     its states), ``summarize(states) -> metrics`` and ``policy(states) ->
-    policies`` (None for a learner without ``Learner.policy``: the baselines), all over
+    policies`` (None for a learner without ``Learner.policy``), all over
     the leading runs axis, sharded as ``sharding``.
     """
 
@@ -277,20 +278,27 @@ def grid_program(grid: Grid, devices: Sequence[Any] | None = None) -> tuple[Grid
 
 
 @functools.lru_cache(maxsize=16)
-def _whole_run_executable(config: Any, num_runs: int, axes: bool) -> Any:
-    """``jit(vmap(train))`` of ``num_runs`` runs of ``config``, metrics only, compiled ahead (cached per shape).
+def _whole_run_executable(config: Any, num_runs: int, axes: bool, policies: bool = False) -> Any:
+    """``jit(vmap(train))`` of ``num_runs`` runs of ``config``, compiled ahead (cached per shape): the metrics,
+    and with ``policies`` the final policies (``Learner.policy``) as ``(metrics, policies)``.
 
     Called as ``executable(keys)`` when the grid has no ``axes`` (the config's
     hyperparameters are constants of the program), else ``executable(keys, hyper)``.
     """
-    train = loop.train_of(registry.make_learner(config))
+    learner = registry.make_learner(config)
+    train = loop.train_of(learner)
+
+    def outputs(key, hyper):
+        state, metrics = train(key, hyper)
+        # Without policies the states are not copied out of the program.
+        return (metrics, learner.policy(state)) if policies else metrics
+
     keys = jax.ShapeDtypeStruct((num_runs, 2), jnp.uint32)
     if not axes:
         constant = registry.hyper(config)
-        # The metrics only: the states are not copied out of the program.
-        return jax.jit(jax.vmap(lambda key: train(key, constant)[1])).lower(keys).compile()
+        return jax.jit(jax.vmap(lambda key: outputs(key, constant))).lower(keys).compile()
     hyper = jax.eval_shape(Grid(config, {STEP_SCALE: (1.0,)}, num_runs).hyper)
-    return jax.jit(jax.vmap(lambda key, h: train(key, h)[1])).lower(keys, hyper).compile()
+    return jax.jit(jax.vmap(outputs)).lower(keys, hyper).compile()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -563,23 +571,31 @@ def run_segments(grid: Grid, out_dir: Path | None = None, name: str = "grid", **
     """
     inspect.signature(GridRun).bind(grid, out_dir, name, **options)  # a keyword GridRun has not: TypeError
     if grid.segments is None:
-        return _run_whole(grid, name, options.get("on_chunk") or (lambda progress: None))
+        return _run_whole(grid, out_dir, name, options.get("on_chunk") or (lambda progress: None))
     run = GridRun(grid, out_dir, name, **options)
     run.advance(should_stop=options.get("should_stop"))
     return run.result()
 
 
-def _run_whole(grid: Grid, name: str, on_chunk: Callable[[Progress], None]) -> dict[str, np.ndarray]:
-    """``run_segments`` of a grid with ``segments=None``: the whole run as one call (the module docstring)."""
+def _run_whole(
+    grid: Grid, out_dir: str | Path | None, name: str, on_chunk: Callable[[Progress], None]
+) -> dict[str, np.ndarray]:
+    """``run_segments`` of a grid with ``segments=None``: the whole run as one call (the module docstring); with
+    ``out_dir`` the final policies are saved as ``policies/<name>/`` (``policy_io``), as ``GridRun.result`` does."""
     started = time.perf_counter()
     total, columns = grid.config.num_logs, run_columns(grid)
     on_chunk(Progress(name, "ready", 0, total, columns))
-    executable = _whole_run_executable(grid.config, grid.num_runs, bool(grid.axes))
+    save = out_dir is not None and registry.make_learner(grid.config).policy is not None
+    executable = _whole_run_executable(grid.config, grid.num_runs, bool(grid.axes), save)
     per_chunk = chunk_metric_names(grid.config)
     inputs = (grid.keys(),) if not grid.axes else (grid.keys(), grid.hyper())
     on_chunk(Progress(name, "compiled", 0, total, columns, seconds=time.perf_counter() - started))
     outputs = executable(*inputs)
     wait_interruptibly(outputs)  # a caller's signal handler runs meanwhile (a second Ctrl-C stops at once)
+    if save:
+        outputs, policies = outputs
+        fingerprint = _result_path_and_fingerprint(grid, Path(out_dir), name)[1]
+        policy_io.save_policies(Path(out_dir), name, grid, fingerprint, jax.tree.map(np.asarray, policies))
     metrics = jax.tree.map(np.asarray, outputs)
     history = {k: metrics[k] for k in per_chunk}
     on_chunk(Progress(name, "finished", total, total, columns, history=history))

@@ -1,6 +1,6 @@
 """Trained policies as outputs: the final parameters of every run of a grid, saved and loaded again.
 
-When a grid (``ris_jax.run.grid``) of a RIS learner finishes with an output folder,
+When a grid (``ris_jax.run.grid``) of any learner finishes with an output folder,
 the parameters pi acts with (``Learner.policy``: the actor's parameters and the
 observation statistics) of ALL its runs are saved, stacked on the runs axis, in
 
@@ -18,13 +18,17 @@ the grid whose policies are damaged (``saved_problem``). A folder of format 1,
 written before checksums, loads unverified.
 
 ``load_policy(folder, algo, beta, seed)`` returns the pure ``act(key, obs)``
-of one run; ``load_policies(folder, algo)`` all of them with their config and
-environment (``experiments/evaluate.py`` evaluates and renders them).
+of one run, sampling pi, or with ``deterministic=True`` its greedy action (the
+argmax of the logits, the Gaussian's mean, SAC's squashed mean);
+``load_policies(folder, algo)`` all of them with their config and environment
+(``ris-jax-evaluate`` evaluates and renders them).
 
-Covered: the RIS learners (RIS-off-PAC, RIS-off-PNAC) on any grid, so the beta
-sweep, the gap-factor and the stable-learning runs. The baselines' learners
-expose no ``policy`` yet and the comparison does not run on the grid, so their
-parameters are not saved.
+Covered: every learner of ``ris_jax.learners.registry`` (RIS-off-PAC,
+RIS-off-PNAC, A3C, PPO, PG, SAC) on any grid, segmented or one call: the
+beta sweep, the gap-factor and stable-learning runs, and every program of the
+comparison (``policies/<task>_<algo>/``, the tuning programs'
+``policies/tune_<task>_<algo>/``). Only the final parameters are kept, not
+the best-by-evaluation ones.
 
 A custom environment (``envs.register``) must be registered again in the
 process that loads its policy: only its name is saved.
@@ -32,7 +36,6 @@ process that loads its policy: only its name is saved.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
 from collections.abc import Callable
@@ -44,7 +47,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ris_jax.learners.config import ConfigError, TrainConfig, config_to_dict
+from ris_jax.learners import registry
+from ris_jax.learners.config import ConfigError, config_from_dict, config_to_dict
 from ris_jax.run import store
 
 __all__ = [
@@ -112,25 +116,14 @@ def save_policies(folder: Path, name: str, grid: Any, fingerprint: str, policies
     return out
 
 
-def _env_of(config: TrainConfig):
+def _env_of(config: Any):
     from ris_jax import envs
 
     return envs.make(config.env, **dict(config.env_overrides))
 
 
-def config_from_dict(values: dict[str, Any]) -> TrainConfig:
-    """The ``TrainConfig`` that ``config_to_dict`` wrote (JSON lists back to tuples), validated at construction."""
-    fields = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = sorted(set(values) - fields)
-    if unknown:
-        raise ConfigError(f"config fields {unknown} are not fields of TrainConfig (saved by another version?)")
-    values = dict(values)
-    for key in ("hidden_sizes", "behaviour_hidden_sizes"):
-        if key in values:
-            values[key] = tuple(values[key])
-    if "env_overrides" in values:
-        values["env_overrides"] = tuple(tuple(pair) for pair in values["env_overrides"])
-    return TrainConfig(**values)
+_CONFIG_CLASSES = {entry.config_class.__name__: entry.config_class for entry in registry.REGISTRY}
+"""The config classes a ``policy.json`` may name: every registered learner's."""
 
 
 def _read_record(out: Path) -> dict[str, Any]:
@@ -178,34 +171,33 @@ def load_stacked(folder: Path, name: str, fingerprint: str, abstract: Any) -> An
     return store.with_empty_leaves(abstract, saved)
 
 
-def abstract_policies(config: TrainConfig, num_runs: int) -> Any:
+def abstract_policies(config: Any, num_runs: int) -> Any:
     """The shapes and dtypes of ``num_runs`` stacked policies of ``config`` (nothing computed)."""
-    from ris_jax.learners.train import make_learner
-
-    learner = make_learner(config)
+    learner = registry.make_learner(config)
     keys = jax.ShapeDtypeStruct((num_runs, 2), jnp.uint32)
-    hyper = jax.tree.map(lambda leaf: jax.ShapeDtypeStruct((num_runs,), leaf.dtype), config.hyperparams())
-    return jax.eval_shape(lambda k, h: jax.vmap(learner.policy)(jax.vmap(learner.init)(k, h)), keys, hyper)
+    hyper = registry.hyper(config)  # one run's: a policy's shapes do not depend on its values
+    return jax.eval_shape(jax.vmap(lambda k: learner.policy(learner.init(k, hyper))), keys)
 
 
 class SavedPolicies(NamedTuple):
     """The saved policies of one grid.
 
     Attributes:
-      config: the exact ``TrainConfig`` of the runs (the traced fields on an axis vary per run).
+      config: the exact config of the runs (``TrainConfig`` or a baseline's; the traced fields on an axis vary
+        per run).
       env: the environment, not auto-resetting; env_params: its params.
       params: the stacked policy pytree, leading axis ``[num_runs]``.
       runs: ``{axis or seed name: [num_runs] values}`` of every run, in grid order.
-      act: ``act(policy, key, obs) -> action`` for ONE observation (``Learner.act``).
+      act: ``act(policy, key, obs, deterministic=False) -> action`` for ONE observation (``Learner.act``).
       record: the whole ``policy.json``.
     """
 
-    config: TrainConfig
+    config: Any
     env: Any
     env_params: Any
     params: Any
     runs: dict[str, np.ndarray]
-    act: Callable[[Any, chex.PRNGKey, jax.Array], jax.Array]
+    act: Callable[..., jax.Array]
     record: dict[str, Any]
 
     def index(self, **selection: float) -> int:
@@ -223,9 +215,9 @@ class SavedPolicies(NamedTuple):
             match &= column == np.asarray(value, column.dtype if key == self.record["seed_name"] else np.float32)
         for key, column in self.runs.items():
             if key not in selection and len(np.unique(column)) > 1:
-                raise ConfigError(f"{key} is not given; the saved runs have {key} in {sorted(set(column))}")
+                raise ConfigError(f"{key} is not given; the saved runs have {key} in {sorted(set(column.tolist()))}")
         if not match.any():
-            available = {k: sorted(set(v)) for k, v in self.runs.items()}
+            available = {k: sorted(set(np.asarray(v).tolist())) for k, v in self.runs.items()}
             raise ConfigError(f"no saved run has {selection}; the saved runs have {available}")
         return int(np.flatnonzero(match)[0])
 
@@ -233,18 +225,17 @@ class SavedPolicies(NamedTuple):
         """The policy pytree of run ``run``."""
         return jax.tree.map(lambda leaf: leaf[run], self.params)
 
-    def act_fn(self, run: int) -> Callable[[chex.PRNGKey, jax.Array], jax.Array]:
-        """The pure ``act(key, obs) -> action`` of run ``run``."""
+    def act_fn(self, run: int, deterministic: bool = False) -> Callable[[chex.PRNGKey, jax.Array], jax.Array]:
+        """The pure ``act(key, obs) -> action`` of run ``run``: pi sampled, or with ``deterministic`` its greedy
+        action (the key unused)."""
         policy = self.policy(run)
-        return lambda key, obs: self.act(policy, key, obs)
+        return lambda key, obs: self.act(policy, key, obs, deterministic)
 
 
 def load_policies(folder: str | Path, algo: str) -> SavedPolicies:
     """Every saved policy of the grid ``algo`` in ``folder`` (a sweep's output folder); raises ``ConfigError``
     naming the file when nothing usable is saved there."""
     import orbax.checkpoint as ocp
-
-    from ris_jax.learners.train import make_learner
 
     out = policy_folder(folder, algo)
     meta_path = out / "policy.json"
@@ -260,13 +251,13 @@ def load_policies(folder: str | Path, algo: str) -> SavedPolicies:
             f"{out}: {err}: the saved policies are damaged and cannot be recomputed from here; "
             "run the sweep that saved them again"
         ) from None
-    if record.get("format") not in _FORMATS or record.get("config_class") != "TrainConfig":
+    if record.get("format") not in _FORMATS or record.get("config_class") not in _CONFIG_CLASSES:
         raise ConfigError(
             f"{meta_path} has format {record.get('format')!r} of {record.get('config_class')!r}; "
-            f"this version reads formats {list(_FORMATS)} of TrainConfig"
+            f"this version reads formats {list(_FORMATS)} of {sorted(_CONFIG_CLASSES)}"
         )
-    config = config_from_dict(record["config"])
-    learner = make_learner(config)
+    config = config_from_dict(_CONFIG_CLASSES[record["config_class"]], record["config"])
+    learner = registry.make_learner(config)
     abstract = abstract_policies(config, len(record["runs"][record["seed_name"]]))
     try:
         with ocp.StandardCheckpointer() as checkpointer:
@@ -284,15 +275,25 @@ def load_policies(folder: str | Path, algo: str) -> SavedPolicies:
 
 
 def load_policy(
-    folder: str | Path, algo: str, beta: float | None = None, seed: int = 0, **axes: float
+    folder: str | Path,
+    algo: str,
+    beta: float | None = None,
+    seed: int = 0,
+    *,
+    deterministic: bool = False,
+    **axes: float,
 ) -> Callable[[chex.PRNGKey, jax.Array], jax.Array]:
     """The pure ``act(key, obs [obs_dim]) -> action`` of the saved run ``(algo, beta, seed)`` of ``folder``.
 
     ``act`` samples pi (clipped to the action box for continuous actions) from the
-    run's final parameters, normalising ``obs`` as the run did; ``jax.vmap`` it
-    for batches. ``axes`` select runs of grids over other traced fields
-    (``gap=0.3``); ``beta`` may be left out when the grid has one beta.
+    run's final parameters, normalising ``obs`` as the run did; with
+    ``deterministic`` it takes pi's greedy action instead (the argmax of the
+    logits, the Gaussian's mean, SAC's squashed mean; the key unused).
+    ``jax.vmap`` it for batches. ``algo`` is the saved grid's name: the learner
+    in a sweep, ``<task>_<algo>`` in a comparison. ``axes`` select runs of grids
+    over other traced fields (``gap=0.3``, ``step_scale=2``); ``beta`` may be
+    left out when the grid has one beta.
     """
     saved = load_policies(folder, algo)
     selection = {**({} if beta is None else {"beta": beta}), saved.record["seed_name"]: seed, **axes}
-    return saved.act_fn(saved.index(**selection))
+    return saved.act_fn(saved.index(**selection), deterministic)

@@ -14,7 +14,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from ris_jax.core import networks
+from ris_jax.core import networks, policies
 from ris_jax.core.errors import ConfigError
 from ris_jax.core.normalization import RunningMeanStd
 from ris_jax.learners import loop
@@ -151,12 +151,6 @@ class ActorCritic:
         action = jax.vmap(dist.sample)(jax.random.split(key, obs.shape[0]), out)
         return action, jax.vmap(dist.log_prob)(out, action)
 
-    def evaluation_policy(
-        self, params: dict[str, Any], preprocess: Callable[[jax.Array], jax.Array] = lambda obs: obs
-    ) -> Callable[[chex.PRNGKey, jax.Array], jax.Array]:
-        """``act(key, obs [obs_dim])`` sampling the stochastic policy at ``preprocess(obs)``, for ``evaluate_policy``."""
-        return lambda key, obs: self.spec.distribution.sample(key, self.actor.apply(params["actor"], preprocess(obs)))
-
 
 def observation_preprocessor(enabled: bool, stats: RunningMeanStd) -> Callable[[jax.Array], jax.Array]:
     """``stats.normalize`` (running mean/std, clipped to +-10) if ``enabled``, else the identity."""
@@ -255,17 +249,33 @@ def rollout(
 count_nonfinite = loop.count_nonfinite
 
 
-def evaluate_with(spec: Environment, act: Callable[[chex.PRNGKey, jax.Array], jax.Array], num_episodes: int, key):
-    """``evaluate_policy`` on the plain (not auto-resetting) environment of ``spec``, actions through ``env_action``."""
-    return evaluate_policy(key, spec.env, spec.params, lambda k, obs: spec.env_action(act(k, obs)), num_episodes)
+def actor_policy(state: Any) -> dict[str, Any]:
+    """What a baseline acts with, ``Learner.policy`` of its state (``params["actor"]``, ``obs_stats``): the
+    actor's parameters and the observation statistics (used where ``normalize_observations``)."""
+    return {"actor": state.params["actor"], "obs_stats": state.obs_stats}
 
 
-def actor_critic_evaluate(config: Any, spec: Environment, model: ActorCritic) -> Callable[..., Any]:
-    """``evaluate(state, key)`` of an actor-critic baseline: ``config.eval_episodes`` episodes of its policy."""
+def actor_critic_act(config: Any, spec: Environment, model: ActorCritic) -> Callable[..., jax.Array]:
+    """``act(policy, key, obs [obs_dim], deterministic=False) -> action`` (``Learner.act``) of an actor-critic
+    baseline: pi sampled at the preprocessed observation, or its mode, through ``spec.env_action``."""
+
+    def act(policy: dict[str, Any], key: chex.PRNGKey, obs: jax.Array, deterministic: bool = False) -> jax.Array:
+        preprocess = observation_preprocessor(config.normalize_observations, policy["obs_stats"])
+        out = model.actor.apply(policy["actor"], preprocess(obs))
+        return spec.env_action(policies.action(spec.distribution, key, out, deterministic))
+
+    return act
+
+
+def policy_evaluate(config: Any, spec: Environment, policy, act, deterministic: bool = False) -> Callable[..., Any]:
+    """``evaluate(state, key)`` of a baseline: ``config.eval_episodes`` episodes of ``act(policy(state), ...)``
+    (sampled, or greedy with ``deterministic``) on the plain environment of ``spec``."""
 
     def evaluate(state: Any, key: chex.PRNGKey):
-        preprocess = observation_preprocessor(config.normalize_observations, state.obs_stats)
-        return evaluate_with(spec, model.evaluation_policy(state.params, preprocess), config.eval_episodes, key)
+        pi = policy(state)
+        return evaluate_policy(
+            key, spec.env, spec.params, lambda k, obs: act(pi, k, obs, deterministic), config.eval_episodes
+        )
 
     return evaluate
 
@@ -293,23 +303,32 @@ def actor_critic_learner(
     config: Any, spec: Environment, model: ActorCritic, optimizer: Any, update: Callable[..., Any], pieces
 ) -> loop.Learner:
     """The ``loop.Learner`` of A2C or PPO: ``update`` on ``loop.chunked``, the init and evaluation they share."""
-    evaluate = actor_critic_evaluate(config, spec, model)
+    act = actor_critic_act(config, spec, model)
     init_state = actor_critic_init(config, spec, model, optimizer)
     learned = lambda state: (state.params, state.opt_state)  # noqa: E731
-    return baseline_learner(config, init_state, update, evaluate, learned, config.batch_size, pieces)
+    return baseline_learner(
+        config, init_state, update, learned, config.batch_size, pieces, actor_policy, act, spec=spec
+    )
 
 
 def baseline_learner(
     config: Any,
     init_state: Callable[[chex.PRNGKey], tuple[Any, chex.PRNGKey]],
     update: Callable[..., Any],
-    evaluate: Callable[..., Any],
     learned: Callable[[Any], Any],
     steps_per_update: int,
     pieces: Mapping[str, Any],
+    policy: Callable[[Any], Any],
+    act: Callable[..., jax.Array],
+    *,
+    spec: Environment,
+    deterministic_evaluation: bool = False,
 ) -> loop.Learner:
     """A baseline on ``loop.chunked``: ``config.updates_per_chunk`` updates a chunk, its ``init_state(key)``
-    taking a ``loop.StepScale`` (``loop.scaled_init``), the ``pieces`` of its update."""
+    taking a ``loop.StepScale`` (``loop.scaled_init``), the ``pieces`` of its update; ``policy(state)`` and
+    ``act(policy, key, obs, deterministic=False)`` are its ``Learner.policy`` and ``Learner.act``, and every
+    chunk closes with an evaluation of them (greedy with ``deterministic_evaluation``: SAC's)."""
+    evaluate = policy_evaluate(config, spec, policy, act, deterministic_evaluation)
     return loop.chunked(
         config,
         loop.scaled_init(init_state),
@@ -318,6 +337,8 @@ def baseline_learner(
         learned,
         config.updates_per_chunk,
         steps_per_update,
+        policy=policy,
+        act=act,
         pieces=pieces,
     )
 

@@ -187,8 +187,6 @@ def make_learner(config: PGConfig) -> loop.Learner:
         obs_stats = common.updated_observation_stats(config.normalize_observations, state.obs_stats, trajectory)
         return PGState(params, opt_state, obs_stats), common.FinishedEpisodes.of(trajectory, keep=used), stats
 
-    evaluate = common.actor_critic_evaluate(config, spec, model)
-
     def init_state(key: chex.PRNGKey):
         init_key, loop_key = jax.random.split(key)
         params = model.init(init_key)
@@ -196,7 +194,10 @@ def make_learner(config: PGConfig) -> loop.Learner:
 
     learned = lambda state: (state.params, state.opt_state)  # noqa: E731
     pieces = {"model": model, "optimizer": optimizer, "loss_fn": loss_fn}
-    return common.baseline_learner(config, init_state, update, evaluate, learned, config.batch_size, pieces)
+    act = common.actor_critic_act(config, spec, model)
+    return common.baseline_learner(
+        config, init_state, update, learned, config.batch_size, pieces, common.actor_policy, act, spec=spec
+    )
 
 
 def make_train(config: PGConfig):

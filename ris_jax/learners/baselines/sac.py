@@ -421,16 +421,14 @@ def make_learner(config: SACConfig) -> loop.Learner:
         new_state = SACState(params, opt_states, buffer, env_state, next_obs, obs_stats)
         return new_state, finished, stats
 
-    def evaluate(state: SACState, key: chex.PRNGKey):
-        actor_params = state.params["actor"]
-        preprocess = common.observation_preprocessor(config.normalize_observations, state.obs_stats)
-
-        def act(k, obs):
-            del k
-            mean, _ = actor.apply(actor_params, preprocess(obs))
-            return centre + scale * jnp.tanh(mean)
-
-        return common.evaluate_with(spec, act, config.eval_episodes, key)
+    def act(pi: dict[str, Any], key: chex.PRNGKey, obs: jax.Array, deterministic: bool = False) -> jax.Array:
+        """The squashed Gaussian sampled, or with ``deterministic`` its squashed mean ``centre + scale *
+        tanh(mean)`` (what SAC's own evaluation acts with), through ``spec.env_action``."""
+        preprocess = common.observation_preprocessor(config.normalize_observations, pi["obs_stats"])
+        mean, log_std = actor.apply(pi["actor"], preprocess(obs))
+        if deterministic:
+            return spec.env_action(centre + scale * jnp.tanh(mean))
+        return spec.env_action(squashed_gaussian_sample(key, mean, log_std, centre, scale)[0])
 
     def init_networks(actor_key: chex.PRNGKey, critic_key: chex.PRNGKey):
         dummy_obs = jnp.zeros((spec.obs_dim,), jnp.float32)
@@ -462,7 +460,18 @@ def make_learner(config: SACConfig) -> loop.Learner:
     learned = lambda state: (state.params, state.opt_states)  # noqa: E731
     pieces = {"actor": actor, "critic": critic, "gradient_step": gradient_step, "init_params": init_params}
     losses_ = {"critic_loss_fn": critic_loss_fn, "actor_loss_fn": actor_loss_fn, "alpha_loss_fn": alpha_loss_fn}
-    return common.baseline_learner(config, init_state, update, evaluate, learned, n, {**pieces, **losses_})
+    return common.baseline_learner(
+        config,
+        init_state,
+        update,
+        learned,
+        n,
+        {**pieces, **losses_},
+        common.actor_policy,
+        act,
+        spec=spec,
+        deterministic_evaluation=True,
+    )
 
 
 def make_train(config: SACConfig):

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ris_jax.learners.config import config_to_dict
+from ris_jax.learners.config import config_from_dict, config_to_dict
 from ris_jax.studies.compare.plan import Run
 from ris_jax.studies.compare.run import (
     TUNING_SCORE,
@@ -114,15 +114,10 @@ def same_arrays(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray]) -> boo
     )
 
 
-def _as_tuples(value: Any) -> Any:
-    """JSON lists back to the tuples the config dataclasses hold."""
-    return tuple(_as_tuples(v) for v in value) if isinstance(value, list) else value
-
-
 def stored_run(record: Mapping[str, Any], time_limited: bool) -> Run:
     """The ``Run`` that one entry of a comparison's ``config.json`` ``runs`` list records (its config rebuilt and
     validated); ``time_limited`` is the file's ``time_limit``."""
-    config = config_class(record["algo"])(**{k: _as_tuples(v) for k, v in record["config"].items()})
+    config = config_from_dict(config_class(record["algo"]), record["config"])
     episodes, budget = int(record["episodes"]), int(record["step_budget"])
     run = Run(
         task=record["task"],
@@ -150,7 +145,7 @@ def stored_tuning(cfg: Mapping[str, Any]) -> Tuning | None:
         return None
     names = {f.name for f in dataclasses.fields(Tuning)}
     fields = {"joint": False, "second_axis": False, **cfg["tuning"]}
-    return Tuning(**{k: _as_tuples(v) for k, v in fields.items() if k in names})
+    return config_from_dict(Tuning, {k: v for k, v in fields.items() if k in names})
 
 
 @dataclasses.dataclass(frozen=True)
