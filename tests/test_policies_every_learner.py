@@ -132,7 +132,6 @@ def last_evaluation_matches(saved: policy_io.SavedPolicies, grid: grid_lib.Grid,
     np.testing.assert_allclose(np.asarray(got), metrics["eval_return"][:, -1], rtol=1e-5)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", list(BASELINES))
 def test_a_baselines_saved_policy_is_its_final_one_and_acts_as_its_last_evaluation(baseline_folder, name):
     out, runs = baseline_folder
@@ -149,7 +148,6 @@ def test_a_baselines_saved_policy_is_its_final_one_and_acts_as_its_last_evaluati
     last_evaluation_matches(saved, grid, metrics)
 
 
-@pytest.mark.slow
 def test_sacs_saved_policy_equals_the_runs_trained_again_and_acts_as_their_evaluation(baseline_folder):
     """Independently of the run program: the same runs trained by ``jit(vmap(train))`` here end with the saved
     parameters, and the reloaded policies act to the returns of ``Learner.evaluate`` with the same key."""
@@ -168,7 +166,6 @@ def test_sacs_saved_policy_equals_the_runs_trained_again_and_acts_as_their_evalu
         np.testing.assert_array_equal(np.asarray(reloaded), np.asarray(in_run[run]))
 
 
-@pytest.mark.slow
 def test_load_policy_selects_a_baseline_run_by_seed_and_step_scale(baseline_folder):
     out, _ = baseline_folder
     saved = policy_io.load_policies(out, "ppo")
@@ -184,7 +181,6 @@ def test_load_policy_selects_a_baseline_run_by_seed_and_step_scale(baseline_fold
         policy_io.load_policy(out, "ppo", seed=0)
 
 
-@pytest.mark.slow
 def test_evaluate_deterministic_reports_the_greedy_policys_return(baseline_folder, capsys):
     out, _ = baseline_folder
     argv = [str(out), "--algo", "ppo", "--seed", "1", "--episodes", "4", "--deterministic"]

@@ -6,7 +6,7 @@ the library layers below. This module imports nothing heavy at import time: an
 entry point calls ``start`` before the command's module (and JAX) is imported.
 
 - `start`: the first call of every command (before JAX is imported): signals handled, a cached `--help`.
-- `name`: the command's name in its messages (as it was started: ``sweep_beta.py``, ``ris-jax-sweep``).
+- `command_name`: the command's name in its messages (as it was started: ``sweep_beta.py``, ``ris-jax-sweep``).
 - `fail`, `check`, `positive_int`, `unit_interval`, `ArgumentParser`: validate
   options; a bad one exits with status 2 and ONE readable line.
 - `add_import_option`, `import_modules`: ``--import MODULE ...``, the user's modules (their environments
@@ -118,7 +118,7 @@ _HELP_CACHE: Path | None = None
 _NAME: str | None = None
 
 
-def name(default: str) -> str:
+def command_name(default: str) -> str:
     """The command's name in its messages: as ``start`` saw it started (``sweep_beta.py`` for
     ``python experiments/sweep_beta.py``, ``ris-jax-sweep`` installed); ``default`` when ``main`` is called in-process."""
     return _NAME or default
@@ -138,7 +138,7 @@ def _help_cache(command: str) -> Path:
     import importlib.util
     import shutil
 
-    digest = hashlib.sha256(f"{sys.version}\n{shutil.get_terminal_size().columns}\n{name(command)}\n".encode())
+    digest = hashlib.sha256(f"{sys.version}\n{shutil.get_terminal_size().columns}\n{command_name(command)}\n".encode())
     files = []
     for package in ("ris_jax", "ris_jax.envs"):
         spec = importlib.util.find_spec(package)
@@ -154,9 +154,9 @@ def start(command: str) -> None:
     """What every command does first, before its module imports JAX (seconds): ``command`` is its module's name.
 
     SIGINT and SIGTERM are handled from here on (``stop_on_signals``), messages
-    name the command as it was started (``name``), and ``--help`` prints the
+    name the command as it was started (``command_name``), and ``--help`` prints the
     cached text of an earlier ``--help`` of the same sources (``_help_cache``)
-    without importing JAX. ``ris_jax.commands.run`` calls it; a test calling a
+    without importing JAX. ``ris_jax.commands.entry.run`` calls it; a test calling a
     command's ``main`` in-process does not.
     """
     global _HELP_CACHE, _NAME
@@ -280,7 +280,7 @@ def saving_in(out: Path) -> Iterator[Path]:
     from ris_jax.run import store
     from ris_jax.run.progress import messages_to_stderr
 
-    with messages_to_stderr(name(Path(sys.argv[0]).name)):
+    with messages_to_stderr(command_name(Path(sys.argv[0]).name)):
         try:
             lock = store.folder_lock(out)
             lock.__enter__()
@@ -495,7 +495,7 @@ def run_simulation_experiment(experiment: Any, args: argparse.Namespace) -> int:
         fail(str(err))
     out = prepare_out(args.out)
     body = functools.partial(_simulate_and_write, experiment, args, grids, out)
-    return run_stoppable(name(f"{experiment.name}.py"), out, body)
+    return run_stoppable(command_name(f"{experiment.name}.py"), out, body)
 
 
 def _simulate_and_write(experiment: Any, args: argparse.Namespace, grids: Any, out: Path, should_stop) -> int:
@@ -518,7 +518,7 @@ def _simulate_and_write(experiment: Any, args: argparse.Namespace, grids: Any, o
         progress(f"{name}: compiling and running {grid.num_runs} runs as one program", args.quiet)
     bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, args.quiet)
     try:
-        with messages_to_stderr(name(f"{experiment.name}.py")):
+        with messages_to_stderr(command_name(f"{experiment.name}.py")):
             results, timings = simulations.run_grids(grids, out, on_chunk=bar, should_stop=should_stop)
     except ConfigError as err:  # a folder another run holds
         fail(str(err))

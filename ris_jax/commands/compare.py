@@ -48,13 +48,13 @@ from ris_jax.run import cli
 from ris_jax.studies import compare
 
 SCRIPT = "compare.py"
-"""The name in messages when ``main`` is called in-process (``common.name``)."""
+"""The name in messages when ``main`` is called in-process (``common.command_name``)."""
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The options: every field of ``ComparisonSpec`` and ``Tuning``, and of every learner's config under its name."""
     p = common.ArgumentParser(
-        prog=common.name(SCRIPT), usage="%(prog)s [OPTION ...]", description=__doc__.split("\n\n")[0]
+        prog=common.command_name(SCRIPT), usage="%(prog)s [OPTION ...]", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--out", default="results/compare", help="output folder")
     p.add_argument("--fresh", action="store_true", help="recompute programs already saved in --out")
@@ -95,7 +95,9 @@ def main(argv: list[str] | None = None) -> int:
         common.fail(str(err))
     out = common.prepare_out(args.out)
     body = functools.partial(_run, args, spec, runs, out, started)
-    return common.run_stoppable(common.name(SCRIPT), out, body, unit="program" if spec.segments is None else "chunk")
+    return common.run_stoppable(
+        common.command_name(SCRIPT), out, body, unit="program" if spec.segments is None else "chunk"
+    )
 
 
 def _run(args: argparse.Namespace, spec, runs, out: Path, started: float, should_stop) -> int:

@@ -31,11 +31,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from ris_jax.commands import common  # noqa: E402  (after MUJOCO_GL: nothing may import mujoco first)
 
 SCRIPT = "evaluate.py"
-"""The name in messages when ``main`` is called in-process (``common.name``)."""
+"""The name in messages when ``main`` is called in-process (``common.command_name``)."""
 
 
 def parse_args(argv: list[str] | None = None):
-    p = common.ArgumentParser(prog=common.name(SCRIPT), description=__doc__.split("\n\n")[0])
+    p = common.ArgumentParser(prog=common.command_name(SCRIPT), description=__doc__.split("\n\n")[0])
     p.add_argument("folder", help="a sweep's output folder (holding policies/<algo>/)")
     p.add_argument("--algo", default=None, help="which saved algorithm (default: the only one saved)")
     p.add_argument("--beta", type=float, default=None, help="the run's beta (may be left out when one was swept)")
@@ -75,8 +75,8 @@ def _import_recorded(folder: Path) -> None:
     try:
         modules = store.load_json(path).get("imports") or []
     except ValueError as err:  # a damaged config.json: the policy files carry their own checksums
-        common.fail(f"{common.name(SCRIPT)}: {err}")
-    common.import_modules(modules, common.name(SCRIPT), recorded_in=path)
+        common.fail(f"{common.command_name(SCRIPT)}: {err}")
+    common.import_modules(modules, common.command_name(SCRIPT), recorded_in=path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,8 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     algo = args.algo
     if algo is None:
         saved = sorted(p.parent.name for p in (folder / "policies").glob("*/policy.json"))
-        common.check(bool(saved), f"{common.name(SCRIPT)}: no saved policies in {folder} (policies/<algo>/policy.json)")
-        common.check(len(saved) == 1, f"{common.name(SCRIPT)}: give --algo, one of the saved {saved} in {folder}")
+        common.check(
+            bool(saved), f"{common.command_name(SCRIPT)}: no saved policies in {folder} (policies/<algo>/policy.json)"
+        )
+        common.check(
+            len(saved) == 1, f"{common.command_name(SCRIPT)}: give --algo, one of the saved {saved} in {folder}"
+        )
         algo = saved[0]
     try:
         saved = policy_io.load_policies(folder, algo)
@@ -99,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         selection = {axis: value for axis, value in given.items() if value is not None}
         run = saved.index(**selection, **{saved.record["seed_name"]: args.seed})
     except ConfigError as err:
-        common.fail(f"{common.name(SCRIPT)}: {err}")
+        common.fail(f"{common.command_name(SCRIPT)}: {err}")
     import jax
     import numpy as np
 
@@ -123,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
                 height=args.height,
             )
         except rendering.RenderError as err:
-            common.fail(f"{common.name(SCRIPT)}: --video: {err}")
+            common.fail(f"{common.command_name(SCRIPT)}: --video: {err}")
         print(
             f"video: {video['path']}: {video['frames']} frames at {video['fps']:.0f} fps, "
             f"episode return {video['return']:.1f} over {video['length']} steps"

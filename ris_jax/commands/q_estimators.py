@@ -28,7 +28,7 @@ from ris_jax.run import cli
 from ris_jax.studies.paper import q_estimators as experiment
 
 SCRIPT = "q_estimators.py"
-"""The name in messages when ``main`` is called in-process (``common.name``)."""
+"""The name in messages when ``main`` is called in-process (``common.command_name``)."""
 
 DEFAULTS = experiment.QEstimatorConfig()
 
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
         with common.saving_in(out):
             return _run(args, config, out, should_stop)
 
-    return common.run_stoppable(common.name(SCRIPT), out, body)
+    return common.run_stoppable(common.command_name(SCRIPT), out, body)
 
 
 def _run(args, config: experiment.QEstimatorConfig, out, should_stop) -> int:

@@ -22,14 +22,14 @@ from ris_jax.run import cli
 from ris_jax.studies.paper.regime_map import RegimeMapConfig
 
 SCRIPT = "regime_map.py"
-"""The name in messages when ``main`` is called in-process (``common.name``)."""
+"""The name in messages when ``main`` is called in-process (``common.command_name``)."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     """``--out``, ``--quiet`` and one flag per field of ``RegimeMapConfig``; ``config`` is the study."""
     from ris_jax.core.errors import ConfigError
 
-    p = common.ArgumentParser(prog=common.name(SCRIPT), description=__doc__.split("\n\n")[0])
+    p = common.ArgumentParser(prog=common.command_name(SCRIPT), description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="results/regime_map", help="output folder")
     common.add_quiet_option(p)
     cli.add_options(p, RegimeMapConfig(envs=("CartPole-v1",)), title="the study (ris_jax.studies.paper.regime_map)")
@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     """Run the study and write its files; 0 when done, 2 on bad options, 128 + signal when stopped."""
     args = parse_args(argv)
     out = common.prepare_out(args.out)
-    return common.run_stoppable(common.name(SCRIPT), out, lambda should_stop: _run(args, out, should_stop))
+    return common.run_stoppable(common.command_name(SCRIPT), out, lambda should_stop: _run(args, out, should_stop))
 
 
 def _run(args: argparse.Namespace, out: Path, should_stop) -> int:
@@ -62,7 +62,7 @@ def _run(args: argparse.Namespace, out: Path, should_stop) -> int:
     )
     bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, args.quiet)
     try:
-        with messages_to_stderr(common.name(SCRIPT)):
+        with messages_to_stderr(common.command_name(SCRIPT)):
             results, timings = regime_map.run(config, out, on_chunk=bar, should_stop=should_stop)
     finally:
         bar.close()

@@ -40,7 +40,7 @@ REPORT_FILES = (
     "weight_variance_vs_beta.png",
 )
 SCRIPT = "sweep_beta.py"
-"""The name in messages when ``main`` is called in-process (``common.name``)."""
+"""The name in messages when ``main`` is called in-process (``common.command_name``)."""
 STREAM_FOLDERS = ("tensorboard", "wandb")  # what --tensorboard and --wandb write into --out; --fresh removes them
 
 # Fields that a --preset replaces; options given explicitly still win.
@@ -54,7 +54,7 @@ PRESETS: dict[str, dict[str, object]] = {
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The options: every field of ``TrainConfig`` but ``algo`` and ``beta``, and of ``SweepSpec``."""
-    p = common.ArgumentParser(prog=common.name(SCRIPT), description=__doc__.split("\n\n")[0])
+    p = common.ArgumentParser(prog=common.command_name(SCRIPT), description=__doc__.split("\n\n")[0])
     p.add_argument(
         "--tensorboard",
         action="store_true",
@@ -102,7 +102,7 @@ def build_spec(args: argparse.Namespace) -> SweepSpec:
 
 def _error(message: str) -> int:
     """One line on stderr in the format of common.fail (argparse errors look the same); status 2."""
-    print(f"error: {common.name(SCRIPT)}: {message}", file=sys.stderr, flush=True)
+    print(f"error: {common.command_name(SCRIPT)}: {message}", file=sys.stderr, flush=True)
     return 2
 
 
@@ -118,8 +118,10 @@ def main(argv: list[str] | None = None) -> int:
         return _error(f"--out {str(out)!r} exists and is not a folder")
 
     # Messages of ris_jax.studies.sweep (resumed, damaged file recomputed) go to stderr for this call only.
-    with messages_to_stderr(common.name(SCRIPT)):
-        return common.run_stoppable(common.name(SCRIPT), out, lambda should_stop: _run(args, spec, out, should_stop))
+    with messages_to_stderr(common.command_name(SCRIPT)):
+        return common.run_stoppable(
+            common.command_name(SCRIPT), out, lambda should_stop: _run(args, spec, out, should_stop)
+        )
 
 
 def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
@@ -180,10 +182,12 @@ def _run(args: argparse.Namespace, spec, out: Path, should_stop) -> int:
             f"last100 {row['return_last100_mean']:8.1f} +- {row['return_last100_ci95']:6.1f}"
         )
     for run in bad:
-        print(f"{common.name(SCRIPT)}: {report.nonfinite_text(run)}; left out of the statistics", file=sys.stderr)
+        print(
+            f"{common.command_name(SCRIPT)}: {report.nonfinite_text(run)}; left out of the statistics", file=sys.stderr
+        )
     if bad:
         print(
-            f"{common.name(SCRIPT)}: {len(bad)} run(s) produced non-finite values; see {out / 'nonfinite.csv'}",
+            f"{common.command_name(SCRIPT)}: {len(bad)} run(s) produced non-finite values; see {out / 'nonfinite.csv'}",
             file=sys.stderr,
         )
     print(

@@ -26,7 +26,7 @@ from ris_jax.run import cli
 from ris_jax.studies.paper import variance_vs_beta as experiment
 
 SCRIPT = "variance_vs_beta.py"
-"""The name in messages when ``main`` is called in-process (``common.name``)."""
+"""The name in messages when ``main`` is called in-process (``common.command_name``)."""
 
 DEFAULTS = experiment.VarianceConfig()
 
@@ -59,7 +59,7 @@ def main(argv=None) -> int:
         with common.saving_in(out):
             return _run(args, config, out, should_stop)
 
-    return common.run_stoppable(common.name(SCRIPT), out, body, unit="block")
+    return common.run_stoppable(common.command_name(SCRIPT), out, body, unit="block")
 
 
 def _run(args, config: experiment.VarianceConfig, out, should_stop) -> int:
