@@ -1,4 +1,4 @@
-"""Evaluate a saved policy of a sweep: episodes of pi, their mean return and 95% CI; optionally a video.
+"""Evaluate a saved policy of a sweep or a comparison: episodes of pi, their mean return and 95% CI; optionally a video.
 
 Every sweep (``ris-jax-sweep``, the gap factor, stable learning) saves the final
 policy of each run in ``FOLDER/policies/<algo>/``, and a comparison
@@ -36,8 +36,12 @@ SCRIPT = "evaluate.py"
 
 def parse_args(argv: list[str] | None = None):
     p = common.ArgumentParser(prog=common.command_name(SCRIPT), description=__doc__.split("\n\n")[0])
-    p.add_argument("folder", help="a sweep's output folder (holding policies/<algo>/)")
-    p.add_argument("--algo", default=None, help="which saved algorithm (default: the only one saved)")
+    p.add_argument("folder", help="a sweep's or a comparison's output folder (holding policies/<name>/)")
+    p.add_argument(
+        "--algo",
+        default=None,
+        help="which saved grid: a sweep's algorithm, a comparison's <task>_<algo> (default: the only one saved)",
+    )
     p.add_argument("--beta", type=float, default=None, help="the run's beta (may be left out when one was swept)")
     p.add_argument(
         "--step-scale",
