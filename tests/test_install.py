@@ -92,7 +92,6 @@ TINY_SWEEP = (
 """One run of a few hundred steps: what is checked is the path, not the learning."""
 
 LOAD_CHECK = """
-import sys
 import jax
 import numpy as np
 import user_env  # registers Reach, as the commands' --import did
