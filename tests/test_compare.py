@@ -36,10 +36,8 @@ SCRIPT = ROOT / "experiments" / "compare.py"
 
 
 def _load_script():
-    spec = importlib.util.spec_from_file_location("compare_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    """The command of ``experiments/compare.py``: ``ris_jax.commands.compare``."""
+    return importlib.import_module("ris_jax.commands.compare")
 
 
 def _read_csv(path: Path) -> list[dict[str, str]]:
@@ -486,6 +484,37 @@ def test_script_end_to_end(e2e):
             pooled.append(recent[np.isfinite(recent)])
     np.testing.assert_allclose(float(row["p_episodes"]), scipy.stats.kruskal(*pooled).pvalue, rtol=1e-9)
     assert int(row["n_ris_episodes"]) == pooled[0].size
+
+
+@pytest.mark.slow
+def test_the_comparison_saves_every_programs_final_policy(e2e):
+    """Each program's policies (``policies/<task>_<algo>/``) load with the exact config config.json records, one
+    per reported seed, and act with the return of each run's last in-run evaluation (its key: the second half
+    of the last chunk key of ``Learner.init``)."""
+    import jax
+    import jax.numpy as jnp
+
+    from ris_jax.envs import prng
+    from ris_jax.learners import registry
+    from ris_jax.learners.evaluation import evaluate_policy
+    from ris_jax.run import policy_io
+
+    records = {r["algo"]: r for r in json.loads((e2e / "config.json").read_text())["runs"]}
+    for algo in ("ris-off-pac", "a3c"):
+        saved = policy_io.load_policies(e2e, f"CartPole-v0_{algo}")
+        assert saved.record["config"] == records[algo]["config"] and list(saved.runs["seed"]) == [0, 1, 2]
+        learner = registry.make_learner(saved.config)
+        keys = grid.Grid(saved.config, {}, (0, 1, 2)).keys()  # as compare's program_grid makes them
+        chunk_keys = jax.vmap(learner.init, in_axes=(0, None))(keys, registry.hyper(saved.config)).chunk_keys
+        eval_keys = jax.vmap(lambda k: prng.split(k[-1])[1])(chunk_keys)
+
+        def evaluation(policy, key, saved=saved):
+            act = lambda k, obs: saved.act(policy, k, obs)  # noqa: E731
+            return jnp.mean(evaluate_policy(key, saved.env, saved.env_params, act, saved.config.eval_episodes)[0])
+
+        with np.load(e2e / f"runs_CartPole-v0_{algo}.npz") as data:
+            last = data["eval_return"][:, -1]
+        np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(evaluation))(saved.params, eval_keys)), last, rtol=1e-5)
 
 
 @pytest.mark.slow
