@@ -49,7 +49,7 @@ def test_the_registered_factory_gives_one_learner_type_whose_init_takes_the_regi
     keys = jax.ShapeDtypeStruct((3, 2), jnp.uint32)
     states = jax.eval_shape(jax.vmap(learner.init), keys, hyper)
     assert states.update.shape == (3,)
-    assert (learner.policy is None) == (config_class is not TrainConfig)  # only the RIS learners save policies
+    assert learner.policy is not None and learner.act is not None  # every learner's policy is saved and acts
     assert learner.pieces  # every learner names the parts of its update
 
 
