@@ -1,12 +1,14 @@
-"""A sweep over 2 CPU processes on localhost (``jax.distributed``, gloo): equal to one process, and resumed after a kill.
+"""A sweep over 2 CPU processes on localhost (``jax.distributed``, gloo): killed, resumed, and equal to one process.
 
-The command is the README's ("Several processes, several hosts"), run as it stands there but for the port
-(a free one) and the output folder. Each process has one CPU device, so the 6 runs are 3 per device: the
-one-process reference runs on 2 virtual CPU devices (``--xla_force_host_platform_device_count=2``), the
-same program on the same shards, and the two agree bit for bit. (Against ONE device they agree to float
-rounding only: XLA vectorises a batch of 6 runs otherwise than one of 3; ``tests/test_sweep.py`` bounds
-that for 4 devices.) Then process 1 is killed once the first chunk is saved: process 0 stops within
-seconds with one line, and the same two commands started again resume and end with the same results.
+The command is the README's ("Several processes, several hosts"), run as it stands there (through the script
+``experiments/sweep_beta.py``) but for the port (a free one) and the output folder. Each process has one CPU
+device, so the 6 runs are 3 per device: the one-process reference runs on 2 virtual CPU devices
+(``--xla_force_host_platform_device_count=2``), the same program on the same shards. (Against ONE device they
+agree to float rounding only: XLA vectorises a batch of 6 runs otherwise than one of 3; ``tests/test_sweep.py``
+bounds that for 4 devices.) The 2 processes run once: process 1 is killed once the first chunk is saved, process
+0 stops within seconds with one line, and the same two commands started again resume and end with the
+reference's results bit for bit, process 0 alone writing the report. (One 2-process run, not an uninterrupted one
+as well: a resumed run equal to the one-process run bit for bit is also what an uninterrupted one must give.)
 """
 
 from __future__ import annotations
@@ -21,10 +23,10 @@ import sys
 import time
 from pathlib import Path
 
-import _common
 import numpy as np
 import pytest
 
+from ris_jax.commands import common
 from ris_jax.learners.config import ConfigError
 from ris_jax.run.processes import Processes
 
@@ -96,32 +98,20 @@ def _process_options(argv: list[str]) -> list[str]:
     return [a for i, a in enumerate(argv) if a not in drop and (i == 0 or argv[i - 1] not in drop)]
 
 
-def test_two_processes_equal_one_process_and_resume_after_a_kill(tmp_path):
+def test_two_processes_killed_then_resumed_equal_one_process(tmp_path):
     reference = tmp_path / "one_process"
     one = _process_options(readme_commands(reference, 0)[0])
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     proc = subprocess.run(one, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    expected = _results(reference)
-
-    # Uninterrupted, over 2 processes: the same results, and process 0 alone writes the report.
-    logs = tmp_path / "logs_whole"
-    logs.mkdir()
-    whole = tmp_path / "two_processes"
-    _finish(_start(readme_commands(whole, _free_port()), logs), logs)
-    _assert_same(_results(whole), expected)
-    assert _summary(whole) == _summary(reference)
-    assert "results in" in (logs / "out0.txt").read_text() and "results in" not in (logs / "out1.txt").read_text()
-    assert "process 1 of 2" in (logs / "err1.txt").read_text()
 
     # Process 1 killed once the first chunk is saved: process 0 stops within seconds, with one line.
     logs = tmp_path / "logs_killed"
     logs.mkdir()
-    killed = tmp_path / "killed"
-    commands = readme_commands(killed, _free_port())
-    procs = _start(commands, logs, hold=1)
+    out = tmp_path / "two_processes"
+    procs = _start(readme_commands(out, _free_port()), logs, hold=1)
     deadline = time.monotonic() + 600
-    while not list(killed.glob("progress_*.npz")):
+    while not list(out.glob("progress_*.npz")):
         assert all(p.poll() is None for p in procs), (logs / "err0.txt").read_text()[-2000:]
         assert time.monotonic() < deadline
         time.sleep(0.05)
@@ -133,18 +123,21 @@ def test_two_processes_equal_one_process_and_resume_after_a_kill(tmp_path):
     err = (logs / "err0.txt").read_text()
     assert code != 0 and stopped_s < STOPPED_WITHIN_S, (code, stopped_s, err[-2000:])
     lines = [line for line in err.splitlines() if "lost contact with the others" in line]
-    assert len(lines) == 1 and f"kept in {killed}" in lines[0], err[-2000:]
-    saved = sorted(p.name for p in killed.glob("progress_*.npz"))
-    assert saved == ["progress_ris-off-pnac.npz"] and not (killed / RUNS_FILE).exists()
+    assert len(lines) == 1 and f"kept in {out}" in lines[0], err[-2000:]
+    saved = sorted(p.name for p in out.glob("progress_*.npz"))
+    assert saved == ["progress_ris-off-pnac.npz"] and not (out / RUNS_FILE).exists()
+    assert "process 1 of 2" in (logs / "err1.txt").read_text()
 
-    # The same two commands again: they resume from the saved chunk and end where the uninterrupted run did.
+    # The same two commands again: they resume from the saved chunk and end with the one-process results,
+    # bit for bit; process 0 alone writes the report.
     logs = tmp_path / "logs_resumed"
     logs.mkdir()
-    commands = readme_commands(killed, _free_port())
-    _finish(_start(commands, logs), logs)
+    _finish(_start(readme_commands(out, _free_port()), logs), logs)
     assert re.search(r"resuming after chunk [1-7] of 8", (logs / "err0.txt").read_text())
-    _assert_same(_results(killed), _results(whole))
-    assert _summary(killed) == _summary(whole)
+    _assert_same(_results(out), _results(reference))
+    assert _summary(out) == _summary(reference)
+    assert "results in" in (logs / "out0.txt").read_text() and "results in" not in (logs / "out1.txt").read_text()
+    assert "process 1 of 2" in (logs / "err1.txt").read_text()
 
 
 @pytest.mark.parametrize(
@@ -161,7 +154,7 @@ def test_bad_process_options_exit_with_one_line_before_joining(argv, message, ca
     for variable in ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID", "SLURM_STEP_NUM_TASKS"):
         monkeypatch.delenv(variable, raising=False)
     with pytest.raises(SystemExit) as stopped:
-        _common.join_processes(argv)
+        common.join_processes(argv)
     assert stopped.value.code == 2
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines

@@ -10,12 +10,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-import evaluate  # noqa: E402  (first: it picks MuJoCo's headless backend before mujoco is imported)
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import scipy.stats  # noqa: E402
 
+from ris_jax.commands import evaluate  # noqa: E402  (before anything imports mujoco: it picks its headless backend)
 from ris_jax.learners.config import TrainConfig  # noqa: E402
 from ris_jax.learners.evaluation import evaluate_policy  # noqa: E402
 from ris_jax.learners.train import make_learner  # noqa: E402
@@ -74,6 +74,7 @@ def test_bad_runs_and_non_mujoco_videos_are_one_line_errors(cartpole, capsys, tm
     assert "CartPole-v1 is not a MuJoCo environment" in err
 
 
+@pytest.mark.slow
 def test_video_of_a_mujoco_policy(mujoco_policies, tmp_path, capsys):
     import imageio.v3 as iio
 
@@ -97,6 +98,7 @@ def test_video_of_a_mujoco_policy(mujoco_policies, tmp_path, capsys):
     assert np.ptp(frames[0].astype(np.int16)) > 0  # not a blank image
 
 
+@pytest.mark.slow
 def test_no_opengl_backend_is_a_one_line_error(mujoco_policies, tmp_path):
     """MUJOCO_GL=osmesa where OSMesa is not installed (as on the project's CPU machine): one line, status 2."""
     probe = "import ctypes.util, sys; sys.exit(0 if ctypes.util.find_library('OSMesa') else 1)"

@@ -31,6 +31,7 @@ def _rows(path):
         return list(csv.DictReader(handle))
 
 
+@pytest.mark.slow
 def test_variance_vs_beta_small(tmp_path):
     out = tmp_path / "vvb"
     _run(
@@ -70,6 +71,7 @@ def test_variance_vs_beta_small(tmp_path):
     assert "Theorem 1" in summary and "beta = 1" in summary
 
 
+@pytest.mark.slow
 def test_q_estimators_small(tmp_path):
     out = tmp_path / "qe"
     _run(
@@ -168,9 +170,7 @@ def test_bad_options_exit_2_with_one_message(tmp_path, script):
 
 
 def test_flags_parse_to_the_configs_built_by_hand():
-    import q_estimators
-    import variance_vs_beta
-
+    from ris_jax.commands import q_estimators, variance_vs_beta
     from ris_jax.studies.paper.q_estimators import QEstimatorConfig
     from ris_jax.studies.paper.variance_vs_beta import PAPER_SIMS, VarianceConfig
 

@@ -31,8 +31,8 @@ import jax
 import numpy as np
 import pytest
 import stop_signal
-import sweep_beta
 
+from ris_jax.commands import sweep_beta
 from ris_jax.learners.config import ConfigError
 from ris_jax.learners.train import make_train
 from ris_jax.run import grid as grid_lib
@@ -366,6 +366,7 @@ def test_sigint_mid_run_stops_within_seconds_and_the_same_command_resumes(refere
     _assert_same_arrays(_load(out / RUNS_FILE), _load(reference / RUNS_FILE))
 
 
+@pytest.mark.slow
 def test_sigkilled_command_restarted_equals_the_uninterrupted_run(reference, tmp_path):
     """``sweep_beta.py`` in a subprocess, SIGKILLed mid-way (wherever it is), then the same command again.
 
@@ -406,7 +407,7 @@ import json, sys
 from pathlib import Path
 import jax, numpy as np
 sys.path[:0] = [{root!r}, {experiments!r}]
-import sweep_beta
+from ris_jax.commands import sweep_beta
 from ris_jax.run import grid
 from ris_jax.studies import sweep
 spec = sweep_beta.build_spec(sweep_beta.parse_args({argv!r}))
