@@ -5,8 +5,11 @@ scripts of ``experiments/``) parse, report and write; what they compute lives in
 the library layers below. This module imports nothing heavy at import time: an
 entry point calls ``start`` before the command's module (and JAX) is imported.
 
-- `start`: the first call of every command (before JAX is imported): signals handled, a cached `--help`.
+- `start`: the first call of every command (before JAX is imported): signals handled, a cached `--help`;
+  for a command that runs grids (``processes=True``), this process joins the others of its run.
 - `command_name`: the command's name in its messages (as it was started: ``sweep_beta.py``, ``ris-jax-sweep``).
+- `add_process_options`, `join_processes`: ``--coordinator-address``, ``--num-processes``, ``--process-id``
+  (``ris_jax.run.processes``); `writes`: whether this process writes the output folder.
 - `fail`, `check`, `positive_int`, `unit_interval`, `ArgumentParser`: validate
   options; a bad one exits with status 2 and ONE readable line.
 - `add_import_option`, `import_modules`: ``--import MODULE ...``, the user's modules (their environments
@@ -150,14 +153,17 @@ def _help_cache(command: str) -> Path:
     return cache / f"{command}-{digest.hexdigest()[:16]}.txt"
 
 
-def start(command: str) -> None:
+def start(command: str, processes: bool = False) -> None:
     """What every command does first, before its module imports JAX (seconds): ``command`` is its module's name.
 
     SIGINT and SIGTERM are handled from here on (``stop_on_signals``), messages
     name the command as it was started (``command_name``), and ``--help`` prints the
     cached text of an earlier ``--help`` of the same sources (``_help_cache``)
-    without importing JAX. ``ris_jax.commands.entry.run`` calls it; a test calling a
-    command's ``main`` in-process does not.
+    without importing JAX. With ``processes`` (a command that runs grids), this
+    process then joins the others of its run (``join_processes``): before the
+    command's module is imported, which touches a device; not for ``--help``.
+    ``ris_jax.commands.entry.run`` calls it; a test calling a command's ``main``
+    in-process does not.
     """
     global _HELP_CACHE, _NAME
     _NAME = Path(sys.argv[0]).name
@@ -168,6 +174,48 @@ def start(command: str) -> None:
             if _HELP_CACHE.exists():
                 sys.stdout.write(_HELP_CACHE.read_text())
                 raise SystemExit(0)
+        return
+    if processes:
+        join_processes(sys.argv[1:])
+
+
+def add_process_options(p: argparse.ArgumentParser) -> None:
+    """The options of ``ris_jax.run.processes.Processes`` (``--coordinator-address``, ``--num-processes``, ...)."""
+    from ris_jax.run import cli
+    from ris_jax.run.processes import ENVIRONMENT, Processes
+
+    title = f"several processes (ris_jax.run.processes; else the environment {', '.join(ENVIRONMENT.values())})"
+    cli.add_options(p, Processes(), title=title)
+
+
+def join_processes(argv: Sequence[str]) -> None:
+    """Join the other processes of this run as the options in ``argv`` (and the environment) say; a bad value
+    exits with status 2 and one line, before anything is computed. One process: nothing to do."""
+    from ris_jax.learners.config import ConfigError
+    from ris_jax.run import cli, processes
+
+    p = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    add_process_options(p)
+    known, _ = p.parse_known_args(argv)
+    try:
+        config = processes.Processes.from_environment(**cli.given(known, processes.Processes))
+    except ConfigError as err:
+        fail(f"{command_name(Path(sys.argv[0]).name)}: {err}")
+    processes.join(config)
+
+
+def process_text() -> str:
+    """``", process I of N"`` when this process is one of several, else ``""`` (for a script's first line)."""
+    from ris_jax.run import processes
+
+    return f", process {processes.index()} of {processes.count()}" if processes.count() > 1 else ""
+
+
+def writes() -> bool:
+    """Whether this process writes the output folder and the report (the only one, or process 0 of several)."""
+    from ris_jax.run import processes
+
+    return processes.is_writer()
 
 
 def add_import_option(p: argparse.ArgumentParser) -> None:
@@ -225,7 +273,8 @@ def prepare_out(path: str | Path) -> Path:
     """Creates the output folder (and parents); fails with status 2 if it is a file."""
     out = Path(path)
     check(not out.exists() or out.is_dir(), f"--out {str(out)!r} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    if writes():  # of several processes only process 0 writes the folder, and only its host needs it
+        out.mkdir(parents=True, exist_ok=True)
     return out
 
 
@@ -398,11 +447,25 @@ def run_stoppable(script: str, out: Path, body: Callable[[Callable[[], bool]], i
         say(stop.stopped_now_text(str(err)))
         return 128 + err.signum
     except grid.Stopped as err:
+        # Of several processes, one that got no signal stops with the one that did (ris_jax.run.processes.anyone).
+        by = "another process of the run" if stop.signum is None else signal.Signals(stop.signum).name
         say(
-            f"{script}: stopped by {signal.Signals(stop.signum).name} after {err.unit} {err.done} of {err.total} of "
+            f"{script}: stopped by {by} after {err.unit} {err.done} of {err.total} of "
             f"{err.name}; the finished {err.unit}s are saved in {out}; run the same command to resume"
         )
-        return 128 + stop.signum
+        return 128 + (stop.signum or signal.SIGINT)
+    except Exception as err:
+        from ris_jax.run import processes
+
+        if not processes.lost_contact(err):
+            raise
+        # Not through the interpreter's teardown: jax.distributed's would wait for the lost process.
+        say(
+            f"{script}: process {processes.index()} of {processes.count()} lost contact with the others "
+            f"({str(err).splitlines()[0][:160]}); what was saved is kept in {out}; run the same command in "
+            "every process to resume"
+        )
+        os._exit(1)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -450,6 +513,7 @@ def parse_simulation_args(experiment: Any, description: str, argv=None) -> argpa
     grid_defaults = Grid(experiment.base, {}, experiment.seeds, key_seed=0, segments=5, seed_name="sim")
     add_quiet_option(p)
     add_import_option(p)
+    add_process_options(p)
     p.add_argument(
         "--full", action="store_true", help=f"the paper's {experiment.paper_seeds} simulations (seeds) per {axis}"
     )
@@ -516,7 +580,7 @@ def _simulate_and_write(experiment: Any, args: argparse.Namespace, grids: Any, o
     )
     for name, grid in grids.items():
         progress(f"{name}: compiling and running {grid.num_runs} runs as one program", args.quiet)
-    bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, args.quiet)
+    bar = ChunkProgress({name: grid.config.num_logs for name, grid in grids.items()}, args.quiet or not writes())
     try:
         with messages_to_stderr(command_name(f"{experiment.name}.py")):
             results, timings = simulations.run_grids(grids, out, on_chunk=bar, should_stop=should_stop)
@@ -524,6 +588,8 @@ def _simulate_and_write(experiment: Any, args: argparse.Namespace, grids: Any, o
         fail(str(err))
     finally:
         bar.close()
+    if not writes():
+        return 0  # the writer (process 0) writes the files
     for algo, metrics in results.items():
         progress(f"{algo}: writing", args.quiet)
         simulations.save_per_run(out / f"per_run_{algo}.npz", axis, values, args.seeds, metrics)

@@ -10,9 +10,13 @@ the learner's step sizes (for the RIS learners ``actor_lr`` and ``critic_lr``
 together, for the baselines ``loop.StepScale``), the comparison's tuning grid. When
 several devices are visible the runs axis is sharded over a 1-D mesh
 (padded to a multiple of the device count with copies of run 0, dropped at the
-end). Seed ``s``'s PRNG key is the same in every group (common random numbers):
-``PRNGKey(s)``, or key ``s`` of ``split(PRNGKey(key_seed), seeds)`` when
-``key_seed`` is given.
+end), each device running its runs as a program of its own (``shard_map``).
+The devices may be those of several processes (``ris_jax.run.processes``):
+every process runs the same calls, the metrics are gathered to every process,
+a stop asked in one stops all at the same chunk, and process 0 alone reads and
+writes ``out_dir``. Seed ``s``'s PRNG key is the same in every group (common
+random numbers): ``PRNGKey(s)``, or key ``s`` of ``split(PRNGKey(key_seed),
+seeds)`` when ``key_seed`` is given.
 
 ``run_grid(grid, out_dir, name)`` calls the compiled program once per logging
 chunk (``GridRun``): the calls are dispatched asynchronously, so the host gets
@@ -57,7 +61,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ris_jax.learners import loop, registry
 from ris_jax.learners.config import ConfigError, config_to_dict
 from ris_jax.learners.fields import check_value, static
-from ris_jax.run import policy_io, store
+from ris_jax.run import policy_io, processes, store
 
 RESULT_FORMAT_VERSION = 3
 
@@ -229,8 +233,20 @@ def _program(config: Any, devices: tuple[Any, ...]) -> GridProgram:
     # ``chunk`` (chunks already run) is one unbatched scalar for all runs. One chunk per call gives the
     # host control once per logging chunk; the results equal those of one call over many chunks bit for
     # bit (tests/test_live.py), since the chunk's computation is the same.
+    chunk = jax.vmap(lambda s, chunk: learner.run(s, 1, chunk), in_axes=(0, None))
+    if len(devices) > 1:
+        # Each device runs its own runs as a program of its own (shard_map): a vmapped while loop (episodes
+        # until every run is done) then asks only its own runs, not every device at every iteration (an
+        # all-reduce per iteration, a network round trip between processes). The values are the same.
+        chunk = jax.shard_map(
+            chunk,
+            mesh=sharding.mesh,
+            in_specs=(PartitionSpec("runs"), PartitionSpec()),
+            out_specs=sharding.spec,
+            check_vma=False,  # the learner's loops carry unbatched constants beside per-run values
+        )
     run_chunk = jax.jit(
-        jax.vmap(lambda s, chunk: learner.run(s, 1, chunk), in_axes=(0, None)),
+        chunk,
         in_shardings=(sharding, None),
         out_shardings=sharding,
         donate_argnums=0,
@@ -273,7 +289,7 @@ def grid_program(grid: Grid, devices: Sequence[Any] | None = None) -> tuple[Grid
     """The compiled program of ``grid`` and its inputs ``(keys, hyper)``, padded and sharded."""
     devices = tuple(jax.devices() if devices is None else devices)
     program = _program(grid.config, devices)
-    inputs = jax.device_put(_pad_runs((grid.keys(), grid.hyper()), grid.num_runs, len(devices)), program.sharding)
+    inputs = processes.put(_pad_runs((grid.keys(), grid.hyper()), grid.num_runs, len(devices)), program.sharding)
     return program, inputs
 
 
@@ -457,16 +473,21 @@ class GridRun:
         padded_runs = int(inputs[0].shape[0])
         restored = None
         if self.checkpoints is not None:
-            restored = self.checkpoints.load(
-                jax.eval_shape(program.init, *inputs),
+            abstract = jax.eval_shape(program.init, *inputs)
+            if processes.count() > 1:  # restored by the writer alone, onto its own host: no global sharding
+                abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), abstract)
+            load = functools.partial(
+                self.checkpoints.load,
+                abstract,
                 padded_runs=padded_runs,
                 num_chunks=self.total,
                 updates_per_chunk=program.updates_per_chunk,
             )
+            restored = processes.from_writer(load)  # the writer reads the folder; the others get its states
         if restored is None:
             return program, padded_runs, 0, program.init(*inputs), {}
         done, state, history = restored
-        return program, padded_runs, done, jax.device_put(state, program.sharding), history
+        return program, padded_runs, done, processes.put(state, program.sharding), history
 
     def _report(self, event: str, **fields: Any) -> None:
         self.on_chunk(Progress(self.name, event, self.done, self.total, self.columns, **fields))
@@ -494,7 +515,7 @@ class GridRun:
         while len(self._pending) > keep:
             number, metrics = self._pending[0]
             wait_interruptibly(metrics)
-            metrics = jax.tree.map(np.asarray, metrics)
+            metrics = jax.tree.map(np.asarray, processes.gather(metrics))
             self._pending.pop(0)
             self._history.append(metrics)
             self.done = number
@@ -511,7 +532,9 @@ class GridRun:
         if self.checkpoints is not None and 0 < self.done < self.total and self.saved != self.done:
             history = self._metrics_so_far()
             self._history = [history]
-            self.checkpoints.save(self.done, self.state, history, self.padded_runs)
+            state = processes.gather(self.state)  # every process: a collective with several
+            if processes.is_writer():
+                self.checkpoints.save(self.done, state, history, self.padded_runs)
             self.saved = self.done
 
     def advance(self, until: int | None = None, should_stop: Callable[[], bool] | None = None) -> None:
@@ -531,7 +554,7 @@ class GridRun:
             self._collect(0 if drain else 1)
             if self.done % per_segment == 0 and not self._pending:
                 self.save()
-            if should_stop is not None and self.done < self.total and should_stop():
+            if should_stop is not None and self.done < self.total and processes.anyone(should_stop()):
                 self._collect(0)
                 self.save()
                 if self.done < self.total:
@@ -543,14 +566,15 @@ class GridRun:
         """Per-run metrics ``[num_runs, ...]``: per chunk, whole-run, and the axis and seed columns."""
         assert self.done == self.total and not self._pending, "result() before every chunk is done"
         metrics = self._metrics_so_far()
-        metrics.update(jax.tree.map(np.asarray, self.program.summarize(self.state)))
+        metrics.update(jax.tree.map(np.asarray, processes.gather(self.program.summarize(self.state))))
         metrics = {k: v[: self.grid.num_runs] for k, v in metrics.items()}
         metrics.update(self.columns)
         if self.out_dir is not None and self.program.policy is not None:
             policies = jax.tree.map(
-                lambda leaf: np.asarray(leaf)[: self.grid.num_runs], self.program.policy(self.state)
+                lambda leaf: np.asarray(leaf)[: self.grid.num_runs], processes.gather(self.program.policy(self.state))
             )
-            policy_io.save_policies(self.out_dir, self.name, self.grid, self.fingerprint, policies)
+            if processes.is_writer():
+                policy_io.save_policies(self.out_dir, self.name, self.grid, self.fingerprint, policies)
         return metrics
 
 
@@ -629,7 +653,10 @@ def finished_result(grid: Grid, out_dir: str | Path, name: str) -> dict[str, np.
     A damaged or foreign results file is reported (``store.discard``) and removed;
     so is one whose saved policies are damaged (``policy_io.saved_problem``), with them.
     """
-    out = Path(out_dir)
+    return processes.from_writer(functools.partial(_finished_result, grid, Path(out_dir), name))
+
+
+def _finished_result(grid: Grid, out: Path, name: str) -> dict[str, np.ndarray] | None:
     path, fingerprint = _result_path_and_fingerprint(grid, out, name)
     result = store.load_npz(path, fingerprint, name, check=functools.partial(result_problem, grid))
     problem = None if result is None else policy_io.saved_problem(out, name)
@@ -643,7 +670,9 @@ def finished_result(grid: Grid, out_dir: str | Path, name: str) -> dict[str, np.
 
 
 def save_finished(grid: Grid, out_dir: str | Path, name: str, result: dict[str, np.ndarray]) -> None:
-    """Save a finished grid's ``result`` as ``<out_dir>/runs_<name>.npz``, then drop its checkpoints."""
+    """Save a finished grid's ``result`` as ``<out_dir>/runs_<name>.npz``, then drop its checkpoints (the writer)."""
+    if not processes.is_writer():
+        return
     out = Path(out_dir)
     path, fingerprint = _result_path_and_fingerprint(grid, out, name)
     store.save_result(path, result, fingerprint)
