@@ -5,6 +5,7 @@ README.md and USAGE.md hold no other table of results, and README no dates, comm
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 from pathlib import Path
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from docs.tables import build, stored, sweeps
+from docs.tables import build, design, stored, sweeps
 from docs.tables.comparison import comparison_folders, folder_text, limit_text, paper_table1
 from ris_jax.run import store
 from ris_jax.studies import compare
@@ -239,7 +240,7 @@ SWEEP_DEFAULT = ROOT / "docs" / "results" / "sweep_default"
 
 TABLES_OF_NO_RESULT = {
     stored.ROOT / "README.md": ["| page | what it holds |"],
-    stored.USAGE_MD: ["| experiment | command |"],
+    stored.USAGE_MD: ["| command | script | what |", "| experiment | command |"],
 }
 """The header rows of the tables, outside generated blocks, that hold no measured number (links, commands)."""
 
@@ -295,3 +296,48 @@ def test_usage_sweep_table_agrees_with_the_summary_the_sweep_wrote():
                 beta,
             )
         assert weight_var == f"{float(written['weight_var_mean']):.3f}", (algo, beta)
+
+
+# --------------------------------------------------------------------------- the comparison design
+
+
+def test_design_families_are_recomputed_from_the_raw_arrays_by_scipy(rebuilt):
+    """Every test of the design's families (families.csv, written by compare.py, and the RESULTS table): the
+    Kruskal-Wallis p of the per-seed final evaluation returns read from the npz and computed by SciPy, Holm by
+    its definition within each task's family, and the smallest attainable Holm p of two samples apart."""
+    folder = design.FOLDER
+    rows = {(r[0], r[1]): r for r in _cells(rebuilt["design_families"])}
+    written = stored.read_csv(folder / "families.csv")
+    assert len(rows) == len(written)
+    for task in dict.fromkeys(t["task"] for t in written):
+        family = [t for t in written if t["task"] == task]
+        p = []
+        for t in family:
+            samples = []
+            for algo in (t["ris_algo"], t["baseline"]):
+                with np.load(folder / f"runs_{task}_{algo}.npz") as data:
+                    finite = (data["nonfinite"].sum(axis=1) == 0) & np.isfinite(data["eval_return"][:, -1])
+                    samples.append(data["eval_return"][finite, -1].astype(np.float64))
+            x, y = samples
+            assert (x.size, y.size) == (int(t["n_ris_seeds"]), int(t["n_baseline_seeds"]))
+            tied = np.all(np.concatenate([x, y]) == x[0])
+            p.append(math.nan if tied else scipy.stats.kruskal(x, y).pvalue)
+            assert float(t["ris_mean"]) == pytest.approx(x.mean()) and float(t["baseline_mean"]) == pytest.approx(
+                y.mean()
+            )
+        defined = sorted(v for v in p if not math.isnan(v))
+        for t, raw in zip(family, p):
+            row = rows[
+                (task, f"{compare.ALGORITHMS[t['ris_algo']].label} vs. {compare.ALGORITHMS[t['baseline']].label}")
+            ]
+            if math.isnan(raw):
+                assert math.isnan(float(t["p"])) and row[3] == row[4] == "--"
+                continue
+            rank = defined.index(raw) + 1
+            holm = min(1.0, max((len(defined) - j) * defined[j] for j in range(rank)))
+            assert float(t["p"]) == pytest.approx(raw, rel=1e-9) and float(t["p_holm"]) == pytest.approx(holm, rel=1e-9)
+            assert row[3] == f"{raw:.3g}" and row[4] == f"{holm:.3g}"
+        # Holm's first step at its best: two samples apart (no overlap), times the family's size
+        n = min(int(t["n_ris_seeds"]) for t in family)
+        apart = scipy.stats.kruskal(np.arange(n), np.arange(n, 2 * n)).pvalue
+        assert all(float(t["min_holm_p"]) == pytest.approx(len(family) * apart, rel=1e-6) for t in family)

@@ -10,7 +10,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from docs.tables import benchmarks, claims, comparison, regime_map, stored, sweeps
+from docs.tables import benchmarks, claims, comparison, design, regime_map, stored, sweeps
 from docs.tables.verdicts import verdict_table
 
 BLOCK = re.compile(r"<!-- table:(?P<name>[\w-]+) -->\n(?P<body>.*?)<!-- /table:(?P=name) -->", re.S)
@@ -24,6 +24,8 @@ SECTIONS: dict[str, Callable[[], tuple[str, list[dict[str, str]]]]] = {
     "gap_factor": claims.gap_factor,
     "stable_learning": claims.stable_learning,
     "cartpole_sweeps": sweeps.cartpole_sweeps,
+    "design_table1": design.design_table1,
+    "design_families": design.design_families,
     "paper_table1": comparison.paper_budget_table1,
     "paper_table2": comparison.paper_budget_table2,
     "kruskal_separation": comparison.kruskal_separation,

@@ -144,7 +144,8 @@ def comparison_folders() -> list[Path]:
     """Every stored comparison with per-seed arrays, in path order: each folder under ``docs/results/compare_*/`` (the
     folder itself or a subfolder: ``compare_paper/limit``, ``compare_paper/nolimit``, ``compare_humanoid``, ...) with a
     ``config.json`` and ``runs_*.npz``. (``docs/results/compare/`` has aggregates only: ``comparison_holm`` reads it.)"""
-    return sorted({p.parent for p in stored.DATA.glob("compare_*/**/config.json") if any(p.parent.glob("runs_*.npz"))})
+    found = {p.parent for p in stored.DATA.glob("compare_*/**/config.json") if any(p.parent.glob("runs_*.npz"))}
+    return sorted(found - {stored.DATA / "compare_design"})  # tabled apart, by its own design (docs.tables.design)
 
 
 def _task_order(item: tuple[compare.StoredComparison, str]) -> tuple[bool, int]:
