@@ -108,10 +108,24 @@ def within_tolerance(got: np.ndarray, want: np.ndarray) -> np.ndarray:
 _NUMBER = re.compile(r"^-?\d+(\.(\d+))?(e[-+]?\d+)?$", re.IGNORECASE)
 
 
-def _cell_matches(got: str, want: str) -> bool:
+CI_SPREAD = 2 * 12.71 / 2**0.5
+"""A 95% CI half-width of n values is t(0.975, n - 1) s / sqrt(n): a difference of values, so values each within
+RTOL of their mean move it by up to 2 t RTOL |mean| / sqrt(n); at the 2 seeds of these commands (t = 12.71) by
+``CI_SPREAD * RTOL * |mean|``. (Measured: SAC's final-evaluation CI over 2 seeds moved by 1.1% under AVX on an
+AVX-512 machine while every array stayed within the tolerance.)"""
+
+
+def _ci_scale(column: str, row: dict[str, str]) -> float:
+    """``|mean|`` of the values a CI column (``<score>_ci95_<over>``) spans, where its row has ``<score>_mean``."""
+    mean = row.get(column.split("_ci95")[0] + "_mean", "") if "_ci95" in column else ""
+    return abs(float(mean)) if _NUMBER.match(mean) else 0.0
+
+
+def _cell_matches(got: str, want: str, scale: float = 0.0) -> bool:
     """A CSV cell: equal text, or two numbers within the tolerance plus one unit of the stored rounding.
 
-    A printed number rounds its value: a change in the last bits can move its last printed digit by one.
+    A printed number rounds its value: a change in the last bits can move its last printed digit by one. A CI
+    half-width also gets ``CI_SPREAD * RTOL * scale``, ``scale`` the magnitude of the mean it spans.
     """
     if got == want:
         return True
@@ -122,7 +136,7 @@ def _cell_matches(got: str, want: str) -> bool:
         return False  # an integer (a count, a budget) must be equal
     exponent = int(match.group(3)[1:]) if match.group(3) else 0
     unit = 10.0 ** (exponent - len(match.group(2) or ""))
-    return abs(float(got) - float(want)) <= ATOL + RTOL * abs(float(want)) + unit
+    return abs(float(got) - float(want)) <= ATOL + RTOL * abs(float(want)) + CI_SPREAD * RTOL * scale + unit
 
 
 def _save_reference(name: str, out: Path) -> None:
@@ -171,7 +185,11 @@ def test_tables_within_tolerance(outputs, name):
         got, want = _csv_rows(outputs[name] / csv_name), _csv_rows(DATA / f"{name}_{csv_name}")
         assert len(got) == len(want) and [list(row) for row in got] == [list(row) for row in want], csv_name
         for row_got, row_want in zip(got, want):
-            bad = {k: (row_got[k], v) for k, v in row_want.items() if not _cell_matches(row_got[k], v)}
+            bad = {
+                k: (row_got[k], v)
+                for k, v in row_want.items()
+                if not _cell_matches(row_got[k], v, _ci_scale(k, row_want))
+            }
             assert not bad, f"{csv_name}: (got, stored) {bad}"
 
 
