@@ -8,6 +8,7 @@ command that runs grids, joining the other processes of its run), then the modul
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from typing import NoReturn
 
 COMMANDS = {
@@ -38,33 +39,21 @@ def run(module: str) -> NoReturn:
     common.exit_with(importlib.import_module(f"ris_jax.commands.{module}").main())
 
 
-def sweep() -> NoReturn:
-    run("sweep_beta")
+def _entry_point(module: str) -> Callable[[], NoReturn]:
+    """The entry point of ``module``'s command: ``run(module)``."""
+
+    def entry_point() -> NoReturn:
+        run(module)
+
+    entry_point.__name__ = entry_point.__qualname__ = module
+    return entry_point
 
 
-def evaluate() -> NoReturn:
-    run("evaluate")
-
-
-def compare() -> NoReturn:
-    run("compare")
-
-
-def gap_factor() -> NoReturn:
-    run("gap_factor")
-
-
-def stable_learning() -> NoReturn:
-    run("stable_learning")
-
-
-def regime_map() -> NoReturn:
-    run("regime_map")
-
-
-def q_estimators() -> NoReturn:
-    run("q_estimators")
-
-
-def variance_vs_beta() -> NoReturn:
-    run("variance_vs_beta")
+sweep = _entry_point("sweep_beta")
+evaluate = _entry_point("evaluate")
+compare = _entry_point("compare")
+gap_factor = _entry_point("gap_factor")
+stable_learning = _entry_point("stable_learning")
+regime_map = _entry_point("regime_map")
+q_estimators = _entry_point("q_estimators")
+variance_vs_beta = _entry_point("variance_vs_beta")
