@@ -98,6 +98,7 @@ def _process_options(argv: list[str]) -> list[str]:
     return [a for i, a in enumerate(argv) if a not in drop and (i == 0 or argv[i - 1] not in drop)]
 
 
+@pytest.mark.slow
 def test_two_processes_killed_then_resumed_equal_one_process(tmp_path):
     reference = tmp_path / "one_process"
     one = _process_options(readme_commands(reference, 0)[0])

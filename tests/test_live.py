@@ -150,6 +150,7 @@ def test_wandb_without_its_package_fails_at_once_with_one_line(tmp_path, capsys,
     assert not (tmp_path / "sweep_spec.json").exists()  # nothing ran
 
 
+@pytest.mark.slow
 def test_a_second_ctrl_c_stops_a_long_chunk_within_seconds(tmp_path):
     """One run whose every chunk takes far longer than the test waits (10M env steps); Ctrl-C twice.
 

@@ -118,6 +118,7 @@ def test_a_damaged_or_foreign_save_is_reported_and_recomputed(config, reference,
     ]
 
 
+@pytest.mark.slow
 def test_the_script_stopped_by_sigterm_resumes_to_the_uninterrupted_files(config, tmp_path):
     """``q_estimators.py`` sent SIGTERM once "uniform" is saved (its last chunk: the tiny chunks take less than
     ``SAVE_INTERVAL_S``), while it plots "uniform" or runs "different".

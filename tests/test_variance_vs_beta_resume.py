@@ -113,6 +113,7 @@ def test_a_damaged_or_foreign_save_is_reported_and_recomputed(config, reference,
     ]
 
 
+@pytest.mark.slow
 def test_the_script_stopped_by_sigterm_resumes_to_the_uninterrupted_arrays(config, reference, tmp_path):
     """``variance_vs_beta.py`` sent SIGTERM as soon as it holds its output folder (its handlers are set by then),
     so the signal comes while the first block compiles or runs.
