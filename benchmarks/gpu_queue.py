@@ -228,7 +228,7 @@ ITEMS: tuple[Item, ...] = (
             "--out {out}/throughput_gpu_cartpole.json"
         ),
         resumable=False,
-        estimate_s=150,
+        estimate_s=260,  # call 3 cut it at 185 s after 8 of its 9 programs
         exclusive=True,
     ),
     Item(
