@@ -111,14 +111,14 @@ def main(argv: list[str] | None = None) -> int:
     seeds = np.tile(np.arange(args.seeds), len(args.betas))
     hyper = jax.vmap(lambda b: config.hyperparams().replace(beta=b))(jnp.asarray(betas))
     state = jax.jit(jax.vmap(learner.init))(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)), hyper)
-    run_chunk = jax.jit(jax.vmap(lambda rs: learner.run(rs, 1)))
+    run_chunk = jax.jit(jax.vmap(lambda rs, chunk: learner.run(rs, 1, chunk), in_axes=(0, None)))
     probe = jax.jit(jax.vmap(health))
     records = []
     start = time.perf_counter()
     floor = damping_floor(config)
     for chunk in range(config.num_logs):
         previous = state
-        state, metrics = run_chunk(state)
+        state, metrics = run_chunk(state, jnp.int32(chunk))
         row = {k: np.asarray(v).tolist() for k, v in probe(state).items()}
         row.update(
             {

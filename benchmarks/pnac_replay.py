@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     hyper = config.hyperparams().replace(beta=jnp.float32(dump["beta"]))
     state = load_state(args.dump, learner, hyper)
     start = time.perf_counter()
-    state, metrics = jax.jit(lambda rs: learner.run(rs, 1))(state)
+    state, metrics = jax.jit(lambda rs: learner.run(rs, 1, int(dump["chunk"])))(state)
     health = {k: float(v) for k, v in jax.jit(pnac_health.health)(state).items()}
     wall = time.perf_counter() - start
     smallest = min(v for k, v in health.items() if k.endswith("min_eig"))

@@ -39,7 +39,8 @@ def first_reaching(times: np.ndarray, returns: np.ndarray, target: float) -> flo
     return float(times[reached[0]]) if reached.size else None
 
 
-def ris_curve(args: argparse.Namespace) -> dict:
+def ris_program(args: argparse.Namespace) -> tuple:
+    """``(config, learner, keys, hyper)``: the RIS runs the curve is timed on (seed s: ``PRNGKey(s)``)."""
     config = throughput.humanoid_config(
         env=args.env,
         num_envs=args.num_envs,
@@ -49,19 +50,26 @@ def ris_curve(args: argparse.Namespace) -> dict:
         eval_episodes=args.eval_episodes,
         fisher_structure=args.fisher_structure,
     )
-    learner = make_learner(config)
     hyper = jax.vmap(lambda b: config.hyperparams().replace(beta=b))(jnp.full((args.seeds,), args.beta, jnp.float32))
-    keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seeds))
+    return config, make_learner(config), jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seeds)), hyper
+
+
+def ris_curve(args: argparse.Namespace) -> dict:
+    config, learner, keys, hyper = ris_program(args)
     start = time.perf_counter()
     init = jax.jit(jax.vmap(learner.init)).lower(keys, hyper).compile()
     state = init(keys, hyper)
-    run_chunk = jax.jit(jax.vmap(lambda rs: learner.run(rs, 1))).lower(state).compile()
+    run_chunk = (
+        jax.jit(jax.vmap(lambda rs, chunk: learner.run(rs, 1, chunk), in_axes=(0, None)))
+        .lower(state, jnp.int32(0))
+        .compile()
+    )
     jax.block_until_ready(state)
     compile_s = time.perf_counter() - start
     print(f"{args.algo} beta {args.beta} x {args.seeds} seeds: compiled in {compile_s:.1f} s", flush=True)
     rows, run_start = [], time.perf_counter()
     for chunk in range(config.num_logs):
-        state, metrics = run_chunk(state)
+        state, metrics = run_chunk(state, jnp.int32(chunk))
         eval_return = np.asarray(metrics["eval_return"])[:, 0]
         rows.append(
             {

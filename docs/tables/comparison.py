@@ -119,13 +119,18 @@ def comparison_holm() -> tuple[str, list[dict[str, str]]]:
 PAPER_LEARNERS = ("ris-off-pac", "ris-off-pnac")
 """The paper's two learners: the verdicts on its Tables 1 and 2 count their tests (the matched-capacity row is ours)."""
 
-PAPER_TABLE1_RANGE = {
-    "CartPole-v0": (1386.66, 1386.66),
-    "MountainCar-v0": (-66613.0, -1089.0),
-    "Pendulum-v1": (-3.78, -3.78),
+PAPER_TABLE1 = {
+    "CartPole-v0": {"RIS-off-PAC": 1176.27, "RIS-off-PNAC": 1386.66, "A3C": 1147.20, "PG": 100.80, "PPO": 158.59},
+    "MountainCar-v0": {
+        "RIS-off-PAC": -124.66,
+        "RIS-off-PNAC": -146.80,
+        "A3C": -1089.51,
+        "PG": -66613.21,
+        "PPO": -6448.20,
+    },
+    "Pendulum-v1": {"RIS-off-PAC": -6.18, "RIS-off-PNAC": -3.78, "A3C": -11.43, "PG": -154.02, "PPO": -13.99},
 }
-"""The lowest and highest of the paper's Table 1 values per task, as printed (CartPole 1386.66; MountainCar -1089,
--6448 and -66613; Pendulum -3.78)."""
+"""Every value of the paper's Table 1 ("Average Reward") on the classic-control tasks, by learner, as printed."""
 
 
 def folder_text(comparison: compare.StoredComparison) -> str:
@@ -379,30 +384,35 @@ def paper_verdicts(
             }
         )
         ranges = []
-        reproduced = []
+        inside_total = outside_total = 0
         for task, by_algo in comparison.results.items():
-            if task not in PAPER_TABLE1_RANGE:
+            if task not in PAPER_TABLE1:
                 continue
             scores = np.concatenate([res.scores("last100") for res in by_algo.values()])
-            low, high = PAPER_TABLE1_RANGE[task]
-            paper = f"{low:g}" if low == high else f"{low:g} to {high:g}"
             if not scores.size:
-                ranges.append(f"{task} no finite seed (paper {paper})")
+                ranges.append(f"{task}: no finite seed")
                 continue
-            reproduced += [task] if low <= scores.max() and high >= scores.min() else []
-            ranges.append(f"{task} {scores.min():.0f} to {scores.max():.0f} (paper {paper})")
+            low, high = scores.min(), scores.max()
+            inside = [f"{a} {v:g}" for a, v in PAPER_TABLE1[task].items() if low <= v <= high]
+            outside = [f"{a} {v:g}" for a, v in PAPER_TABLE1[task].items() if not low <= v <= high]
+            inside_total += len(inside)
+            outside_total += len(outside)
+            ranges.append(
+                f"{task}: ours {low:.0f} to {high:.0f}; the paper's inside it: {', '.join(inside) or 'none'}; "
+                f"outside: {', '.join(outside) or 'none'}"
+            )
         if ranges:
+            count = inside_total + outside_total
             verdicts.append(
                 {
-                    "claim": "Table 1's magnitudes (CartPole 1386.66, MountainCar -1089 to -66613, Pendulum -3.78) are "
-                    f"returns of the environments, {reading}",
-                    "verdict": f"consistent on {', '.join(reproduced)}"
-                    + (" only" if len(reproduced) < len(ranges) else "")
-                    + " (the paper's values lie within our per-seed range)"
-                    if reproduced
-                    else "not reproduced",
-                    "evidence": "range of the per-seed last-100 behaviour returns over every learner and seed: "
-                    + "; ".join(ranges),
+                    "claim": "Table 1's magnitudes (CartPole 100.80 to 1386.66, MountainCar -124.66 to -66613.21, "
+                    f"Pendulum -3.78 to -154.02) are returns of the environments, {reading}",
+                    "verdict": "not reproduced"
+                    if not inside_total
+                    else f"{inside_total} of the paper's {count} values inside our per-seed range"
+                    + ("" if outside_total else " (all)"),
+                    "evidence": "range of the per-seed last-100 behaviour returns over every learner and seed, and "
+                    "which of the paper's Table 1 values lie in it: " + "; ".join(ranges),
                     **common,
                 }
             )

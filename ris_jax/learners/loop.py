@@ -9,7 +9,8 @@ Every learner of the library is a ``Learner``:
   grid over step sizes is one ``jax.vmap``-ed program);
 - ``run(state, num_chunks, start) -> (state, metrics)``: ``num_chunks`` logging
   chunks, each closed by an evaluation of the policy; ``start`` is the number
-  of chunks already run, an unbatched int32 even under ``jax.vmap`` over runs;
+  of chunks already run, an unbatched int32 even under ``jax.vmap`` over runs
+  (no default: a chunk run again from 0 would reuse chunk 0's keys);
   ``metrics`` have a leading ``[num_chunks]`` axis;
 - ``summary(state) -> metrics``: the whole-run records (the last finished
   episodes, the first non-finite update);
@@ -324,7 +325,7 @@ def chunked(
         first_nonfinite = first_of(first_nonfinite, stats["nonfinite"], index + 1)
         return (learner, tally, recent, stats_sums.add(stats), first_nonfinite), None
 
-    def run(state: LoopState, num_chunks: int, start: Any = 0) -> tuple[LoopState, Metrics]:
+    def run(state: LoopState, num_chunks: int, start: Any) -> tuple[LoopState, Metrics]:
         def one_chunk(carry, chunk_index):
             learner, recent, first_nonfinite = carry
             update_key, eval_key = prng.split(state.chunk_keys[chunk_index])
