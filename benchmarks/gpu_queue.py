@@ -291,6 +291,25 @@ def stale(state: dict, items: Iterable[Item]) -> list[str]:
     ]
 
 
+def redo(state_dir: Path, results: Path, names: Iterable[str], why: str) -> dict:
+    """Withdraws finished items whose results are wrong (``why``: what was wrong, and the fix): each goes back to
+    pending, its runs kept in the record under ``withdrawn`` with ``why``, its files dropped from the state and
+    from ``results``. ValueError, before anything changes, for a name that is no finished item."""
+    state = load_state(state_dir)
+    names = list(names)
+    bad = [n for n in names if state["items"].get(n, {}).get("status") != "done"]
+    if bad or not why.strip():
+        raise ValueError(f"redo {bad or names}: " + ("not finished items" if bad else "say why (--why)"))
+    for name in names:
+        record = state["items"][name]
+        record.setdefault("withdrawn", []).append({"when": utc_now(), "why": why, "runs": record["runs"]})
+        record.update(status="pending", failures=0, runs=[])
+        shutil.rmtree(state_dir / "items" / name, ignore_errors=True)
+        shutil.rmtree(results / name, ignore_errors=True)
+    save_state(state_dir, state)
+    return state
+
+
 def next_items(
     items: Iterable[Item], state: dict, running: set[str], remaining_s: float, started_here: set[str]
 ) -> list[Item]:
@@ -788,6 +807,14 @@ def queue_markdown(state: dict, items: tuple[Item, ...] = ITEMS) -> str:
         cards = sorted({run["card"] for run in runs})
         wall = sum(run["wall_s"] for run in runs)
         lines.append(f"| {item.name} | {record['status']} | {len(runs)} | {wall:.0f} | {'; '.join(cards) or '-'} |")
+    withdrawn = [
+        f"- {item.name}, withdrawn {entry['when']} (its runs in call(s) "
+        f"{', '.join(str(run['call']) for run in entry['runs'])}): {entry['why']}"
+        for item in items
+        for entry in state["items"].get(item.name, {}).get("withdrawn", [])
+    ]
+    if withdrawn:
+        lines += ["", "Results withdrawn (`redo`), the item queued again:", "", *withdrawn]
     lines += ["", "Calls:", ""]
     for number, call in enumerate(state["calls"], 1):
         ran = ", ".join(f"{r['item']} {r['outcome']} ({r['wall_s']} s)" for r in call["ran"]) or "nothing"
@@ -903,7 +930,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--wheels", type=Path, default=ROOT / ".whl", help="make gpu-wheels' folder (default .whl)")
     p = verbs.add_parser("advance", help="on the GPU machine: set up, then run the queue for --budget-s")
     p.add_argument("--out", type=Path, required=True, help="folder whose files come back ($OUT)")
-    p.add_argument("--budget-s", type=float, default=500.0, help="seconds from the start, set-up included")
+    p.add_argument("--budget-s", type=float, default=500.0, help="seconds of running items, counted once the set-up is done")
     p.add_argument("--state", type=Path, default=base / "state", help="the carried state")
     p.add_argument("--wheels", type=Path, default=base / "wheels", help="the carried wheels")
     p.add_argument("--live", type=Path, default=Path("/tmp/gpu_queue"), help="the machine's own copy of the state")
@@ -921,6 +948,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--state", type=Path, default=base / "state")
     p.add_argument("--force", action="store_true", help="also when older than the state here")
     p = verbs.add_parser("merge", help="here: finished items into docs/results/gpu_queue/, groups tabled")
+    p.add_argument("--state", type=Path, default=base / "state")
+    p.add_argument("--results", type=Path, default=RESULTS)
+    p = verbs.add_parser("redo", help="here: withdraw finished items whose results are wrong; they run again")
+    p.add_argument("items", nargs="+", metavar="ITEM")
+    p.add_argument("--why", required=True, help="what was wrong with the results, and where it was fixed")
     p.add_argument("--state", type=Path, default=base / "state")
     p.add_argument("--results", type=Path, default=RESULTS)
     p = verbs.add_parser("status", help="the queue, its stale items and what stayed on the device")
@@ -953,6 +985,16 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
+        print(queue_markdown(state), end="")
+        return 0
+    if args.verb == "redo":
+        try:
+            state = redo(args.state, args.results, args.items, args.why)
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        save_state(args.results, state)
+        (args.results / "queue.md").write_text(queue_markdown(state))
         print(queue_markdown(state), end="")
         return 0
     if args.verb == "merge":

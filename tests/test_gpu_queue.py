@@ -98,6 +98,30 @@ def test_a_changed_command_restarts_an_unfinished_item_and_marks_a_finished_one_
     assert gq.item_record(state, changed_b)["status"] == "done"
 
 
+def test_redo_queues_a_finished_item_again_keeping_its_withdrawn_runs_and_the_reason(tmp_path):
+    state_dir, results = tmp_path / "state", tmp_path / "results"
+    items = (_item("a", 100), _item("b", 100))
+    state = gq.new_state()
+    run = {"call": 1, "wall_s": 5.0, "card": "X"}
+    for item in items:
+        gq.item_record(state, item).update(status="done", runs=[run])
+        for folder in (state_dir / "items" / item.name, results / item.name):
+            folder.mkdir(parents=True)
+            (folder / "out.json").write_text("{}")
+    gq.save_state(state_dir, state)
+    with pytest.raises(ValueError, match="not finished"):
+        gq.redo(state_dir, results, ["a", "c"], "a bug")
+    assert gq.load_state(state_dir) == state  # refused before anything changed
+    state = gq.redo(state_dir, results, ["a"], "chunk keys reused (fixed in abc123)")
+    record = state["items"]["a"]
+    assert record["status"] == "pending" and record["runs"] == []
+    assert [w["runs"] for w in record["withdrawn"]] == [[run]] and record["withdrawn"][0]["why"].startswith("chunk")
+    assert not (state_dir / "items" / "a").exists() and not (results / "a").exists() and (results / "b").is_dir()
+    assert gq.load_state(state_dir) == state
+    assert [item.name for item in gq.next_items(items, state, set(), 1000, set())] == ["a"]
+    assert "- a, withdrawn " in gq.queue_markdown(state, items) and "fixed in abc123" in gq.queue_markdown(state, items)
+
+
 @pytest.mark.parametrize(
     "item, words",
     [
