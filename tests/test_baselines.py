@@ -337,6 +337,7 @@ def learning_run(request):
     return name, config, threshold, state, jax.tree.map(np.asarray, metrics)
 
 
+@pytest.mark.slow
 def test_learns_well_above_a_random_policy(learning_run):
     name, config, threshold, _, metrics = learning_run
     final_eval = metrics["eval_return"][:, -1]
@@ -345,31 +346,7 @@ def test_learns_well_above_a_random_policy(learning_run):
     assert np.all(metrics["nonfinite"] == 0), (name, metrics["nonfinite"])
 
 
-def test_metrics_have_the_documented_shapes(learning_run):
-    name, config, _, _, metrics = learning_run
-    for key in PER_CHUNK:
-        assert metrics[key].shape == (SEEDS, config.num_logs), (name, key, metrics[key].shape)
-    assert metrics["recent_returns"].shape == (SEEDS, config.recent_episodes)
-    assert metrics["recent_lengths"].shape == (SEEDS, config.recent_episodes)
-    assert metrics["episodes_total"].shape == (SEEDS,)
-    steps_per_update = config.num_envs * getattr(config, "rollout_length", 1)
-    expected_steps = np.arange(1, config.num_logs + 1) * config.updates_per_chunk * steps_per_update
-    np.testing.assert_array_equal(metrics["env_steps"], np.broadcast_to(expected_steps, (SEEDS, config.num_logs)))
-    np.testing.assert_array_equal(metrics["episodes"].sum(axis=1), metrics["episodes_total"])
-    # The recent record holds the last finished episodes; NaN-padded only if fewer finished.
-    filled = np.minimum(metrics["episodes_total"], config.recent_episodes)
-    for seed in range(SEEDS):
-        assert np.sum(np.isfinite(metrics["recent_returns"][seed])) == filled[seed]
-    # The whole-run non-finite record agrees with the per-chunk counts: -1 exactly where none was counted.
-    assert metrics["first_nonfinite"].shape == (SEEDS,)
-    np.testing.assert_array_equal(metrics["first_nonfinite"] >= 0, metrics["nonfinite"].sum(axis=1) > 0)
-    whole_run = ("recent_returns", "recent_lengths", "episodes_total", "first_nonfinite")
-    for key, value in metrics.items():
-        if key not in PER_CHUNK and key not in whole_run:
-            assert value.shape == (SEEDS, config.num_logs), (name, key, value.shape)
-
-
-# --------------------------------------------------------------------------- vmap over seeds == one by one
+# --------------------------------------------------------------------------- seeds independent under vmap
 
 # PPO runs its Gaussian head here (Pendulum), PPO, A2C and SAC their observation normalisation.
 TINY = {
@@ -394,27 +371,56 @@ TINY = {
         normalize_observations=True,
     ),
 }
-# Batched and unbatched matrix products may round differently; the differences
-# grow over the updates, so short runs and a tolerance well below any real
-# cross-seed effect.
-EQUAL = dict(rtol=1e-3, atol=1e-3)
 
 
-@pytest.mark.parametrize("name", sorted(TINY))
-def test_vmapped_seeds_equal_seeds_run_one_by_one(name):
-    train = registry.make_train(TINY[name])
-    keys = jax.random.split(jax.random.PRNGKey(7), 2)
-    batched_state, batched = jax.jit(jax.vmap(train), compiler_options=FAST_COMPILE)(keys)
-    single = jax.jit(train, compiler_options=FAST_COMPILE)
-    for i, key in enumerate(keys):
-        state, metrics = single(key)
-        for metric, value in metrics.items():
-            np.testing.assert_allclose(batched[metric][i], value, **EQUAL, err_msg=f"{name} {metric}")
-        jax.tree.map(
-            lambda b, s: np.testing.assert_allclose(b[i], s, **EQUAL, err_msg=name),
-            batched_state.params,
-            state.params,
-        )
-        if getattr(TINY[name], "normalize_observations", False):  # every observation acted on was folded in
-            assert float(state.learner.obs_stats.count) == pytest.approx(1e-4 + float(metrics["env_steps"][-1]))
-            assert np.all(np.asarray(metrics["nonfinite"]) == 0)
+BATCH = 2
+
+
+@pytest.fixture(scope="module", params=sorted(TINY))
+def tiny_batches(request):
+    """``(name, config, batch_a, batch_b)``: one compiled program run on two batches of BATCH keys that share
+    their first key; each batch is ``(final states, metrics)``."""
+    name = request.param
+    train = jax.jit(jax.vmap(registry.make_train(TINY[name])), compiler_options=FAST_COMPILE)
+    first, second, third = jax.random.split(jax.random.PRNGKey(7), 3)
+    return name, TINY[name], train(jnp.stack([first, second])), train(jnp.stack([first, third]))
+
+
+def test_a_run_of_a_vmapped_batch_does_not_depend_on_the_other_runs(tiny_batches):
+    """Seeds are independent under ``jax.vmap``: a run gives the same bits beside another seed, and the other
+    seed's run differs."""
+    name, config, (state_a, metrics_a), (state_b, metrics_b) = tiny_batches
+    for metric, value in metrics_a.items():
+        np.testing.assert_array_equal(value[0], metrics_b[metric][0], err_msg=f"{name} {metric}")
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[0], b[0], err_msg=name), state_a.params, state_b.params)
+    other_a, other_b = (jax.tree.leaves(state.params)[0][1] for state in (state_a, state_b))
+    assert not np.array_equal(other_a, other_b), name
+    if getattr(config, "normalize_observations", False):  # every observation acted on was folded in
+        counts = np.asarray(state_a.learner.obs_stats.count)
+        np.testing.assert_allclose(counts, 1e-4 + np.asarray(metrics_a["env_steps"])[:, -1], rtol=1e-6)
+        assert np.all(np.asarray(metrics_a["nonfinite"]) == 0)
+
+
+def test_metrics_have_the_documented_shapes(tiny_batches):
+    name, config, (_, metrics), _ = tiny_batches
+    metrics = jax.tree.map(np.asarray, metrics)
+    for key in PER_CHUNK:
+        assert metrics[key].shape == (BATCH, config.num_logs), (name, key, metrics[key].shape)
+    assert metrics["recent_returns"].shape == (BATCH, config.recent_episodes)
+    assert metrics["recent_lengths"].shape == (BATCH, config.recent_episodes)
+    assert metrics["episodes_total"].shape == (BATCH,)
+    steps_per_update = config.num_envs * getattr(config, "rollout_length", 1)
+    expected_steps = np.arange(1, config.num_logs + 1) * config.updates_per_chunk * steps_per_update
+    np.testing.assert_array_equal(metrics["env_steps"], np.broadcast_to(expected_steps, (BATCH, config.num_logs)))
+    np.testing.assert_array_equal(metrics["episodes"].sum(axis=1), metrics["episodes_total"])
+    # The recent record holds the last finished episodes; NaN-padded only if fewer finished.
+    filled = np.minimum(metrics["episodes_total"], config.recent_episodes)
+    for seed in range(BATCH):
+        assert np.sum(np.isfinite(metrics["recent_returns"][seed])) == filled[seed]
+    # The whole-run non-finite record agrees with the per-chunk counts: -1 exactly where none was counted.
+    assert metrics["first_nonfinite"].shape == (BATCH,)
+    np.testing.assert_array_equal(metrics["first_nonfinite"] >= 0, metrics["nonfinite"].sum(axis=1) > 0)
+    whole_run = ("recent_returns", "recent_lengths", "episodes_total", "first_nonfinite")
+    for key, value in metrics.items():
+        if key not in PER_CHUNK and key not in whole_run:
+            assert value.shape == (BATCH, config.num_logs), (name, key, value.shape)
