@@ -140,7 +140,7 @@ def test_distributed_ratios_are_of_the_same_repeat(rebuilt):
 
 
 def test_gpu_cartpole_rows_equal_its_json(rebuilt):
-    record = json.loads((DATA / "gpu" / "2026-12-16" / "throughput_gpu_cartpole.json").read_text())
+    record = json.loads(benchmarks.GPU_CARTPOLE.read_text())
     table = rows(rebuilt["gpu_cartpole"])
     assert len(table) == len(record["rows"])
     for (_, layout, batch, compile_s, rate, share), row in zip(table, record["rows"], strict=True):

@@ -242,9 +242,13 @@ def _gpu_row(row: dict[str, Any], layout: str) -> list[Any]:
 GPU_HEADERS = ["program", "runs x envs", "batch", "compile (s)", "env steps/s", "of the limit"]
 
 
+GPU_CARTPOLE = stored.DATA / "gpu_queue" / "throughput-cartpole" / "throughput_gpu_cartpole.json"
+"""The GPU queue's run (the locked versions, one H100); the H200 run of 2026-12-16 is under ``gpu/2026-12-16/``."""
+
+
 def gpu_cartpole() -> str:
     """CartPole-v1 sweeps of 1k to 64k envs in one program on one card."""
-    path = stored.DATA / "gpu" / "2026-12-16" / "throughput_gpu_cartpole.json"
+    path = GPU_CARTPOLE
     record = json.loads(path.read_text())
     rows = [_gpu_row(row, f"{row['runs']} x {row['num_envs']}") for row in record["rows"]]
     return _block([_command(record["argv"], path)], _machine(record["machine"]), markdown_table(GPU_HEADERS, rows))

@@ -134,6 +134,9 @@ def _verdict(comparison: compare.StoredComparison, task: str, tests: list[dict[s
     tuning = comparison.cfg["tuning"]
     shift = tests[0]["detectable_shift_sd"]
     tuned = "/".join(f"{s:g}" for s in tuning["step_scales"])
+    algo = comparison.cfg["algos"][0]  # every learner's grid has the same size (ComparisonSpec checks it)
+    second = dict(tuning["second_values"]).get(algo, compare.SECOND_AXES[algo].values)
+    settings = len(tuning["step_scales"]) * len(second)
     evidence = (
         f"family of {len(tests)} tests (each RIS row against each baseline, Kruskal-Wallis on pi's final return per "
         f"seed, Holm within the family; smallest attainable Holm p {tests[0]['min_holm_p']:.2g}; detects a shift of "
@@ -146,7 +149,7 @@ def _verdict(comparison: compare.StoredComparison, task: str, tests: list[dict[s
         "claim": f'"RIS-off-PAC/PNAC beat A3C, PPO, PG" (Tables 1, 2), the powered design ({task})',
         "verdict": verdict,
         "budget": f"{task} {run.episodes:,} episodes ({run.step_budget:,} steps); Gymnasium's time limit; "
-        f"9 settings per learner (step sizes x {tuned} x 3 values of its second hyperparameter)",
+        f"{settings} settings per learner (step sizes x {tuned} x {len(second)} values of its second hyperparameter)",
         "seeds": f"seeds 0-{len(comparison.cfg['seeds']) - 1} per learner "
         f"(tuning: seeds {tuning['seeds'][0]}-{tuning['seeds'][-1]})",
         "source": f"`{stored.rel(FOLDER / 'runs_*.npz')}`, `{stored.rel(FOLDER / 'families.csv')}`, "
