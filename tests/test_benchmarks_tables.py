@@ -150,6 +150,19 @@ def test_gpu_cartpole_rows_equal_its_json(rebuilt):
         assert_rounded(share.rstrip("%"), 100 * row.get("fraction_of_limit", 1.0))
 
 
+def test_gpu_humanoid_env_rows_equal_its_json(rebuilt):
+    record = json.loads((benchmarks.HUMANOID_ENV_SPEED / "humanoid_env_speed.json").read_text())
+    table = rows(rebuilt["gpu_humanoid_env"])
+    assert len(table) == len(record)
+    for (env, batch, reset_s, rollout_s, rate, done), row in zip(table, record, strict=True):
+        assert env == row["env"] and int(batch.replace(",", "")) == row["batch_size"]
+        assert_rounded(reset_s, row["reset_compile_s"])
+        assert_rounded(rollout_s, row["rollout_compile_s"])
+        # the rate is the batch's steps over the timed rollout's wall time
+        assert_rounded(rate.rstrip("M"), row["batch_size"] * row["steps"] / row["rollout_s"], 1e6)
+        assert_rounded(done, row["done_fraction_per_step"])
+
+
 def test_gpu_humanoid_brax_rate_is_from_its_third_progress_call(rebuilt):
     record = json.loads((DATA / "gpu" / "2026-12-16" / "throughput_gpu.json").read_text())
     (ppo,) = [r for r in record["rows"] if r["program"] == "brax ppo"]

@@ -277,6 +277,34 @@ def gpu_humanoid() -> str:
     return _block([_command(record["argv"], path)], _machine(record["machine"]), markdown_table(GPU_HEADERS, rows))
 
 
+HUMANOID_ENV_SPEED = stored.DATA / "gpu_queue" / "humanoid-env-speed"
+"""The GPU queue's ``humanoid-env-speed`` item: its ``humanoid_env_speed.json`` and ``setup_call<N>.log``."""
+
+
+def gpu_humanoid_env() -> str:
+    """The bare MJX Humanoid under the envs API on one card: compile times and env steps/s per batch size."""
+    path = HUMANOID_ENV_SPEED / "humanoid_env_speed.json"
+    rows = json.loads(path.read_text())
+    (setup,) = sorted(HUMANOID_ENV_SPEED.glob("setup_call*.log"))
+    table = markdown_table(
+        ["env", "envs", "reset compile (s)", "rollout compile (s)", "env steps/s", "done per step"],
+        [
+            [
+                row["env"],
+                f"{row['batch_size']:,}",
+                f"{row['reset_compile_s']:.1f}",
+                f"{row['rollout_compile_s']:.1f}",
+                _rate(row["env_steps_per_s"]) + "M",
+                f"{row['done_fraction_per_step']:.3f}",
+            ]
+            for row in rows
+        ],
+    )
+    devices = sorted({row["device"] for row in rows})
+    machine = f"one {', '.join(devices)}; the versions as installed: `{stored.repo_path(setup)}`"
+    return _block([_command(["benchmarks/humanoid_env_speed.py", "--out", "x"], HUMANOID_ENV_SPEED)], machine, table)
+
+
 def time_to_500() -> str:
     """Wall time to an evaluation return of 500 on MJX Humanoid: 16 RIS-off-PAC runs in one program against one
     brax PPO run; the RIS row's end of budget is the mean over seeds with its Student-t 95% CI."""
@@ -320,6 +348,7 @@ SECTIONS: dict[str, Callable[[], str]] = {
     "distributed": distributed,
     "gpu_cartpole": gpu_cartpole,
     "gpu_humanoid": gpu_humanoid,
+    "gpu_humanoid_env": gpu_humanoid_env,
     "time_to_500": time_to_500,
 }
 """The generated blocks of BENCHMARKS.md, by name."""
