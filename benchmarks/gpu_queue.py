@@ -930,7 +930,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--wheels", type=Path, default=ROOT / ".whl", help="make gpu-wheels' folder (default .whl)")
     p = verbs.add_parser("advance", help="on the GPU machine: set up, then run the queue for --budget-s")
     p.add_argument("--out", type=Path, required=True, help="folder whose files come back ($OUT)")
-    p.add_argument("--budget-s", type=float, default=500.0, help="seconds of running items, counted once the set-up is done")
+    p.add_argument(
+        "--budget-s", type=float, default=500.0, help="seconds of running items, counted once the set-up is done"
+    )
     p.add_argument("--state", type=Path, default=base / "state", help="the carried state")
     p.add_argument("--wheels", type=Path, default=base / "wheels", help="the carried wheels")
     p.add_argument("--live", type=Path, default=Path("/tmp/gpu_queue"), help="the machine's own copy of the state")

@@ -19,6 +19,7 @@ from docs.tables.cells import ALPHA, interval, pm, significant
 from ris_jax.core.stats import holm, mean_ci95
 from ris_jax.studies import analysis, compare
 from ris_jax.studies.analysis import markdown_table
+from ris_jax.studies.compare.design import min_holm_p
 from ris_jax.studies.compare.stored import RESULT_FILES
 
 # --------------------------------------------------------------------------- the old comparison (aggregates only)
@@ -296,7 +297,20 @@ def _budget_text(comparison: compare.StoredComparison) -> str:
         + " tuned per learner"
         + (" (joint: the reported seeds ran in the tuning program)" if tuning.joint else "")
     )
-    return f"{budgets}; {limit}; {tuned}"
+    forms = sorted(
+        {
+            res.run.config.form
+            for by_algo in comparison.results.values()
+            for res in by_algo.values()
+            if compare.is_ris(res.run.algo)
+        }
+    )
+    weight = "RIS weight " + " and ".join(WEIGHT_FORMS[f] for f in forms)
+    return f"{budgets}; {limit}; {tuned}; {weight}"
+
+
+WEIGHT_FORMS = {"paper": "eq. 4 as written", "exact": "exact (pi / (beta pi + (1 - beta) b))"}
+"""``TrainConfig.form`` as the verdict rows name it."""
 
 
 def _budget_words(comparison: compare.StoredComparison) -> str:
@@ -350,6 +364,10 @@ def paper_verdicts(
             for c, _, r in corrected
             if c is comparison and r["ris_algo"] in PAPER_LEARNERS and r["baseline"] in compare.PAPER_BASELINES
         ]
+        # Holm runs over every test of Table 2 at once (m of them): a test of n seeds a learner can reach at best
+        # m times the smallest Kruskal-Wallis p that n against n seeds allow
+        seeds = len(comparison.cfg["seeds"])
+        floor = min(1.0, min_holm_p([(seeds, seeds)] * len(corrected)))
         counts = {}
         for key in ("p_episodes", "p_seed_means"):
             defined = [r for r in rows if not math.isnan(r[key])]
@@ -375,7 +393,8 @@ def paper_verdicts(
                 "verdict": _beat_verdict(seed["for"], seed["against"], seed["defined"]),
                 "evidence": f"of {len(rows)} tests of the paper's learners against its baselines, on seed means "
                 f"{seed['defined']} defined, {seed['raw']} below 0.05 raw, {seed['for']} for and {seed['against']} "
-                "against RIS after Holm (over every test of the table); on pooled episodes (the paper's test, "
+                f"against RIS after Holm (family: the {len(corrected)} tests of the table; a test of {seeds} seeds a "
+                f"learner reaches at best Holm p {floor:.2g}); on pooled episodes (the paper's test, "
                 f"episodes not independent) {pooled['raw']} of {pooled['defined']} raw, {pooled['for']} for and "
                 f"{pooled['against']} against after Holm. Per-task probability-of-improvement 95% CIs excluding 0.5 "
                 f"(each uncorrected): {'; '.join(poi_text)}"

@@ -137,6 +137,10 @@ def _verdict(comparison: compare.StoredComparison, task: str, tests: list[dict[s
     algo = comparison.cfg["algos"][0]  # every learner's grid has the same size (ComparisonSpec checks it)
     second = dict(tuning["second_values"]).get(algo, compare.SECOND_AXES[algo].values)
     settings = len(tuning["step_scales"]) * len(second)
+    ris = [res.run.config for res in comparison.results[task].values() if compare.is_ris(res.run.algo)]
+    behaviour = ", ".join(
+        sorted({f"{c.behaviour} (gap {c.gap:g})" if c.behaviour == "mixture" else c.behaviour for c in ris})
+    )
     evidence = (
         f"family of {len(tests)} tests (each RIS row against each baseline, Kruskal-Wallis on pi's final return per "
         f"seed, Holm within the family; smallest attainable Holm p {tests[0]['min_holm_p']:.2g}; detects a shift of "
@@ -149,7 +153,8 @@ def _verdict(comparison: compare.StoredComparison, task: str, tests: list[dict[s
         "claim": f'"RIS-off-PAC/PNAC beat A3C, PPO, PG" (Tables 1, 2), the powered design ({task})',
         "verdict": verdict,
         "budget": f"{task} {run.episodes:,} episodes ({run.step_budget:,} steps); Gymnasium's time limit; "
-        f"{settings} settings per learner (step sizes x {tuned} x {len(second)} values of its second hyperparameter)",
+        f"{settings} settings per learner (step sizes x {tuned} x {len(second)} values of its second hyperparameter); "
+        f"RIS weight exact (pi / (beta pi + (1 - beta) b)), the eq. 4 rows as written; behaviour {behaviour}",
         "seeds": f"seeds 0-{len(comparison.cfg['seeds']) - 1} per learner "
         f"(tuning: seeds {tuning['seeds'][0]}-{tuning['seeds'][-1]})",
         "source": f"`{stored.rel(FOLDER / 'runs_*.npz')}`, `{stored.rel(FOLDER / 'families.csv')}`, "
