@@ -145,7 +145,7 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
     """The Q-estimator table (the best Q^RIS against the paper's set, per alpha and behaviour, with Holm-adjusted paired
     Wilcoxon tests over MDPs) and its verdict, from every ``q_estimators/*/q_estimators_per_mdp.csv``."""
     rows, tests, verdict_parts, sources, budgets = [], [], [], [], []
-    for alpha_folder in sorted((stored.DATA / "q_estimators").iterdir()):
+    for alpha_folder in sorted(p for p in (stored.DATA / "q_estimators").iterdir() if p.is_dir()):
         cfg = stored.config(alpha_folder)
         per_mdp = stored.read_csv(alpha_folder / "q_estimators_per_mdp.csv")
         sources.append(f"`{stored.rel(alpha_folder / 'q_estimators_per_mdp.csv')}`")
@@ -192,7 +192,7 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
         ],
         rows,
     )
-    cfg = stored.config(next((stored.DATA / "q_estimators").iterdir()))
+    cfg = stored.config(next(p for p in (stored.DATA / "q_estimators").iterdir() if p.is_dir()))
     all_first = all(rank == 1 for *_, rank in verdict_parts)
     all_sig = all(p < ALPHA for p in adjusted)
     verdicts = [
