@@ -990,6 +990,8 @@ def main(argv: list[str] | None = None) -> int:
         print(queue_markdown(state), end="")
         return 0
     if args.verb == "redo":
+        if not (args.state / "queue.json").exists():  # no pack here yet: start from what merge committed
+            seed_state(args.results, args.state)
         try:
             state = redo(args.state, args.results, args.items, args.why)
         except ValueError as err:
