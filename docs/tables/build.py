@@ -10,7 +10,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from docs.tables import benchmarks, claims, comparison, design, regime_map, stored, sweeps
+from docs.tables import benchmarks, claims, comparison, design, provenance, regime_map, stored, sweeps
 from docs.tables.verdicts import verdict_table
 
 BLOCK = re.compile(r"<!-- table:(?P<name>[\w-]+) -->\n(?P<body>.*?)<!-- /table:(?P=name) -->", re.S)
@@ -30,7 +30,7 @@ SECTIONS: dict[str, Callable[[], tuple[str, list[dict[str, str]]]]] = {
     "paper_table2": comparison.paper_budget_table2,
     "kruskal_separation": comparison.kruskal_separation,
     "ppo_peer": comparison.ppo_peer,
-    "comparison_holm": comparison.comparison_holm,
+    "provenance": provenance.provenance_table,
 }
 """The builders of RESULTS.md's blocks, by block name: each returns its table and its verdict rows."""
 

@@ -1,14 +1,12 @@
 """The comparison's tables and verdicts: the paper's Tables 1 and 2 at its budgets (every stored comparison folder
-under ``docs/results/compare_*/``, read back by ``ris_jax.studies.compare.load_comparison``), the old comparison's stored
-aggregates (``docs/results/compare/``), the Kruskal-Wallis separation p-values, and our PPO against rejax's
-(``docs/results/ppo_peer/``)."""
+under ``docs/results/compare_*/``, read back by ``ris_jax.studies.compare.load_comparison``), the Kruskal-Wallis
+separation p-values, and our PPO against rejax's (``docs/results/ppo_peer/``)."""
 
 from __future__ import annotations
 
 import functools
 import json
 import math
-import re
 from pathlib import Path
 from typing import Any
 
@@ -16,104 +14,11 @@ import numpy as np
 
 from docs.tables import stored
 from docs.tables.cells import ALPHA, interval, pm, significant
-from ris_jax.core.stats import holm, mean_ci95
+from ris_jax.core.stats import mean_ci95
 from ris_jax.studies import analysis, compare
 from ris_jax.studies.analysis import markdown_table
 from ris_jax.studies.compare.design import min_holm_p
 from ris_jax.studies.compare.stored import RESULT_FILES
-
-# --------------------------------------------------------------------------- the old comparison (aggregates only)
-
-
-def _stored_table(md: str, start: str) -> tuple[list[str], list[list[str]]]:
-    """Header cells and body rows of the first markdown table at or after ``start`` in a stored report."""
-    lines = md[md.index(start) :].splitlines()
-    first = next(i for i, line in enumerate(lines) if line.startswith("|"))
-    rows = []
-    for line in lines[first + 2 :]:
-        if not line.startswith("|"):
-            break
-        rows.append([c.strip() for c in line.split("|")[1:-1]])
-    return [c.strip() for c in lines[first].split("|")[1:-1]], rows
-
-
-def _p_values(md: str, heading: str) -> list[tuple[str, str, float]]:
-    """``(pair, task, p)`` of one p-value table of the stored table2.md (3 significant digits as stored)."""
-    header, rows = _stored_table(md, f"| p-value ({heading})")
-    out = []
-    for cells in rows:
-        for task, cell in zip(header[1:], cells[1:], strict=True):
-            number = re.match(r"\d[\d.]*(e[-+]?\d+)?", cell)
-            if number:
-                out.append((cells[0], task, float(number.group())))
-    return out
-
-
-def _poi_cells(md: str, score_line: str) -> dict[tuple[str, str], tuple[float, float, float]]:
-    """``{(pair, task): (P, low, high)}`` of one table of the stored probability_of_improvement.md."""
-    header, rows = _stored_table(md, score_line)
-    out = {}
-    for cells in rows:
-        for task, cell in zip(header[1:], cells[1:], strict=True):
-            match = re.fullmatch(r"([\d.]+) \[([\d.]+), ([\d.]+)\]", cell)
-            if match:
-                out[(cells[0].replace(" > ", " vs. "), task)] = tuple(float(x) for x in match.groups())
-    return out
-
-
-def comparison_holm() -> tuple[str, list[dict[str, str]]]:
-    """The old comparison's seed-level p-values with Holm, beside its probabilities of improvement, and its
-    (superseded) verdict, from the aggregates in ``compare/`` (no per-seed arrays were stored)."""
-    path = stored.DATA / "compare" / "table2.md"
-    poi_path = stored.DATA / "compare" / "probability_of_improvement.md"
-    md, poi_md = path.read_text(), poi_path.read_text()
-    poi = {
-        "behaviour": _poi_cells(poi_md, "Score: mean return of the last 100 behaviour episodes."),
-        "pi": _poi_cells(poi_md, "Score: final evaluation return of pi."),
-    }
-    counts = {}
-    for heading in ("pooled episodes", "seed means"):
-        tests = _p_values(md, heading)
-        adjusted = holm([p for *_, p in tests])
-        counts[heading] = (sum(p < ALPHA for *_, p in tests), sum(p < ALPHA for p in adjusted), len(tests))
-    tests = _p_values(md, "seed means")
-    rows = []
-    for (pair, task, p), q in zip(tests, holm([p for *_, p in tests]), strict=True):
-        cells = [interval(*c) if c else "--" for c in (poi[k].get((pair, task)) for k in poi)]
-        rows.append([pair, task, p, float(q), *cells])
-    table = markdown_table(
-        [
-            "pair",
-            "task",
-            "p (seed means, as stored)",
-            "Holm-adjusted",
-            "P(RIS > other), behaviour",
-            "P(RIS > other), pi",
-        ],
-        rows,
-    )
-    per_task = {k: {key: c for key, c in v.items() if key[1] != "all"} for k, v in poi.items()}
-    for_ris = {k: [f"{p} on {t} {interval(*c)}" for (p, t), c in v.items() if c[1] > 0.5] for k, v in per_task.items()}
-    against = {k: sum(c[2] < 0.5 for c in v.values()) for k, v in per_task.items()}
-    raw, corrected, m = counts["seed means"]
-    verdicts = [
-        {
-            "claim": '"RIS-off-PAC/PNAC beat A3C, PPO, PG" (Tables 1, 2)',
-            "verdict": "not supported at these budgets (old comparison; superseded)",
-            "evidence": f"seed-level tests below 0.05: {raw} of {m} raw, {corrected} after Holm; RIS's mean is the lower "
-            f"one in {md.count('(RIS lower)')} of {md.count('(RIS lower)') + md.count('(RIS higher)')} defined cells of "
-            f"Table 2. Per task, of {len(per_task['pi'])} probability-of-improvement 95% "
-            f"CIs (each uncorrected): on behaviour episodes {against['behaviour']} exclude 0.5 against RIS and "
-            f"{len(for_ris['behaviour'])} for it; on pi {against['pi']} against RIS and {len(for_ris['pi'])} for it "
-            f"({'; '.join(for_ris['pi']) or 'none'}). Per-seed arrays of this run were not stored, and it mixed "
-            "outputs of older code",
-            "budget": "CartPole-v0 60,000, Pendulum 20,000, MountainCar-v0 20,000 env steps per run",
-            "seeds": "seeds 0-4",
-            "source": f"`{stored.rel(path)}`, `{stored.rel(poi_path)}` (aggregates only)",
-        }
-    ]
-    return table, verdicts
-
 
 # --------------------------------------------------------------------------- the comparison at the paper's budgets
 
@@ -149,7 +54,7 @@ def limit_text(comparison: compare.StoredComparison, run: compare.Run) -> str:
 def comparison_folders() -> list[Path]:
     """Every stored comparison with per-seed arrays, in path order: each folder under ``docs/results/compare_*/`` (the
     folder itself or a subfolder: ``compare_paper/limit``, ``compare_paper/nolimit``, ``compare_humanoid``, ...) with a
-    ``config.json`` and ``runs_*.npz``. (``docs/results/compare/`` has aggregates only: ``comparison_holm`` reads it.)"""
+    ``config.json`` and ``runs_*.npz``."""
     found = {p.parent for p in stored.DATA.glob("compare_*/**/config.json") if any(p.parent.glob("runs_*.npz"))}
     return sorted(found - {stored.DATA / "compare_design"})  # tabled apart, by its own design (docs.tables.design)
 
