@@ -380,6 +380,8 @@ def stable_learning() -> tuple[str, list[dict[str, str]]]:
                 ]
             )
         p_stable = {k: kruskal(*g[k])[1] for k in ("behaviour", "eval")}
+        # beta = 1 switches the correction off: does beta matter among the betas that correct?
+        p_correcting = kruskal(*(v for beta, v in zip(grid.axis, g["eval"], strict=True) if beta < 1))[1]
         var_trends = {k: trend(grid.axis, [np.var(v, ddof=1) for v in g[k]], ALPHA) for k in ("behaviour", "eval")}
         falling = sum(t["word"] == "decreases" for t in var_trends.values())
         verdicts.append(
@@ -388,7 +390,8 @@ def stable_learning() -> tuple[str, list[dict[str, str]]]:
                 f"{_form_label(grid.form)} weight)",
                 _all_none_or_mixed(falling, len(var_trends), also=all(p >= ALPHA for p in p_stable.values())),
                 f"Kruskal-Wallis across betas: behaviour p {significant(p_stable['behaviour'], 2)}, pi p "
-                f"{significant(p_stable['eval'], 2)}; variance across sims against beta: "
+                f"{significant(p_stable['eval'], 2)} (betas below 1 only: pi p {significant(p_correcting, 2)}); "
+                "variance across sims against beta: "
                 + ", ".join(
                     f"{k} {TREND_WORDS[t['word']]} (p {significant(t['p'], 2)})" for k, t in var_trends.items()
                 ),
