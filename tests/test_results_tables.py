@@ -52,19 +52,18 @@ def test_each_verdict_names_its_budget_seeds_and_stored_file(rebuilt):
             assert any(p.is_file() for p in (ROOT / "docs").glob(pattern)), pattern
 
 
-TRACED_EXPERIMENTS = ("variance_vs_beta", "q_estimators", "gap_factor", "stable_learning")
+STORED_CONFIGS = sorted((ROOT / "docs" / "results").rglob("config.json"))
 
 
-@pytest.mark.parametrize("experiment", TRACED_EXPERIMENTS)
-def test_stored_runs_record_command_versions_commit_and_code_version(experiment):
-    configs = sorted((ROOT / "docs" / "results" / experiment).rglob("config.json"))
-    assert configs, experiment
-    for path in configs:
-        config = json.loads(path.read_text())
-        assert config["argv"][0] == f"experiments/{experiment}.py", path
-        assert re.fullmatch(r"[0-9a-f]{40}", config["git"]["commit"]), path
-        assert re.fullmatch(r"[0-9a-f]{16}", config["code_version"]), path
-        assert config["packages"]["jax"] and config["packages"]["numpy"], path
+@pytest.mark.parametrize(
+    "path", STORED_CONFIGS, ids=lambda p: p.parent.relative_to(ROOT / "docs" / "results").as_posix()
+)
+def test_every_stored_result_records_command_versions_commit_and_code_version(path):
+    config = json.loads(path.read_text())
+    assert re.fullmatch(r"experiments/\w+\.py", config["argv"][0]), path
+    assert re.fullmatch(r"[0-9a-f]{40}", config["git"]["commit"]), path
+    assert re.fullmatch(r"[0-9a-f]{16}", config["code_version"]), path
+    assert config["packages"]["jax"] and config["packages"]["numpy"], path
 
 
 PAPER_LIMIT = ROOT / "docs" / "results" / "compare_paper" / "limit"
@@ -341,3 +340,22 @@ def test_design_families_are_recomputed_from_the_raw_arrays_by_scipy(rebuilt):
         n = min(int(t["n_ris_seeds"]) for t in family)
         apart = scipy.stats.kruskal(np.arange(n), np.arange(n, 2 * n)).pvalue
         assert all(float(t["min_holm_p"]) == pytest.approx(len(family) * apart, rel=1e-6) for t in family)
+
+
+def test_provenance_table_marks_only_the_current_code_version_as_current(tmp_path, monkeypatch):
+    from docs.tables import provenance
+    from ris_jax.run.provenance import code_version
+
+    made = {"current": code_version(), "older": "0123456789abcdef", "unrecorded": None}
+    data = tmp_path / "docs" / "results"
+    for name, version in made.items():
+        (data / name).mkdir(parents=True)
+        cfg = {"git": {"commit": "ab" * 20, "dirty": name == "older"}, "utc_time": "2026-12-22T15:00:00+00:00"}
+        (data / name / "config.json").write_text(json.dumps(cfg | ({"code_version": version} if version else {})))
+    monkeypatch.setattr(stored, "ROOT", tmp_path)
+    monkeypatch.setattr(stored, "DATA", data)
+    table, verdicts = provenance.provenance_table()
+    rows = {row[0].strip("`/").removeprefix("results/"): row for row in _cells(table)}
+    assert verdicts == [] and set(rows) == set(made)
+    assert [rows[n][-1] for n in made] == ["**yes**", "no", "no"]
+    assert rows["older"][2] == "abababa (with uncommitted changes)" and rows["unrecorded"][3] == "not recorded"
