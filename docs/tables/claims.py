@@ -151,18 +151,21 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
         sources.append(f"`{stored.rel(alpha_folder / 'q_estimators_per_mdp.csv')}`")
         budgets.append(f"alpha {cfg['alpha']:g}")
         for behaviour in dict.fromkeys(r["behaviour"] for r in per_mdp):
-            by_est: dict[str, list[float]] = {}
+            by_est: dict[str, dict[int, float]] = {}
             for r in per_mdp:
                 if r["behaviour"] == behaviour:
-                    by_est.setdefault(r["estimator"], []).append(float(r["final_mse"]))
-            final = {k: np.asarray(v) for k, v in by_est.items()}
-            ris = [k for k in final if k.startswith("RIS")]
-            best = min(ris, key=lambda k: final[k].mean())
+                    by_est.setdefault(r["estimator"], {})[int(r["mdp"])] = float(r["final_mse"])
+            mdps = sorted(next(iter(by_est.values())))
+            picking, held_out = mdps[: len(mdps) // 2], mdps[len(mdps) // 2 :]
+            # the variant is picked on the first half of the MDPs and tested on the other half only
+            ris = [k for k in by_est if k.startswith("RIS")]
+            best = min(ris, key=lambda k: np.mean([by_est[k][m] for m in picking]))
+            final = {k: np.asarray([v[m] for m in held_out]) for k, v in by_est.items()}
             in_set = {k: final[k].mean() for k in (*PAPER_SET, best)}
             rank = sorted(in_set, key=in_set.get).index(best) + 1
             for rival in PAPER_SET:
                 p = float(scipy.stats.wilcoxon(final[best], final[rival]).pvalue)
-                tests.append((cfg["alpha"], behaviour, rival, p))
+                tests.append((cfg["alpha"], behaviour, rival, p, final[best].mean() < final[rival].mean()))
             rows.append(
                 [
                     f"{cfg['alpha']:g}",
@@ -176,15 +179,18 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
             verdict_parts.append((cfg["alpha"], behaviour, rank))
     adjusted = holm([t[3] for t in tests])
     holm_cells = {}
-    for (alpha, behaviour, rival, _), p in zip(tests, adjusted, strict=True):
-        holm_cells.setdefault((alpha, behaviour), []).append(f"{rival} {significant(p, 2)}")
+    for (alpha, behaviour, rival, _, lower), p in zip(tests, adjusted, strict=True):
+        side = "Q^RIS lower" if lower else "Q^RIS higher"
+        holm_cells.setdefault((alpha, behaviour), []).append(f"{rival} {significant(p, 2)} ({side})")
+    wins = sum(p < ALPHA and t[4] for t, p in zip(tests, adjusted, strict=True))
+    losses = sum(p < ALPHA and not t[4] for t, p in zip(tests, adjusted, strict=True))
     for row, (alpha, behaviour, _) in zip(rows, verdict_parts, strict=True):
         row.insert(-1, "; ".join(holm_cells[(alpha, behaviour)]))
     table = markdown_table(
         [
             "alpha",
             "behaviour",
-            "best Q^RIS (of 20): final MSE",
+            "best Q^RIS (of 20, picked on the first half of the MDPs): final MSE on the other half",
             *PAPER_SET,
             "rank of best Q^RIS in the paper's set",
             "Holm p, best Q^RIS vs (paired Wilcoxon over MDPs)",
@@ -194,23 +200,23 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
     )
     cfg = stored.config(next(p for p in (stored.DATA / "q_estimators").iterdir() if p.is_dir()))
     all_first = all(rank == 1 for *_, rank in verdict_parts)
-    all_sig = all(p < ALPHA for p in adjusted)
     verdicts = [
         {
             "claim": '"Q^RIS has lower MSE than all but tree backup" (within the paper\'s set: IS, PDIS, TD, tree '
             "backup, Q^RIS)",
             "verdict": "partly holds" if all_first else "mixed",
             "evidence": f"the best Q^RIS variant is first of 5 in {sum(r == 1 for *_, r in verdict_parts)} of "
-            f"{len(verdict_parts)} settings (both behaviours, both alphas)"
+            f"{len(verdict_parts)} settings ("
+            + ", ".join(f"alpha {a:g} {b}: rank {r}" for a, b, r in verdict_parts)
+            + ")"
             + (
                 ": below IS, PDIS and TD as claimed, but also below tree backup, which the claim puts first; "
                 if all_first
                 else "; "
             )
-            + ("every Holm-adjusted paired test < 0.05" if all_sig else "not every Holm-adjusted paired test < 0.05")
-            + "; "
-            "the best of 20 variants is picked on the same MDPs. WIS (not in the paper's set) has no step size and is "
-            "shown apart",
+            + f"of {len(tests)} Holm-adjusted paired tests, {wins} find Q^RIS's MSE lower and {losses} higher "
+            "(p < 0.05); the best of 20 variants is picked on MDPs 0-49 and every MSE and test is on MDPs 50-99. WIS (not in the "
+            "paper's set) has no step size and is shown apart",
             "budget": f"{cfg['mdps']} MDPs x {cfg['episodes']} episodes, {' and '.join(budgets)}",
             "seeds": f"seed {stored.key_seed(cfg)} (MDPs, starts, episodes)",
             "source": ", ".join(sources),
