@@ -157,6 +157,7 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
                     by_est.setdefault(r["estimator"], {})[int(r["mdp"])] = float(r["final_mse"])
             mdps = sorted(next(iter(by_est.values())))
             picking, held_out = mdps[: len(mdps) // 2], mdps[len(mdps) // 2 :]
+            split = f"MDPs {picking[0]}-{picking[-1]}", f"MDPs {held_out[0]}-{held_out[-1]}"
             # the variant is picked on the first half of the MDPs and tested on the other half only
             ris = [k for k in by_est if k.startswith("RIS")]
             best = min(ris, key=lambda k: np.mean([by_est[k][m] for m in picking]))
@@ -215,8 +216,8 @@ def q_estimators() -> tuple[str, list[dict[str, str]]]:
                 else "; "
             )
             + f"of {len(tests)} Holm-adjusted paired tests, {wins} find Q^RIS's MSE lower and {losses} higher "
-            "(p < 0.05); the best of 20 variants is picked on MDPs 0-49 and every MSE and test is on MDPs 50-99. WIS (not in the "
-            "paper's set) has no step size and is shown apart",
+            f"(p < 0.05); the best of 20 variants is picked on {split[0]} and every MSE and test is on {split[1]}. "
+            "WIS (not in the paper's set) has no step size and is shown apart",
             "budget": f"{cfg['mdps']} MDPs x {cfg['episodes']} episodes, {' and '.join(budgets)}",
             "seeds": f"seed {stored.key_seed(cfg)} (MDPs, starts, episodes)",
             "source": ", ".join(sources),
