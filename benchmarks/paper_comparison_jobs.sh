@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# The paper-budget comparison (experiments/compare.py --preset paper: tuning grid on seeds 100..104, reported
-# seeds 0..4) split into one process per (time-limit mode, task, algorithm), run PARALLEL at a time, each
+# The paper-budget comparison (experiments/compare.py --preset paper with its current defaults: the design's
+# 20 reported seeds and each learner's tuning grid on seeds 100..104; the stored docs/results/compare_paper/
+# folders were made by it when those defaults were 5 seeds and step sizes alone, with eq. 4 in every RIS row)
+# split into one process per (time-limit mode, task, algorithm), run PARALLEL at a time, each
 # writing into its own folder under ROOT/<mode>/<task>_<algo>. A finished program is saved at once, so
 # running this again resumes where a kill stopped it. Afterwards, collect every folder's runs_*.npz (tuning
 # programs: runs_tune_*.npz) into one folder and run the same compare.py command there: every program is reused and the
