@@ -355,7 +355,7 @@ def pack_state(
     ``limit_bytes``, items in queue order, and never while the item is ``running`` (its saves are being
     written); an item's is left out whole, never in part, and ``queue.json``'s ``left_on_device`` names those
     left out (a fresh machine restarts their program, a warm one still has it). A file that vanishes while
-    packing (a save's temporary file, renamed) is skipped. Returns ``{"left_on_device": [...], "files": [...]}``.
+    packing (a save's temporary file, renamed) is skipped; every other goes in as read at one moment. Returns ``{"left_on_device": [...], "files": [...]}``.
     """
     state = load_state(live)
     files, resume = [], {}
@@ -383,10 +383,15 @@ def pack_state(
         info.size, info.mtime = len(text), int(time.time())
         tar.addfile(info, io.BytesIO(text))
         for path in files:
+            # read whole, then add what was read: a file a running item rewrites can shrink between tar's stat
+            # and its copy, which tarfile refuses ("unexpected end of data")
             try:
-                tar.add(path, arcname=str(path.relative_to(live)))
+                data, mtime = path.read_bytes(), path.stat().st_mtime
             except FileNotFoundError:
                 continue
+            info = tarfile.TarInfo(str(path.relative_to(live)))
+            info.size, info.mtime, info.mode = len(data), int(mtime), 0o644
+            tar.addfile(info, io.BytesIO(data))
     data = buffer.getvalue()
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("queue.tar.gz*"):
